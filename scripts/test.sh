@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# THE test command: ./scripts/test.sh [--no-vm] [--vm-only] [--fast]
+#   setup (Debian packages, pinned .venv, cached VM kernel), cargo fmt --check, clippy -D warnings,
+#   cargo test --workspace, release build of the binaries, host python tests (cantools
+#   cross-check), and the vcan tier (natively where the host kernel has vcan, else in a qemu VM).
+#   --no-vm    skip the vcan tier (quick developer loop)
+#   --vm-only  only setup, the release build and the vcan tier
+#   --fast     cross-check with 1,000 instead of 10,000 signal sets per message
+# Every section runs; the exit status is non-zero if any failed.
+set -uo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+NO_VM=0; VM_ONLY=0
+for a in "$@"; do
+    case "$a" in
+        --no-vm) NO_VM=1 ;;
+        --vm-only) VM_ONLY=1 ;;
+        --fast) export CANTEST_CROSSCHECK_N=1000 ;;
+        -h|--help) sed -n '2,10p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        *) echo "test.sh: unknown option $a" >&2; exit 2 ;;
+    esac
+done
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
+
+declare -a RESULTS=()
+FAILED=0
+section() { printf '\n==================== %s ====================\n' "$1"; }
+run() { # run NAME CMD...: a section whose failure is recorded, the others still run
+    local name="$1"; shift
+    section "$name"
+    local t0=$SECONDS
+    "$@"
+    local rc=$?
+    local dt=$((SECONDS - t0))
+    if [[ $rc -eq 0 ]]; then RESULTS+=("PASS  ${dt}s  $name"); else RESULTS+=("FAIL  ${dt}s  $name (exit $rc)"); FAILED=1; fi
+    return $rc
+}
+summary() {
+    section "summary"
+    printf '%s\n' "${RESULTS[@]}"
+    if [[ $FAILED -eq 0 ]]; then echo "test.sh: all sections passed"; else echo "test.sh: FAILED"; fi
+}
+
+setup_args=()
+[[ $NO_VM -eq 1 ]] && setup_args+=(--no-vm)
+if ! run "setup" scripts/setup.sh "${setup_args[@]}"; then summary; exit 1; fi
+PY="$ROOT/.venv/bin/python"
+
+if [[ $VM_ONLY -eq 0 ]]; then
+    run "cargo fmt --all --check" cargo fmt --all --check
+    run "cargo clippy --workspace --all-targets -- -D warnings" cargo clippy --workspace --all-targets -- -D warnings
+    run "cargo test --workspace" cargo test --workspace
+fi
+# Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...).
+run "cargo build --release --workspace --bins" cargo build --release --workspace --bins
+
+if [[ $VM_ONLY -eq 0 ]]; then
+    run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
+fi
+
+if [[ $NO_VM -eq 0 ]]; then
+    # What the vcan tier runs (see tests/python/README.md); the summary table is printed at its end.
+    VCAN_TESTS=(tests/python/vcan)
+    run "vcan tier ($(tests/vm/run.sh --which 2>/dev/null || echo vm))" \
+        tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
+fi
+
+summary
+exit $FAILED

@@ -1,0 +1,47 @@
+"""The end-of-tier summary: measurements and the fault matrix table."""
+
+from __future__ import annotations
+
+import json
+
+from .capture import ARTIFACTS
+from .measure import MEASUREMENTS
+
+FAULT_RESULTS = ARTIFACTS / "fault-matrix.jsonl"
+
+
+def record_fault(row: dict):
+    """Append one fault-matrix row (fault, detected, detection_ms, recovery_ms, rejected, passed)."""
+    FAULT_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    with open(FAULT_RESULTS, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def _fmt(v, unit=""):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.2f}{unit}"
+    return f"{v}{unit}"
+
+
+def print_summary(write):
+    if MEASUREMENTS.exists():
+        data = json.loads(MEASUREMENTS.read_text())
+        write("")
+        write("==== vcan tier measurements (this VM run; see tests/artifacts/vcan-measurements.json) ====")
+        for key, val in data.items():
+            write(f"{key}: {json.dumps(val)}")
+    if FAULT_RESULTS.exists():
+        rows = [json.loads(x) for x in FAULT_RESULTS.read_text().splitlines() if x.strip()]
+        write("")
+        write("==== fault matrix ====")
+        head = f"{'fault':34} {'detected':8} {'detect ms':>9} {'recover ms':>10} {'rejected':>8}  result"
+        write(head)
+        write("-" * len(head))
+        for r in rows:
+            write(f"{r['fault'][:34]:34} {_fmt(r.get('detected')):8} {_fmt(r.get('detection_ms')):>9} "
+                  f"{_fmt(r.get('recovery_ms')):>10} {_fmt(r.get('rejected')):>8}  {'PASS' if r.get('passed') else 'FAIL'}"
+                  + (f"  ({r['note']})" if r.get("note") else ""))

@@ -1,0 +1,20 @@
+from pathlib import Path
+
+import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    if Path("/sys/class/net/vcan0").exists():
+        return
+    skip = pytest.mark.skip(reason="vcan0 does not exist here: run through tests/vm/run.sh "
+                                   "(the VM tier of ./scripts/test.sh) or create vcan0")
+    here = Path(__file__).resolve().parent
+    for item in items:
+        if here in Path(item.fspath).resolve().parents:
+            item.add_marker(skip)
+
+
+def pytest_terminal_summary(terminalreporter):
+    from canlib.report import print_summary
+
+    print_summary(terminalreporter.write_line)
