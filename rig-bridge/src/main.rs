@@ -1,0 +1,2 @@
+//! `rig-bridge` binary (filled in below).
+fn main() {}
