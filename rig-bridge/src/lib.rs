@@ -12,4 +12,8 @@ pub mod bench;
 pub mod calibration;
 pub mod drive;
 pub mod linux;
+pub mod node;
+pub mod road_servo;
 pub mod safety;
+pub mod sim;
+pub mod table5;

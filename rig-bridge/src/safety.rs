@@ -7,9 +7,10 @@
 //!   until the deflection is back below `travel_rearm_fraction * travel_m`;
 //! - e-stop input -> motor off, latched (`FlagEStop`, state ESTOP) until [`Safety::reset_estop`]
 //!   is called with the input released;
-//! - motor current above `current_a` -> motor off for `trip_hold_ms` (`FlagCurrentLimit`);
-//!   demands beyond the current or voltage limit are clamped by the drive mapping and the
-//!   clamp also raises `FlagCurrentLimit` (the DBC's "current or voltage limit reached");
+//! - motor current (measured, or modelled where the bench has no sensor) above `current_a`
+//!   -> motor off for `trip_hold_ms` (`FlagCurrentLimit`). The drive mapping never demands more
+//!   than the current or voltage limit (it clamps, and the node reports the clamp as
+//!   `FlagActuatorSaturated`), so a trip means the motor drew current it was not asked for;
 //! - stop (SIGTERM) -> motor off for good (state STOPPED).
 
 use crate::calibration::LimitCalibration;
@@ -40,7 +41,7 @@ pub struct SafetyFlags {
     pub travel_limit: bool,
     /// E-stop active or latched.
     pub estop: bool,
-    /// Current trip active, or the drive clamped a demand at its current or voltage limit.
+    /// Current trip active (motor off).
     pub current_limit: bool,
 }
 
@@ -132,8 +133,8 @@ impl Safety {
         self.stopped
     }
 
-    /// Evaluates every rule. `clamped` says the drive mapping clamped the last demand.
-    pub fn evaluate(&mut self, inp: &SafetyInputs, clamped: bool) -> SafetyVerdict {
+    /// Evaluates every rule.
+    pub fn evaluate(&mut self, inp: &SafetyInputs) -> SafetyVerdict {
         let now = inp.now_us;
         let start = *self.start_us.get_or_insert(now);
         let since = self.last_valid_cmd_us.unwrap_or(start);
@@ -165,7 +166,7 @@ impl Safety {
             cmd_timeout,
             travel_limit: self.travel_tripped,
             estop: self.estop_latched,
-            current_limit: current_trip || clamped,
+            current_limit: current_trip,
         };
         let state = if self.stopped {
             RigState::Stopped
@@ -213,11 +214,11 @@ mod tests {
     #[test]
     fn init_until_first_command_then_running() {
         let mut s = safety();
-        let v = s.evaluate(&inp(0), false);
+        let v = s.evaluate(&inp(0));
         assert_eq!(v.state, RigState::Init);
         assert!(!v.motor_enabled);
         s.on_valid_command(1000);
-        let v = s.evaluate(&inp(1000), false);
+        let v = s.evaluate(&inp(1000));
         assert_eq!(v.state, RigState::Running);
         assert!(v.motor_enabled && v.flags == SafetyFlags::default());
     }
@@ -226,17 +227,17 @@ mod tests {
     fn command_timeout_after_10_ms_and_recovery() {
         let mut s = safety();
         s.on_valid_command(0);
-        assert!(s.evaluate(&inp(10_000), false).motor_enabled); // exactly 10 ms: still ok
-        let v = s.evaluate(&inp(10_001), false);
+        assert!(s.evaluate(&inp(10_000)).motor_enabled); // exactly 10 ms: still ok
+        let v = s.evaluate(&inp(10_001));
         assert!(!v.motor_enabled && v.flags.cmd_timeout);
         assert_eq!(v.state, RigState::CmdTimeout);
         s.on_valid_command(12_000);
-        let v = s.evaluate(&inp(12_000), false);
+        let v = s.evaluate(&inp(12_000));
         assert!(v.motor_enabled && !v.flags.cmd_timeout);
         // Never a command at all: timeout after 10 ms from start too.
         let mut s = safety();
-        s.evaluate(&inp(5_000), false);
-        let v = s.evaluate(&inp(15_001), false);
+        s.evaluate(&inp(5_000));
+        let v = s.evaluate(&inp(15_001));
         assert_eq!(v.state, RigState::CmdTimeout);
         assert!(v.flags.cmd_timeout && !v.motor_enabled);
     }
@@ -247,15 +248,15 @@ mod tests {
         s.on_valid_command(0);
         let mut i = inp(1000);
         i.deflection_m = -0.035;
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert!(!v.motor_enabled && v.flags.travel_limit);
         i.deflection_m = 0.030; // inside the limit but above the 0.8 * 0.035 = 0.028 re-arm
-        assert!(!s.evaluate(&i, false).motor_enabled);
+        assert!(!s.evaluate(&i).motor_enabled);
         i.deflection_m = 0.027;
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert!(v.motor_enabled && !v.flags.travel_limit);
         i.deflection_m = f64::NAN;
-        assert!(!s.evaluate(&i, false).motor_enabled);
+        assert!(!s.evaluate(&i).motor_enabled);
     }
 
     #[test]
@@ -264,7 +265,7 @@ mod tests {
         s.on_valid_command(0);
         let mut i = inp(1000);
         i.estop_input = true;
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert_eq!(v.state, RigState::EStop);
         assert!(!v.motor_enabled && v.flags.estop);
         assert!(
@@ -274,33 +275,31 @@ mod tests {
         i.estop_input = false;
         s.on_valid_command(2000);
         i.now_us = 2000;
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert!(!v.motor_enabled && v.flags.estop, "latched after release");
         assert!(s.reset_estop(false));
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert!(v.motor_enabled && !v.flags.estop);
     }
 
     #[test]
-    fn current_trip_holds_then_rearms_and_clamp_is_flagged() {
+    fn current_trip_holds_then_rearms() {
         let mut s = safety();
         s.on_valid_command(0);
         let mut i = inp(0);
         i.motor_current_a = 5.1;
-        assert!(!s.evaluate(&i, false).motor_enabled);
+        assert!(!s.evaluate(&i).motor_enabled);
         i.motor_current_a = 0.0;
         for t in [1_000, 50_000, 99_999] {
             s.on_valid_command(t);
             i.now_us = t;
-            let v = s.evaluate(&i, false);
+            let v = s.evaluate(&i);
             assert!(!v.motor_enabled && v.flags.current_limit, "{t}");
         }
         s.on_valid_command(100_000);
         i.now_us = 100_000;
-        let v = s.evaluate(&i, false);
+        let v = s.evaluate(&i);
         assert!(v.motor_enabled && !v.flags.current_limit);
-        let v = s.evaluate(&i, true);
-        assert!(v.motor_enabled && v.flags.current_limit);
     }
 
     #[test]
@@ -309,7 +308,7 @@ mod tests {
         s.on_valid_command(0);
         s.stop();
         s.on_valid_command(1000);
-        let v = s.evaluate(&inp(1000), false);
+        let v = s.evaluate(&inp(1000));
         assert_eq!(v.state, RigState::Stopped);
         assert!(!v.motor_enabled);
     }

@@ -1,0 +1,221 @@
+//! Table 5 with the simulated bench: the ECU (LDO-SMC, Section 6's values) and the rig bridge
+//! (simulated bench) as two nodes on one in-process bus in lockstep, road 3, 15 s.
+//!
+//! Per 1 ms cycle: the bridge samples the bench and sends `SprungSensors`; the bus transmits
+//! (`advance_to`); the ECU answers with `ActuatorCommand`; the bus transmits (`flush`); the
+//! bridge applies the command (through the emulated dead-zone or hysteresis, the safety rules
+//! and the motor mapping) and the bench integrates the cycle. The metrics are the simulated
+//! bench's ground truth (every sub-step), the v column is the input the bridge applied.
+
+use crate::bench::Bench;
+use crate::calibration::{ActuatorModel, Calibration};
+use crate::node::{BridgeNode, RoadPlay};
+use crate::sim::SimBench;
+use can_protocol::{BusConfig, CanFrame, CanTx, InprocBus, RxFrame};
+use plant_emulator::metrics::RideRow;
+use plant_emulator::params::QuarterCarParams;
+use plant_emulator::road::RoadSpec;
+
+/// Bus period [us].
+pub const CYCLE_US: u64 = 1000;
+
+/// A row of Table 5.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Case {
+    /// Passive suspension: no ECU, motor off.
+    Passive,
+    /// LDO-SMC with the emulated dead-zone.
+    DeadZone,
+    /// LDO-SMC with the emulated hysteresis.
+    Hysteresis,
+}
+
+impl Case {
+    /// All three rows in the paper's order.
+    pub const ALL: [Case; 3] = [Case::Passive, Case::DeadZone, Case::Hysteresis];
+    /// Row label as in the paper.
+    pub fn label(self) -> &'static str {
+        match self {
+            Case::Passive => "Passive",
+            Case::DeadZone => "Dead-zone LDO-SMC",
+            Case::Hysteresis => "Hysteresis LDO-SMC",
+        }
+    }
+    /// The paper's Table 5 row (WRMS is not in Table 5: NaN; v is NaN for passive).
+    pub fn paper(self) -> RideRow {
+        match self {
+            Case::Passive => plant_emulator::passive::TABLE5_PASSIVE,
+            Case::DeadZone => RideRow {
+                peak_accel_mps2: 0.0025,
+                rms_accel_mps2: 0.0014,
+                wrms_accel_mps2: f64::NAN,
+                peak_v: 8.8204,
+                rms_v: 4.2591,
+                peak_rsd: 0.6746,
+                peak_rtf: 0.1352,
+                rms_rtf: 0.0146,
+            },
+            Case::Hysteresis => RideRow {
+                peak_accel_mps2: 0.0048,
+                rms_accel_mps2: 0.0016,
+                wrms_accel_mps2: f64::NAN,
+                peak_v: 6.6845,
+                rms_v: 2.5092,
+                peak_rsd: 0.6746,
+                peak_rtf: 0.1354,
+                rms_rtf: 0.0146,
+            },
+        }
+    }
+    fn actuator(self) -> ActuatorModel {
+        match self {
+            Case::Passive => ActuatorModel::Ideal,
+            Case::DeadZone => ActuatorModel::DeadZone,
+            Case::Hysteresis => ActuatorModel::Hysteresis,
+        }
+    }
+}
+
+/// One computed row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Which row.
+    pub case: Case,
+    /// Our result (simulated bench, through the stack).
+    pub ours: RideRow,
+    /// The paper's Table 5 row.
+    pub paper: RideRow,
+    /// Rejected actuator commands at the bridge.
+    pub rejected_commands: u32,
+    /// Cycles with the motor off while the ECU was expected to drive it (after the first
+    /// valid command).
+    pub motor_off_cycles: u64,
+    /// Peak |motor current| [A].
+    pub peak_motor_current_a: f64,
+    /// Peak |road servo tracking error| [m].
+    pub peak_road_error_m: f64,
+}
+
+/// The ECU side of the loop: anything that answers frames (the `ecu` crate's node).
+pub trait EcuPeer {
+    /// A received frame; push the frames to send into `out`.
+    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>);
+    /// Periodic tick at `now_us`; push the frames to send into `out`.
+    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>);
+}
+
+/// Options of a Table 5 run.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Bench calibration (`actuator_model` is set per row).
+    pub calibration: Calibration,
+    /// Road (default `rig-3`).
+    pub road: RoadSpec,
+    /// Record length [s] (paper: 15 s).
+    pub duration_s: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            calibration: Calibration::sim_default(),
+            road: RoadSpec::from_name("rig-3", 0).expect("rig-3 is a known road"),
+            duration_s: plant_emulator::passive::PAPER_RECORD_S,
+        }
+    }
+}
+
+/// Errors of a run.
+#[derive(Debug, thiserror::Error)]
+pub enum Table5Error {
+    /// The bench could not be built.
+    #[error("simulated bench: {0}")]
+    Bench(#[from] crate::bench::BenchError),
+    /// The road could not be built.
+    #[error("road: {0}")]
+    Road(String),
+    /// The ECU could not be built.
+    #[error("ECU: {0}")]
+    Ecu(String),
+}
+
+/// Runs one row with the given ECU (None = passive).
+pub fn run_case(
+    case: Case,
+    opts: &Options,
+    mut ecu: Option<&mut dyn EcuPeer>,
+) -> Result<Row, Table5Error> {
+    let mut cal = opts.calibration.clone();
+    cal.actuator_model = case.actuator();
+    let road = opts
+        .road
+        .build(None)
+        .map_err(|e| Table5Error::Road(e.to_string()))?;
+    let mut bench = SimBench::new(QuarterCarParams::rig(), &cal, CYCLE_US as f64 * 1e-6)?;
+    let mut node = BridgeNode::new(cal, CYCLE_US, RoadPlay::Profile(road));
+    let bus = InprocBus::new(BusConfig::lockstep());
+    let mut plant_ep = bus.endpoint("rig-bridge");
+    let mut ecu_ep = bus.endpoint("ecu");
+    let n = (opts.duration_s * 1e6 / CYCLE_US as f64).round() as u64;
+    let mut out = Vec::with_capacity(8);
+    let mut motor_off_cycles = 0;
+    let mut seen_cmd = false;
+    let mut peak_i: f64 = 0.0;
+    let mut peak_e: f64 = 0.0;
+    for k in 0..n {
+        let now = k * CYCLE_US;
+        let sample = bench.sample()?;
+        for f in node.sense(now, &sample).iter() {
+            let _ = plant_ep.try_send(f);
+        }
+        bus.advance_to(now);
+        if let Some(ecu) = ecu.as_deref_mut() {
+            out.clear();
+            while let Some(rx) = ecu_ep.try_recv() {
+                ecu.on_frame(&rx, &mut out);
+            }
+            ecu.on_tick(now, &mut out);
+            for f in &out {
+                let _ = ecu_ep.try_send(f);
+            }
+            bus.flush();
+        } else {
+            while ecu_ep.try_recv().is_some() {}
+        }
+        while let Some(rx) = plant_ep.try_recv() {
+            node.on_frame(&rx);
+        }
+        let (act, frames) = node.actuate(now);
+        for f in frames.iter() {
+            let _ = plant_ep.try_send(f);
+        }
+        seen_cmd |= act.verdict.state == crate::safety::RigState::Running;
+        if seen_cmd && !act.verdict.motor_enabled {
+            motor_off_cycles += 1;
+        }
+        bench.apply(&act.drive)?;
+        bench.note_command(act.v_applied);
+        bench.advance();
+        peak_i = peak_i.max(bench.truth().motor_current_a.abs());
+        peak_e = peak_e.max(act.servo.error_m.abs());
+    }
+    let mut ours = bench.metrics().row();
+    if case == Case::Passive {
+        ours.peak_v = f64::NAN;
+        ours.rms_v = f64::NAN;
+    }
+    Ok(Row {
+        case,
+        ours,
+        paper: case.paper(),
+        rejected_commands: node.rejected_commands(),
+        motor_off_cycles,
+        peak_motor_current_a: peak_i,
+        peak_road_error_m: peak_e,
+    })
+}
+
+/// RMS acceleration reduction of `row` against `passive` [-] (0.9 = 90 %).
+pub fn rms_reduction(passive: &Row, row: &Row) -> f64 {
+    1.0 - row.ours.rms_accel_mps2 / passive.ours.rms_accel_mps2
+}
