@@ -25,6 +25,7 @@
 
 pub mod actuator;
 pub mod metrics;
+pub mod node;
 pub mod params;
 pub mod passive;
 pub mod road;

@@ -31,9 +31,10 @@ use thiserror::Error;
 pub const RIG_ROAD3_SCALE: f64 = 0.25;
 
 /// `paper-road-2` divides the standard white-noise intensity q = pi Phi0 V by this factor
-/// (noise amplitude x 1/sqrt(200) = 0.0707). Calibrated against Table 3's passive row
-/// (RMS accel 0.0800 m/s^2) over 20 seeds with the `car` preset; see `plant-emulator passive-table`.
-pub const PAPER_ROAD2_INTENSITY_DIVISOR: f64 = 200.0;
+/// (noise amplitude x 1/sqrt(219) = 0.0676). Calibrated so that the mean passive RMS sprung
+/// acceleration over seeds 0..20 (15 s, `car` preset) equals Table 3's 0.0800 m/s^2 (divisor
+/// 200 gave 0.0837; RMS scales with sqrt(intensity)); see `plant-emulator passive-table`.
+pub const PAPER_ROAD2_INTENSITY_DIVISOR: f64 = 219.0;
 
 /// The road under the tyre at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]

@@ -1,0 +1,548 @@
+//! The plant as a sans-IO CAN node (docs/DESIGN.md "Node cores").
+//!
+//! * [`PlantNode::on_frame`] feeds a received frame (ActuatorCommand through the E2E checker;
+//!   other ids are ignored).
+//! * [`PlantNode::cycle`] advances the physics by one bus period with the command in force and
+//!   returns the frames to send: SprungSensors every cycle, PlantStatus every 10 ms,
+//!   UnsprungMonitor every 100 ms.
+//!
+//! Watchdog: without a valid command for longer than `cmd_timeout_us` (default 10 ms) the
+//! actuator produces zero force and PlantStatus says CMD_TIMEOUT. Force is applied only while
+//! the command's EcuMode is ACTIVE or DEGRADED. A second sender (a conflicting alive-counter
+//! sequence: several CRC-valid commands with counter errors within a short window) sets
+//! FlagSpoofDetected.
+
+use crate::sim::{QuarterCarSim, StepOutput};
+use can_protocol::{
+    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame, Sender,
+    SensorSample, UnsprungMonitor, Verdict,
+};
+use embedded_can::Frame as _;
+use serde::{Deserialize, Serialize};
+
+/// Node timing and watchdog configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantNodeConfig {
+    /// Bus period [us] (SprungSensors cycle, DBC: 1 ms).
+    #[serde(default = "d_cycle")]
+    pub cycle_us: u64,
+    /// Command watchdog timeout [us] (default 10 ms).
+    #[serde(default = "d_timeout")]
+    pub cmd_timeout_us: u64,
+    /// PlantStatus period [us] (DBC: 10 ms).
+    #[serde(default = "d_status")]
+    pub status_period_us: u64,
+    /// UnsprungMonitor period [us] (DBC: 100 ms).
+    #[serde(default = "d_monitor")]
+    pub monitor_period_us: u64,
+    /// Counter conflicts (CRC-valid commands with a repeated or jumping counter) within
+    /// `spoof_window` consecutive commands that flag a second sender.
+    #[serde(default = "d_spoof_conflicts")]
+    pub spoof_conflicts: u32,
+    /// Window for the spoof detector [commands].
+    #[serde(default = "d_spoof_window")]
+    pub spoof_window: u32,
+}
+
+fn d_cycle() -> u64 {
+    1000
+}
+fn d_timeout() -> u64 {
+    10_000
+}
+fn d_status() -> u64 {
+    10_000
+}
+fn d_monitor() -> u64 {
+    100_000
+}
+fn d_spoof_conflicts() -> u32 {
+    3
+}
+fn d_spoof_window() -> u32 {
+    20
+}
+
+impl Default for PlantNodeConfig {
+    fn default() -> Self {
+        Self {
+            cycle_us: d_cycle(),
+            cmd_timeout_us: d_timeout(),
+            status_period_us: d_status(),
+            monitor_period_us: d_monitor(),
+            spoof_conflicts: d_spoof_conflicts(),
+            spoof_window: d_spoof_window(),
+        }
+    }
+}
+
+/// Frames produced by one call (fixed capacity, no heap).
+#[derive(Debug, Clone, Copy)]
+pub struct Outgoing {
+    frames: [Option<CanFrame>; 3],
+}
+
+impl Outgoing {
+    fn new() -> Self {
+        Self { frames: [None; 3] }
+    }
+    fn push(&mut self, f: CanFrame) {
+        if let Some(slot) = self.frames.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(f);
+        }
+    }
+    /// The frames, in send order.
+    pub fn iter(&self) -> impl Iterator<Item = &CanFrame> {
+        self.frames.iter().flatten()
+    }
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.iter().count()
+    }
+    /// No frames.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// What `on_frame` did with a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameEvent {
+    /// Not a frame for the plant.
+    Ignored,
+    /// A valid command was accepted.
+    Accepted(Command),
+    /// A command frame was rejected by the E2E check.
+    Rejected(Verdict),
+}
+
+/// Node counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PlantNodeStats {
+    /// Commands accepted.
+    pub commands_accepted: u64,
+    /// Commands rejected by the E2E check.
+    pub commands_rejected: u64,
+    /// Cycles run with the actuator disabled because of the watchdog.
+    pub timeout_cycles: u64,
+    /// Cycles run with the actuator disabled because the ECU was not ACTIVE/DEGRADED.
+    pub inactive_cycles: u64,
+    /// Real-time deadline misses reported by the shell.
+    pub deadline_misses: u64,
+    /// Counter conflicts seen (spoof detector input).
+    pub counter_conflicts: u64,
+    /// Frames that could not be encoded (never expected).
+    pub encode_errors: u64,
+}
+
+/// The plant node core.
+pub struct PlantNode {
+    sim: QuarterCarSim,
+    cfg: PlantNodeConfig,
+    cmd_rx: Receiver<Command>,
+    sensor_tx: Sender<SensorSample>,
+    status_tx: Sender<PlantStatus>,
+    monitor_tx: Sender<UnsprungMonitor>,
+    last_cmd: Option<(Command, u64)>,
+    started_us: Option<u64>,
+    cycles: u64,
+    state: PlantState,
+    period_invalid: bool,
+    period_saturated: bool,
+    period_deadline_miss: bool,
+    conflict_window: std::collections::VecDeque<bool>,
+    spoof: bool,
+    estop: bool,
+    last_sensor_counter: Option<u8>,
+    answered: bool,
+    last_out: Option<StepOutput>,
+    stats: PlantNodeStats,
+}
+
+impl PlantNode {
+    /// A node around a built simulation.
+    pub fn new(sim: QuarterCarSim, cfg: PlantNodeConfig) -> Self {
+        Self {
+            sim,
+            cfg,
+            cmd_rx: Receiver::new(),
+            sensor_tx: Sender::new(),
+            status_tx: Sender::new(),
+            monitor_tx: Sender::new(),
+            last_cmd: None,
+            started_us: None,
+            cycles: 0,
+            state: PlantState::Init,
+            period_invalid: false,
+            period_saturated: false,
+            period_deadline_miss: false,
+            conflict_window: std::collections::VecDeque::with_capacity(64),
+            spoof: false,
+            estop: false,
+            last_sensor_counter: None,
+            answered: false,
+            last_out: None,
+            stats: PlantNodeStats::default(),
+        }
+    }
+
+    /// Ground truth: the simulation (states, metrics accumulators).
+    pub fn sim(&self) -> &QuarterCarSim {
+        &self.sim
+    }
+    /// The last cycle's true outputs.
+    pub fn last_output(&self) -> Option<&StepOutput> {
+        self.last_out.as_ref()
+    }
+    /// Node counters.
+    pub fn stats(&self) -> PlantNodeStats {
+        self.stats
+    }
+    /// Current plant state.
+    pub fn state(&self) -> PlantState {
+        self.state
+    }
+    /// Configuration.
+    pub fn config(&self) -> &PlantNodeConfig {
+        &self.cfg
+    }
+    /// Alive counter of the last SprungSensors frame sent.
+    pub fn last_sensor_counter(&self) -> Option<u8> {
+        self.last_sensor_counter
+    }
+    /// Whether a valid command answering the last sensor frame (SensorCounterEcho) arrived.
+    pub fn answered(&self) -> bool {
+        self.answered
+    }
+    /// Whether a second command sender was detected (latched until the window clears).
+    pub fn spoof_detected(&self) -> bool {
+        self.spoof
+    }
+    /// Emergency stop input: while set (latched until cleared), the actuator is off.
+    pub fn set_estop(&mut self, on: bool) {
+        self.estop = on;
+    }
+    /// The shell reports `n` missed real-time deadlines.
+    pub fn note_deadline_misses(&mut self, n: u64) {
+        if n > 0 {
+            self.stats.deadline_misses += n;
+            self.period_deadline_miss = true;
+        }
+    }
+
+    /// Feed one received frame (`t_us` on the node's time base).
+    pub fn on_frame(&mut self, rx: &RxFrame) -> FrameEvent {
+        if rx.frame.raw_id() != Command::SPEC.id || rx.frame.is_extended() {
+            return FrameEvent::Ignored;
+        }
+        let r = self.cmd_rx.receive(rx.frame.data(), rx.t_us);
+        // spoof detector: a CRC-valid frame whose counter is out of sequence
+        let conflict = r.check.verdict.is_counter_error();
+        if conflict {
+            self.stats.counter_conflicts += 1;
+        }
+        if !matches!(
+            r.check.verdict,
+            Verdict::CrcError | Verdict::WrongLength { .. }
+        ) {
+            self.conflict_window.push_back(conflict);
+            while self.conflict_window.len() > self.cfg.spoof_window.max(1) as usize {
+                self.conflict_window.pop_front();
+            }
+            let n = self.conflict_window.iter().filter(|c| **c).count() as u32;
+            self.spoof = n >= self.cfg.spoof_conflicts;
+        }
+        match r.value {
+            Some(cmd) => {
+                self.stats.commands_accepted += 1;
+                self.last_cmd = Some((cmd, rx.t_us));
+                if Some(cmd.sensor_counter_echo) == self.last_sensor_counter {
+                    self.answered = true;
+                }
+                FrameEvent::Accepted(cmd)
+            }
+            None => {
+                self.stats.commands_rejected += 1;
+                self.period_invalid = true;
+                FrameEvent::Rejected(r.check.verdict)
+            }
+        }
+    }
+
+    /// The command in force at `now_us` and the resulting plant state.
+    fn command_in_force(&self, now_us: u64) -> (f64, bool, PlantState) {
+        if self.estop {
+            return (0.0, false, PlantState::EStop);
+        }
+        let started = self.started_us.unwrap_or(now_us);
+        match self.last_cmd {
+            Some((cmd, t)) if now_us.saturating_sub(t) <= self.cfg.cmd_timeout_us => {
+                let active = matches!(cmd.mode, EcuMode::Active | EcuMode::Degraded);
+                (
+                    if active { cmd.v } else { 0.0 },
+                    active,
+                    PlantState::Running,
+                )
+            }
+            None if now_us.saturating_sub(started) <= self.cfg.cmd_timeout_us => {
+                (0.0, false, PlantState::Init)
+            }
+            _ => (0.0, false, PlantState::CmdTimeout),
+        }
+    }
+
+    /// Advance the physics by one bus period starting at `now_us` and return the frames to send.
+    pub fn cycle(&mut self, now_us: u64) -> Outgoing {
+        if self.started_us.is_none() {
+            self.started_us = Some(now_us);
+        }
+        let (v, enabled, state) = self.command_in_force(now_us);
+        self.state = state;
+        match state {
+            PlantState::CmdTimeout => self.stats.timeout_cycles += 1,
+            PlantState::Running if !enabled => self.stats.inactive_cycles += 1,
+            _ => {}
+        }
+        self.sim.set_actuator_enabled(enabled);
+        let dt = self.cfg.cycle_us as f64 * 1e-6;
+        let out = self.sim.step(v, dt);
+        self.period_saturated |= out.actuator_saturated;
+        self.last_out = Some(out);
+        self.cycles += 1;
+        self.answered = false;
+
+        let mut o = Outgoing::new();
+        let sample = SensorSample {
+            position_m: out.sensors.position_m,
+            accel_mps2: out.sensors.accel_mps2,
+        };
+        let counter = self.sensor_tx.next_counter();
+        match self.sensor_tx.encode(&sample) {
+            Ok(f) => {
+                o.push(f);
+                self.last_sensor_counter = Some(counter);
+            }
+            Err(_) => self.stats.encode_errors += 1,
+        }
+        let t_end = self.cycles * self.cfg.cycle_us;
+        if t_end.is_multiple_of(self.cfg.status_period_us.max(1)) {
+            let st = self.status(self.state);
+            match self.status_tx.encode(&st) {
+                Ok(f) => o.push(f),
+                Err(_) => self.stats.encode_errors += 1,
+            }
+            self.period_invalid = false;
+            self.period_saturated = false;
+            self.period_deadline_miss = false;
+        }
+        if t_end.is_multiple_of(self.cfg.monitor_period_us.max(1)) {
+            let m = UnsprungMonitor {
+                unsprung_position_m: out.state[2],
+                unsprung_velocity_mps: out.state[3],
+                road_height_m: out.road.z_m,
+            };
+            match self.monitor_tx.encode(&m) {
+                Ok(f) => o.push(f),
+                Err(_) => self.stats.encode_errors += 1,
+            }
+        }
+        o
+    }
+
+    fn status(&self, state: PlantState) -> PlantStatus {
+        PlantStatus {
+            state,
+            flag_cmd_timeout: state == PlantState::CmdTimeout,
+            flag_cmd_invalid: self.period_invalid,
+            flag_spoof_detected: self.spoof,
+            flag_e_stop: self.estop,
+            flag_actuator_saturated: self.period_saturated,
+            flag_travel_limit: false,
+            flag_current_limit: false,
+            flag_deadline_miss: self.period_deadline_miss,
+            rejected_commands: (self.stats.commands_rejected % 256) as u8,
+            deadline_misses: (self.stats.deadline_misses % 256) as u8,
+        }
+    }
+
+    /// The final PlantStatus (state STOPPED) to send on shutdown.
+    pub fn stop_frame(&mut self) -> Option<CanFrame> {
+        self.state = PlantState::Stopped;
+        self.sim.set_actuator_enabled(false);
+        let st = self.status(PlantState::Stopped);
+        self.status_tx.encode(&st).ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prelude::*;
+
+    fn node() -> PlantNode {
+        let sim = QuarterCarSim::new(
+            QuarterCarParams::car(),
+            ActuatorConfig::ideal(1.0).build().unwrap(),
+            RoadSpec::from_name("bump-dip", 0)
+                .unwrap()
+                .build(None)
+                .unwrap(),
+            SensorConfig::default(),
+            2.5e-4,
+        )
+        .unwrap();
+        PlantNode::new(sim, PlantNodeConfig::default())
+    }
+
+    fn cmd_frame(tx: &mut Sender<Command>, mode: EcuMode, echo: u8, v: f64) -> CanFrame {
+        tx.encode(&Command {
+            mode,
+            sensor_counter_echo: echo,
+            v,
+        })
+        .unwrap()
+    }
+
+    fn decode_status(o: &Outgoing) -> Option<PlantStatus> {
+        o.iter()
+            .find(|f| f.raw_id() == PlantStatus::SPEC.id)
+            .and_then(|f| PlantStatus::decode_unchecked(f.data()))
+    }
+
+    #[test]
+    fn publishes_at_dbc_rates() {
+        let mut n = node();
+        let (mut s, mut st, mut m) = (0, 0, 0);
+        for k in 0..1000u64 {
+            for f in n.cycle(k * 1000).iter() {
+                match f.raw_id() {
+                    id if id == SensorSample::SPEC.id => s += 1,
+                    id if id == PlantStatus::SPEC.id => st += 1,
+                    id if id == UnsprungMonitor::SPEC.id => m += 1,
+                    _ => panic!("unexpected id"),
+                }
+            }
+        }
+        assert_eq!((s, st, m), (1000, 100, 10));
+    }
+
+    #[test]
+    fn applies_force_only_when_active_and_fresh() {
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        n.cycle(0);
+        // SAFE mode: accepted but no force
+        let echo = n.last_sensor_counter().unwrap();
+        let f = cmd_frame(&mut tx, EcuMode::Safe, echo, 500.0);
+        assert!(matches!(
+            n.on_frame(&RxFrame {
+                frame: f,
+                t_us: 900
+            }),
+            FrameEvent::Accepted(_)
+        ));
+        n.cycle(1000);
+        assert_eq!(n.last_output().unwrap().actuator_force_n, 0.0);
+        // ACTIVE: force k v
+        let echo = n.last_sensor_counter().unwrap();
+        let f = cmd_frame(&mut tx, EcuMode::Active, echo, 500.0);
+        n.on_frame(&RxFrame {
+            frame: f,
+            t_us: 1900,
+        });
+        assert!(n.answered());
+        n.cycle(2000);
+        assert!((n.last_output().unwrap().actuator_force_n - 500.0).abs() < 1e-9);
+        assert_eq!(n.state(), PlantState::Running);
+        // silence for > 10 ms: zero force, CMD_TIMEOUT in the status frame
+        let mut last_status = None;
+        for k in 3..=20u64 {
+            let o = n.cycle(k * 1000);
+            if let Some(s) = decode_status(&o) {
+                last_status = Some(s);
+            }
+        }
+        assert_eq!(n.last_output().unwrap().actuator_force_n, 0.0);
+        assert_eq!(n.state(), PlantState::CmdTimeout);
+        let s = last_status.unwrap();
+        assert!(s.flag_cmd_timeout && s.state == PlantState::CmdTimeout);
+    }
+
+    #[test]
+    fn corrupt_command_rejected_and_flagged() {
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        n.cycle(0);
+        let mut f = cmd_frame(&mut tx, EcuMode::Active, 0, 100.0);
+        f.data_mut()[2] ^= 0x40;
+        assert!(matches!(
+            n.on_frame(&RxFrame {
+                frame: f,
+                t_us: 500
+            }),
+            FrameEvent::Rejected(Verdict::CrcError)
+        ));
+        let mut st = None;
+        for k in 1..10u64 {
+            if let Some(s) = decode_status(&n.cycle(k * 1000)) {
+                st = Some(s);
+            }
+        }
+        let st = st.unwrap();
+        assert!(st.flag_cmd_invalid);
+        assert_eq!(st.rejected_commands, 1);
+        assert_eq!(n.last_output().unwrap().actuator_force_n, 0.0);
+    }
+
+    #[test]
+    fn second_sender_flags_spoof() {
+        let mut n = node();
+        let mut a = Sender::<Command>::new();
+        let mut b = Sender::<Command>::new();
+        // b starts 7 counts away
+        for _ in 0..7 {
+            cmd_frame(&mut b, EcuMode::Active, 0, 0.0);
+        }
+        for k in 0..30u64 {
+            n.cycle(k * 1000);
+            let fa = cmd_frame(&mut a, EcuMode::Active, 0, 10.0);
+            n.on_frame(&RxFrame {
+                frame: fa,
+                t_us: k * 1000 + 300,
+            });
+            assert!(!n.spoof_detected() || k > 0);
+            let fb = cmd_frame(&mut b, EcuMode::Active, 0, 999.0);
+            n.on_frame(&RxFrame {
+                frame: fb,
+                t_us: k * 1000 + 600,
+            });
+        }
+        assert!(n.spoof_detected());
+        // a single legit sender never trips it, even with one lost frame
+        let mut n = node();
+        let mut a = Sender::<Command>::new();
+        for k in 0..30u64 {
+            n.cycle(k * 1000);
+            let fa = cmd_frame(&mut a, EcuMode::Active, 0, 10.0);
+            if k != 10 {
+                n.on_frame(&RxFrame {
+                    frame: fa,
+                    t_us: k * 1000 + 300,
+                });
+            }
+            assert!(!n.spoof_detected(), "cycle {k}");
+        }
+    }
+
+    #[test]
+    fn stop_frame_says_stopped() {
+        let mut n = node();
+        n.cycle(0);
+        let f = n.stop_frame().unwrap();
+        assert_eq!(
+            PlantStatus::decode_unchecked(f.data()).unwrap().state,
+            PlantState::Stopped
+        );
+    }
+}
