@@ -36,10 +36,13 @@ pub mod messages {
     include!(concat!(env!("OUT_DIR"), "/messages_ext.rs"));
 }
 
+pub mod candump;
 pub mod e2e;
 pub mod frame;
 pub mod inproc;
+pub mod socketcan_transport;
 pub mod spec;
+pub mod tools;
 pub mod transport;
 pub mod views;
 
@@ -51,6 +54,7 @@ pub use frame::{CanFrame, RxFrame};
 pub use inproc::{
     BusClock, BusConfig, Endpoint, EndpointId, EndpointStats, FaultConfig, InprocBus,
 };
+pub use socketcan_transport::{OpenError, SocketCanTransport, SocketStats};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
 pub use transport::{CanRx, CanTx, RxError, TxError, TxStats};
 pub use views::{

@@ -1,0 +1,188 @@
+//! `canproto`: decode / encode candump logs with the project's DBC, and print the bus load.
+//! See the crate docs of `can_protocol` ("canproto") for the exact formats.
+use anyhow::{Context, Result};
+use can_protocol::candump::{format_line, LogEntry, LogReader};
+use can_protocol::tools::{bus_load, parse_encode_line, signal_json, LogDecoder};
+use clap::{Parser, Subcommand};
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "canproto",
+    about = "Suspension CAN protocol tool (dbc/suspension.dbc)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Decode a candump -L log, one line per frame (malformed lines: error on stderr, exit 2).
+    Decode {
+        /// Log file, or `-` for stdin.
+        file: String,
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Encode JSON lines {"message", "signals", "timestamp"?, "channel"?} into a candump -L log.
+    Encode {
+        /// Input file, or `-` for stdin (default).
+        #[arg(default_value = "-")]
+        file: String,
+        /// Fill in the CRC and, where not given, the alive counter (sequential per channel and message).
+        #[arg(long)]
+        protect: bool,
+        /// Channel for lines without one.
+        #[arg(long, default_value = "vcan0")]
+        channel: String,
+    },
+    /// Print the worst-case bus load at the DBC's nominal cycle times.
+    Busload {
+        /// Bit rate (bit/s).
+        #[arg(long, default_value_t = 500_000.0)]
+        bitrate: f64,
+    },
+}
+
+fn open_input(file: &str) -> Result<Box<dyn BufRead>> {
+    if file == "-" {
+        Ok(Box::new(BufReader::new(std::io::stdin())))
+    } else {
+        let f = std::fs::File::open(file).with_context(|| format!("cannot open {file}"))?;
+        Ok(Box::new(BufReader::new(f)))
+    }
+}
+
+fn decode(file: &str, json: bool) -> Result<bool> {
+    let input = open_input(file)?;
+    let mut out = BufWriter::new(std::io::stdout().lock());
+    let mut dec = LogDecoder::new();
+    let mut ok = true;
+    for item in LogReader::new(input) {
+        let e = match item {
+            Ok(e) => e,
+            Err(err) => {
+                eprintln!("canproto decode: {file}: {err}");
+                ok = false;
+                continue;
+            }
+        };
+        if json {
+            writeln!(out, "{}", dec.decode_json(&e))?;
+        } else {
+            let d = dec.decode(&e);
+            let mut line = format!("{} ", format_line(&e));
+            match d.message {
+                Some(m) => line.push_str(m.name),
+                None => line.push('?'),
+            }
+            for v in &d.signals {
+                line.push_str(&format!(" {}={}", v.spec.name, signal_json(v)));
+                if let Some(l) = v.spec.label(v.raw) {
+                    line.push_str(&format!("({l})"));
+                }
+                if !v.spec.unit.is_empty() && !v.spec.is_integer() {
+                    line.push_str(v.spec.unit);
+                }
+            }
+            line.push_str(&format!(" [{}]", d.e2e));
+            writeln!(out, "{line}")?;
+        }
+    }
+    out.flush()?;
+    Ok(ok)
+}
+
+fn encode(file: &str, protect: bool, default_channel: &str) -> Result<bool> {
+    let input = open_input(file)?;
+    let mut out = BufWriter::new(std::io::stdout().lock());
+    let mut counters: HashMap<(String, &'static str), u8> = HashMap::new();
+    let mut ok = true;
+    let mut last_ts_us = 0u64;
+    for (i, line) in input.lines().enumerate() {
+        let line_no = i + 1;
+        let line = line.with_context(|| format!("line {line_no}: read error"))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let r = parse_encode_line(&line).and_then(|req| {
+            let channel = req
+                .channel
+                .clone()
+                .unwrap_or_else(|| default_channel.to_string());
+            let next = if protect {
+                let c = counters
+                    .entry((channel.clone(), req.spec.name))
+                    .or_insert(0);
+                let n = *c;
+                *c = (n + 1) & 0x0F;
+                Some(n)
+            } else {
+                None
+            };
+            let frame = req.to_frame(next)?;
+            Ok((req.timestamp, channel, frame))
+        });
+        match r {
+            Ok((ts, channel, frame)) => {
+                // Lines without a timestamp follow the previous one by 1 ms.
+                let timestamp_us = match ts {
+                    Some(t) => (t * 1e6).round() as u64,
+                    None if line_no == 1 => 0,
+                    None => last_ts_us + 1000,
+                };
+                last_ts_us = timestamp_us;
+                writeln!(
+                    out,
+                    "{}",
+                    format_line(&LogEntry {
+                        timestamp_us,
+                        channel,
+                        frame
+                    })
+                )?;
+            }
+            Err(e) => {
+                eprintln!("canproto encode: {file}: line {line_no}: {e}");
+                ok = false;
+            }
+        }
+    }
+    out.flush()?;
+    Ok(ok)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Decode { file, json } => decode(&file, json),
+        Cmd::Encode {
+            file,
+            protect,
+            channel,
+        } => encode(&file, protect, &channel),
+        Cmd::Busload { bitrate } => {
+            let l = bus_load(bitrate);
+            for m in &l.messages {
+                println!("{:<16} id 0x{:03X} dlc {} every {:>3} ms: {:>3} bits worst case, {:>9.0} bit/s", m.spec.name, m.spec.id, m.spec.dlc, m.spec.cycle_time_ms, m.bits, m.bits_per_s);
+            }
+            println!(
+                "worst-case bus load: {:.0} bit/s = {:.2} % of {:.0} bit/s",
+                l.bits_per_s, l.percent, l.bitrate
+            );
+            Ok(l.percent <= 50.0)
+        }
+    };
+    match r {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(2),
+        Err(e) => {
+            eprintln!("canproto: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,301 @@
+//! SocketCAN transport (`socketcan` 4 with tokio).
+//!
+//! - Opened by interface name with kernel filters for the ids the node needs.
+//! - `try_send` writes straight to the non-blocking socket: `EWOULDBLOCK` / `ENOBUFS` (the
+//!   interface's transmit queue is full) is `TxError::QueueFull`, counted in [`SocketStats`],
+//!   never retried.
+//! - `recv_until` awaits one frame until a tokio deadline.
+//! - Receive timestamps: the kernel's `SO_TIMESTAMPNS` arrival time (socketcan's
+//!   `read_frame_with_timestamp`). That is a wall-clock time, so it is converted to the
+//!   transport's monotonic time base by its age (`SystemTime::now() - stamp`, read together with
+//!   `Instant::now()`), which is immune to wall-clock steps. If the option cannot be set, or an
+//!   age is negative or over 1 s (clock stepped between stamp and read), the monotonic time at
+//!   read is used instead and counted in `SocketStats::timestamp_fallbacks`.
+//!   `t_us` = microseconds since the transport's epoch (its open time unless given).
+//!
+//! The host machines of this project have no CAN in the kernel: `open` then fails with
+//! [`OpenError::NoCanSupport`] (errno 97) or [`OpenError::NoSuchInterface`] (errno 19).
+
+use crate::frame::{id_parts, CanFrame, RxFrame};
+use crate::transport::{CanRx, CanTx, RxError, TxError};
+use embedded_can::{Frame as _, Id};
+use socketcan::{CanFilter, SocketOptions as _};
+use std::time::{Duration, SystemTime};
+use thiserror::Error;
+
+/// Why a SocketCAN interface could not be opened.
+#[derive(Debug, Error)]
+pub enum OpenError {
+    /// The kernel has no CAN support (EAFNOSUPPORT).
+    #[error("cannot open CAN interface {ifname}: this kernel has no SocketCAN support (socket(AF_CAN) failed: {source}); load the can and can-raw modules, or run in the VM test tier")]
+    NoCanSupport {
+        /// Interface name.
+        ifname: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// No such interface (ENODEV).
+    #[error("cannot open CAN interface {ifname}: no such device ({source}); create it, e.g. `ip link add dev {ifname} type vcan && ip link set up {ifname}`")]
+    NoSuchInterface {
+        /// Interface name.
+        ifname: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Any other error while opening or configuring the socket.
+    #[error("cannot open CAN interface {ifname}: {what}: {source}")]
+    Io {
+        /// Interface name.
+        ifname: String,
+        /// The step that failed.
+        what: &'static str,
+        /// OS error.
+        source: std::io::Error,
+    },
+}
+
+/// Counters of a SocketCAN transport.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SocketStats {
+    /// Frames written.
+    pub sent: u64,
+    /// Writes refused because the transmit queue was full (ENOBUFS / EWOULDBLOCK).
+    pub queue_full: u64,
+    /// Frames received.
+    pub received: u64,
+    /// Error frames received and skipped.
+    pub error_frames: u64,
+    /// Receive timestamps taken from the monotonic clock instead of SO_TIMESTAMPNS.
+    pub timestamp_fallbacks: u64,
+}
+
+/// A SocketCAN socket implementing [`CanTx`] and [`CanRx`].
+#[derive(Debug)]
+pub struct SocketCanTransport {
+    sock: socketcan::tokio::CanSocket,
+    ifname: String,
+    epoch: tokio::time::Instant,
+    kernel_timestamps: bool,
+    stats: SocketStats,
+}
+
+fn filter_for(id: Id) -> CanFilter {
+    let (raw, ext) = id_parts(id);
+    if ext {
+        CanFilter::new(
+            raw | libc::CAN_EFF_FLAG,
+            libc::CAN_EFF_MASK | libc::CAN_EFF_FLAG,
+        )
+    } else {
+        CanFilter::new(raw, libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG)
+    }
+}
+
+impl SocketCanTransport {
+    /// Open `ifname`, receiving only `ids` (all frames if empty); `t_us` counts from now.
+    pub fn open(ifname: &str, ids: &[Id]) -> Result<Self, OpenError> {
+        Self::open_with_epoch(ifname, ids, tokio::time::Instant::now())
+    }
+
+    /// Like [`open`](Self::open) with an explicit time base for `t_us` (share the shell's).
+    /// Must be called inside a tokio runtime (the socket registers with its reactor).
+    pub fn open_with_epoch(
+        ifname: &str,
+        ids: &[Id],
+        epoch: tokio::time::Instant,
+    ) -> Result<Self, OpenError> {
+        let sock =
+            socketcan::tokio::CanSocket::open(ifname).map_err(|e| match e.raw_os_error() {
+                Some(libc::EAFNOSUPPORT) => OpenError::NoCanSupport {
+                    ifname: ifname.into(),
+                    source: e,
+                },
+                Some(libc::ENODEV) => OpenError::NoSuchInterface {
+                    ifname: ifname.into(),
+                    source: e,
+                },
+                _ => OpenError::Io {
+                    ifname: ifname.into(),
+                    what: "open",
+                    source: e,
+                },
+            })?;
+        if !ids.is_empty() {
+            let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_for(id)).collect();
+            sock.set_filters(&filters).map_err(|e| OpenError::Io {
+                ifname: ifname.into(),
+                what: "set CAN_RAW_FILTER",
+                source: e,
+            })?;
+        }
+        let kernel_timestamps = sock.set_recv_timestamp(true).is_ok();
+        Ok(Self {
+            sock,
+            ifname: ifname.into(),
+            epoch,
+            kernel_timestamps,
+            stats: SocketStats::default(),
+        })
+    }
+
+    /// Interface name.
+    pub fn ifname(&self) -> &str {
+        &self.ifname
+    }
+    /// Whether SO_TIMESTAMPNS could be enabled.
+    pub fn kernel_timestamps(&self) -> bool {
+        self.kernel_timestamps
+    }
+    /// Counters.
+    pub fn stats(&self) -> SocketStats {
+        self.stats
+    }
+
+    fn mono_us(&self, at: tokio::time::Instant) -> u64 {
+        at.saturating_duration_since(self.epoch).as_micros() as u64
+    }
+
+    fn stamp(&mut self, wall: Option<SystemTime>) -> u64 {
+        let now = tokio::time::Instant::now();
+        let age = wall
+            .and_then(|w| SystemTime::now().duration_since(w).ok())
+            .filter(|a| *a <= Duration::from_secs(1));
+        match age {
+            Some(a) => self.mono_us(now.checked_sub(a).unwrap_or(self.epoch)),
+            None => {
+                self.stats.timestamp_fallbacks += 1;
+                self.mono_us(now)
+            }
+        }
+    }
+}
+
+fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
+    if f.is_remote_frame() {
+        socketcan::CanFrame::new_remote(f.id(), f.dlc())
+    } else {
+        socketcan::CanFrame::new(f.id(), f.data())
+    }
+}
+
+fn from_socketcan(f: &socketcan::CanFrame) -> Option<CanFrame> {
+    match f {
+        socketcan::CanFrame::Data(d) => CanFrame::new_data(d.id(), d.data()),
+        socketcan::CanFrame::Remote(r) => {
+            <CanFrame as embedded_can::Frame>::new_remote(r.id(), r.dlc())
+        }
+        socketcan::CanFrame::Error(_) => None,
+    }
+}
+
+impl CanTx for SocketCanTransport {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
+        let f = to_socketcan(frame).ok_or_else(|| {
+            TxError::Io(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "frame not representable",
+            ))
+        })?;
+        match self.sock.try_write_frame(f) {
+            Ok(()) => {
+                self.stats.sent += 1;
+                Ok(())
+            }
+            Err(e)
+                if e.kind() == std::io::ErrorKind::WouldBlock
+                    || e.raw_os_error() == Some(libc::ENOBUFS) =>
+            {
+                self.stats.queue_full += 1;
+                Err(TxError::QueueFull)
+            }
+            Err(e) => Err(TxError::Io(e)),
+        }
+    }
+}
+
+impl CanRx for SocketCanTransport {
+    async fn recv_until(
+        &mut self,
+        deadline: tokio::time::Instant,
+    ) -> Result<Option<RxFrame>, RxError> {
+        loop {
+            let read = if self.kernel_timestamps {
+                tokio::time::timeout_at(deadline, self.sock.read_frame_with_timestamp())
+                    .await
+                    .map(|r| r.map(|(f, t)| (f, Some(t))))
+            } else {
+                tokio::time::timeout_at(deadline, self.sock.read_frame())
+                    .await
+                    .map(|r| r.map(|f| (f, None)))
+            };
+            let (f, wall) = match read {
+                Err(_elapsed) => return Ok(None),
+                Ok(Err(e)) => return Err(RxError::Io(e)),
+                Ok(Ok(x)) => x,
+            };
+            match from_socketcan(&f) {
+                Some(frame) => {
+                    self.stats.received += 1;
+                    let t_us = self.stamp(wall);
+                    return Ok(Some(RxFrame { frame, t_us }));
+                }
+                None => self.stats.error_frames += 1,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use embedded_can::StandardId;
+
+    #[tokio::test]
+    async fn open_failure_is_clear() {
+        // On the host (no CAN) this is NoCanSupport; on a CAN-enabled kernel NoSuchInterface.
+        let e = SocketCanTransport::open("nosuchcan9", &[]).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("nosuchcan9"), "{msg}");
+        assert!(
+            matches!(
+                e,
+                OpenError::NoCanSupport { .. } | OpenError::NoSuchInterface { .. }
+            ),
+            "{e:?}"
+        );
+    }
+
+    /// Needs a real (v)can interface: set `CAN_TEST_IFACE=vcan0` (the VM tier does).
+    #[tokio::test]
+    async fn vcan_round_trip_with_filters() {
+        let Ok(ifname) = std::env::var("CAN_TEST_IFACE") else {
+            eprintln!("SKIPPED vcan_round_trip_with_filters: CAN_TEST_IFACE is not set (host kernel has no CAN; runs in the VM tier)");
+            return;
+        };
+        let id = |r| Id::Standard(StandardId::new(r).unwrap());
+        let mut tx = SocketCanTransport::open(&ifname, &[]).expect("open tx");
+        let mut rx = SocketCanTransport::open(&ifname, &[id(0x110)]).expect("open rx");
+        tx.try_send(&CanFrame::new_standard(0x120, &[1]).unwrap())
+            .unwrap();
+        tx.try_send(&CanFrame::new_standard(0x110, &[2, 3]).unwrap())
+            .unwrap();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+        let got = rx
+            .recv_until(deadline)
+            .await
+            .unwrap()
+            .expect("frame before deadline");
+        assert_eq!(got.frame.raw_id(), 0x110, "filter drops 0x120");
+        assert_eq!(got.frame.data(), &[2, 3]);
+        let none = rx
+            .recv_until(tokio::time::Instant::now() + Duration::from_millis(50))
+            .await
+            .unwrap();
+        assert!(none.is_none());
+        eprintln!(
+            "kernel timestamps: {}, stats {:?}",
+            rx.kernel_timestamps(),
+            rx.stats()
+        );
+    }
+}
