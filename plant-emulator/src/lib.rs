@@ -29,8 +29,10 @@ pub mod node;
 pub mod params;
 pub mod passive;
 pub mod road;
+pub mod scenario;
 pub mod sensors;
 pub mod sim;
+pub mod trace;
 
 /// The names most users need.
 pub mod prelude {
