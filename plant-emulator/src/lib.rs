@@ -31,6 +31,7 @@ pub mod passive;
 pub mod road;
 pub mod scenario;
 pub mod sensors;
+pub mod shell;
 pub mod sim;
 pub mod trace;
 

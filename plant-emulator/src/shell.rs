@@ -1,0 +1,296 @@
+//! Thin tokio shells that run a [`PlantNode`] on any transport (SocketCAN, in-process bus).
+//!
+//! * [`run_realtime`]: absolute deadlines `epoch + k T` on tokio's monotonic clock; frames are
+//!   fed to the node as they arrive; a cycle that starts more than half a period late counts as
+//!   a deadline miss (reported in PlantStatus). A late cycle still runs (physics time never
+//!   skips); it is not retried or dropped.
+//! * [`run_lockstep`]: deterministic virtual time `k T`. After sending sensor frame k it waits
+//!   for the command whose SensorCounterEcho answers it, at most `lockstep_timeout` of wall
+//!   time, then advances anyway (counted), so it never hangs.
+//!
+//! Both stop early when `stop` becomes true (SIGINT/SIGTERM in the binary) and then send a
+//! final PlantStatus with state STOPPED.
+
+use crate::node::PlantNode;
+use can_protocol::{CanRx, CanTx, RxError, TxError, TxStats};
+use std::time::Duration;
+use thiserror::Error;
+use tokio::sync::watch;
+use tokio::time::Instant;
+
+/// What a shell run did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ShellReport {
+    /// Bus cycles run.
+    pub cycles: u64,
+    /// Realtime: cycles started more than half a period late.
+    pub deadline_misses: u64,
+    /// Lockstep: cycles advanced without an answering command.
+    pub lockstep_timeouts: u64,
+    /// Frames sent.
+    pub frames_sent: u64,
+    /// Frames dropped on a full transmit queue.
+    pub tx_queue_full: u64,
+    /// Stopped by the `stop` signal before the end.
+    pub stopped_early: bool,
+}
+
+/// A transport failure that ends the run.
+#[derive(Debug, Error)]
+pub enum ShellError {
+    /// Receive failed.
+    #[error("receive: {0}")]
+    Rx(#[from] RxError),
+    /// Transmit failed (other than a full queue, which is counted).
+    #[error("transmit: {0}")]
+    Tx(#[from] TxError),
+}
+
+fn send_all<T: CanTx>(
+    io: &mut T,
+    frames: impl Iterator<Item = can_protocol::CanFrame>,
+    tx: &mut TxStats,
+) -> Result<(), ShellError> {
+    for f in frames {
+        tx.send(io, &f)?;
+    }
+    Ok(())
+}
+
+fn finish<T: CanTx>(
+    node: &mut PlantNode,
+    io: &mut T,
+    mut report: ShellReport,
+    mut tx: TxStats,
+) -> Result<ShellReport, ShellError> {
+    if let Some(f) = node.stop_frame() {
+        tx.send(io, &f)?;
+    }
+    report.frames_sent = tx.sent;
+    report.tx_queue_full = tx.queue_full;
+    Ok(report)
+}
+
+/// Real-time shell. `epoch` must be the transport's time base (received `t_us` count from it).
+/// `on_cycle` is called after every cycle (trace writing).
+pub async fn run_realtime<T: CanTx + CanRx>(
+    node: &mut PlantNode,
+    io: &mut T,
+    epoch: Instant,
+    cycles: u64,
+    mut stop: watch::Receiver<bool>,
+    on_cycle: &mut dyn FnMut(&PlantNode),
+) -> Result<ShellReport, ShellError> {
+    let cycle_us = node.config().cycle_us;
+    let period = Duration::from_micros(cycle_us);
+    let mut report = ShellReport::default();
+    let mut tx = TxStats::default();
+    for k in 0..cycles {
+        let deadline = epoch + period * (k as u32);
+        // receive until this cycle's deadline (absolute, so lateness never accumulates)
+        loop {
+            tokio::select! {
+                r = io.recv_until(deadline) => match r? {
+                    Some(rx) => { node.on_frame(&rx); }
+                    None => break,
+                },
+                _ = stop.changed() => {}
+            }
+            if *stop.borrow() {
+                report.stopped_early = true;
+                return finish(node, io, report, tx);
+            }
+        }
+        let late = Instant::now().saturating_duration_since(deadline);
+        if late > period / 2 {
+            report.deadline_misses += 1;
+            node.note_deadline_misses(1);
+        }
+        let out = node.cycle(k * cycle_us);
+        send_all(io, out.iter().copied(), &mut tx)?;
+        report.cycles += 1;
+        on_cycle(node);
+    }
+    finish(node, io, report, tx)
+}
+
+/// Lockstep shell (deterministic virtual time; see the module docs).
+pub async fn run_lockstep<T: CanTx + CanRx>(
+    node: &mut PlantNode,
+    io: &mut T,
+    cycles: u64,
+    lockstep_timeout: Duration,
+    mut stop: watch::Receiver<bool>,
+    on_cycle: &mut dyn FnMut(&PlantNode),
+) -> Result<ShellReport, ShellError> {
+    let cycle_us = node.config().cycle_us;
+    let mut report = ShellReport::default();
+    let mut tx = TxStats::default();
+    for k in 0..cycles {
+        let now_us = k * cycle_us;
+        let out = node.cycle(now_us);
+        send_all(io, out.iter().copied(), &mut tx)?;
+        report.cycles += 1;
+        on_cycle(node);
+        let wall_deadline = Instant::now() + lockstep_timeout;
+        loop {
+            tokio::select! {
+                r = io.recv_until(wall_deadline) => match r? {
+                    Some(mut rx) => {
+                        // virtual receive time: inside the cycle the command will be applied in
+                        rx.t_us = now_us + cycle_us / 2;
+                        node.on_frame(&rx);
+                        if node.answered() { break; }
+                    }
+                    None => { report.lockstep_timeouts += 1; break; }
+                },
+                _ = stop.changed() => {}
+            }
+            if *stop.borrow() {
+                report.stopped_early = true;
+                return finish(node, io, report, tx);
+            }
+        }
+    }
+    finish(node, io, report, tx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prelude::*;
+    use can_protocol::{
+        AppMessage, BusConfig, Command, EcuMode, InprocBus, PlantState, PlantStatus, Sender,
+        SensorSample,
+    };
+    use embedded_can::Frame as _;
+
+    fn node(cycles_timeout_ms: u64) -> PlantNode {
+        let sim = QuarterCarSim::new(
+            QuarterCarParams::car(),
+            ActuatorConfig::ideal(1.0).build().unwrap(),
+            RoadSpec::from_name("bump-dip", 0)
+                .unwrap()
+                .build(None)
+                .unwrap(),
+            SensorConfig::default(),
+            2.5e-4,
+        )
+        .unwrap();
+        PlantNode::new(
+            sim,
+            crate::node::PlantNodeConfig {
+                cmd_timeout_us: cycles_timeout_ms * 1000,
+                ..Default::default()
+            },
+        )
+    }
+
+    /// Lockstep over the real-time in-process bus against a tiny echoing "ECU" task.
+    #[tokio::test(flavor = "current_thread")]
+    async fn lockstep_pairs_commands_and_stops_cleanly() {
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut plant_ep = bus.endpoint("plant");
+        let mut ecu_ep = bus.endpoint("ecu");
+        let (_stop_tx, stop_rx) = watch::channel(false);
+        let ecu = tokio::spawn(async move {
+            let mut tx = Sender::<Command>::new();
+            let mut answered = 0u32;
+            let mut last_status = None;
+            loop {
+                let deadline = Instant::now() + Duration::from_millis(500);
+                match ecu_ep.recv_until(deadline).await.unwrap() {
+                    None => break,
+                    Some(rx) if rx.frame.raw_id() == SensorSample::SPEC.id => {
+                        let counter = rx.frame.data()[1] & 0x0F;
+                        let f = tx
+                            .encode(&Command {
+                                mode: EcuMode::Active,
+                                sensor_counter_echo: counter,
+                                v: 100.0,
+                            })
+                            .unwrap();
+                        ecu_ep.try_send(&f).unwrap();
+                        answered += 1;
+                    }
+                    Some(rx) if rx.frame.raw_id() == PlantStatus::SPEC.id => {
+                        last_status = PlantStatus::decode_unchecked(rx.frame.data());
+                    }
+                    Some(_) => {}
+                }
+            }
+            (answered, last_status)
+        });
+        let mut n = node(10);
+        let mut forces = Vec::new();
+        let rep = run_lockstep(
+            &mut n,
+            &mut plant_ep,
+            50,
+            Duration::from_millis(200),
+            stop_rx,
+            &mut |node| forces.push(node.last_output().unwrap().actuator_force_n),
+        )
+        .await
+        .unwrap();
+        drop(plant_ep);
+        assert_eq!(rep.cycles, 50);
+        assert_eq!(rep.lockstep_timeouts, 0);
+        // from cycle 1 on every cycle applies the answering command
+        assert!(
+            forces[1..].iter().all(|f| (*f - 100.0).abs() < 1e-9),
+            "{forces:?}"
+        );
+        let (answered, last) = ecu.await.unwrap();
+        assert_eq!(answered, 50);
+        assert_eq!(last.unwrap().state, PlantState::Stopped);
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn lockstep_never_hangs_without_ecu() {
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut plant_ep = bus.endpoint("plant");
+        let _other = bus.endpoint("silent");
+        let (_s, stop_rx) = watch::channel(false);
+        let mut n = node(10);
+        let rep = run_lockstep(
+            &mut n,
+            &mut plant_ep,
+            20,
+            Duration::from_millis(2),
+            stop_rx,
+            &mut |_| {},
+        )
+        .await
+        .unwrap();
+        assert_eq!(rep.lockstep_timeouts, 20);
+        // 20 virtual ms without a command: the watchdog disabled the actuator after 10 ms
+        assert!(n.stats().timeout_cycles >= 9, "{:?}", n.stats());
+        assert_eq!(n.state(), PlantState::Stopped);
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn realtime_runs_and_stops_on_signal() {
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut plant_ep = bus.endpoint("plant");
+        let _other = bus.endpoint("listener");
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let mut n = node(10);
+        let mut seen = 0;
+        let epoch = Instant::now();
+        let handle = tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(30)).await;
+            stop_tx.send(true).unwrap();
+        });
+        let rep = run_realtime(&mut n, &mut plant_ep, epoch, 10_000, stop_rx, &mut |_| {
+            seen += 1
+        })
+        .await
+        .unwrap();
+        handle.await.unwrap();
+        assert!(rep.stopped_early);
+        assert!(rep.cycles > 5 && rep.cycles < 1000, "{rep:?}");
+        assert_eq!(n.state(), PlantState::Stopped);
+        assert_eq!(seen, rep.cycles);
+    }
+}
