@@ -24,6 +24,53 @@
 //!   (`recv_until(deadline) -> Result<Option<RxFrame>, RxError>`), [`TxStats`].
 //! - [`inproc`]: [`InprocBus`] / [`Endpoint`] (implements `CanTx`, `CanRx` and
 //!   `embedded_can::nb::Can`), [`FaultConfig`], [`BusConfig`] (lockstep or realtime clock).
+//! - [`socketcan_transport`]: [`SocketCanTransport::open`]`(ifname, &[Id])` (kernel filters,
+//!   SO_TIMESTAMPNS receive timestamps, ENOBUFS -> `QueueFull`), [`OpenError`].
+//! - [`candump`]: `candump -L` [`candump::LogReader`], [`candump::LogWriter`],
+//!   [`candump::parse_line`], [`candump::format_line`], errors naming the line.
+//! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
+//!
+//! # E2E
+//! AUTOSAR E2E profile 1 style: CRC-8/SAE-J1850 (`crc::CRC_8_SAE_J1850`, check value 0x4B on
+//! "123456789") in byte 0 over `[data_id lo, data_id hi, bytes 1..DLC]`, 4-bit alive counter in
+//! the low nibble of byte 1. The receiver ([`E2eChecker`]) classifies every frame as
+//! [`Verdict`] `Ok | WrongLength | CrcError | Repeated | CounterJump{by} | OutOfRange{signal}`
+//! (checked in that order; an out-of-range frame changes no state). Repeated and jumped frames
+//! are rejected; after a jump the checker resynchronises on the received counter. More than
+//! `max_counter_errors` consecutive counter errors make the stream `Invalid` until
+//! `ok_frames_to_recover` in-sequence frames; `TimedOut` when the last accepted frame is older
+//! than the DBC's `E2ETimeoutMs`; the first frame after a timeout resynchronises.
+//!
+//! # Why a build.rs extension
+//! dbc-codegen 0.4 scales in `f32` and truncates in its setters; the issue requires
+//! round-to-nearest, and `f32` loses about 1 LSB of a 2 um/bit 18-bit position. It also ignores
+//! the E2E attributes. build.rs therefore parses the same DBC with can-dbc and generates f64
+//! accessors that go through dbc-codegen's raw setters, raw ranges, and the spec tables.
+//!
+//! # `canproto` (interfaces used by the Python cantools cross-check)
+//! `cargo run --release -p can-protocol --bin canproto -- <command>`
+//! - `decode FILE|- [--json]`: reads a `candump -L` log. Without `--json`: the log line, the
+//!   message name and `Signal=value` pairs, then `[e2e]`. With `--json`, one object per frame:
+//!   `{"timestamp": <float s>, "channel": "<iface>", "id": <int>, "message": "<name>"|null,
+//!   "signals": {"<Signal>": <number>, ...}, "labels": {"<Signal>": "<VAL_ label>", ...},
+//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id"}`.
+//!   `signals` holds every signal including `Crc` and `AliveCounter`; unscaled signals are JSON
+//!   integers (enumerations as their number), scaled ones floats rounded to the signal's
+//!   resolution; a frame of the wrong length has `{}`. E2E is judged per (channel, message) in
+//!   file order with the default [`CheckerConfig`] and the log's timestamps. A malformed line
+//!   prints `canproto decode: FILE: line N: <what>` on stderr, decoding continues, exit status 2.
+//! - `encode [FILE|-] [--protect] [--channel vcan0]`: reads JSON lines
+//!   `{"message": "<name>", "signals": {"<Signal>": <number or VAL_ label>, ...},
+//!   "timestamp": <s, optional>, "channel": "<iface>, optional"}` and writes a `candump -L` log
+//!   to stdout. Physical values are rounded to the nearest step; a value outside the DBC range,
+//!   an unknown message or signal, or a missing signal is an error naming the line (stderr,
+//!   exit 2, other lines still written). Without `--protect` every signal, `Crc` and
+//!   `AliveCounter` included, must be given and is written as is; with `--protect` the CRC is
+//!   computed and `AliveCounter`, if absent, counts 0, 1, .. per (channel, message). A line
+//!   without a timestamp is 1 ms after the previous line (the first at 0).
+//! - `busload [--bitrate 500000]`: per-message worst-case frame bits
+//!   (`8s + 47 + floor((34 + 8s - 1) / 4)`) and the total load at the nominal cycle times;
+//!   exit status 2 if above 50 %.
 #![deny(missing_docs)]
 
 /// Messages generated from `dbc/suspension.dbc`: dbc-codegen 0.4 structs (raw accessors,
