@@ -1,0 +1,192 @@
+//! Design study: the ECU core (estimator + LDO-SMC + limits) sampled at 1 kHz against
+//! plant-emulator's physics and sensor model, without CAN frames (the frame quantisation is
+//! the sensor model's: 2 um, 1e-4 m/s^2). Prints RMS acceleration and the cut against passive.
+//!
+//! `cargo run --release -p ecu --example study -- [key=value ...]`
+//! keys: road (bump-dip|paper-road-2|iso-d...), act (dead-zone|hysteresis|ideal), est
+//! (kalman|differentiator), obs (paper|measured-accel), w, qd, noise, aa (0 = none), dur,
+//! seed, ms (sprung-mass factor), ks (spring/damper factor), dz (dead-zone width factor).
+use ecu::controller::{LdoSmcParams, ObserverForm};
+use ecu::core::{AnyController, AnyEstimator, EcuCore, Limits};
+use ecu::estimator::{Differentiator, Kalman, KalmanModel, Measurement};
+use plant_emulator::prelude::*;
+use std::collections::HashMap;
+
+fn main() {
+    let args: HashMap<String, String> = std::env::args()
+        .skip(1)
+        .filter_map(|a| {
+            a.split_once('=')
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+        })
+        .collect();
+    let get = |k: &str, d: &str| args.get(k).cloned().unwrap_or_else(|| d.to_string());
+    let f = |k: &str, d: f64| args.get(k).map_or(d, |v| v.parse().unwrap());
+    let road = get("road", "bump-dip");
+    let act = get("act", "dead-zone");
+    let seed = f("seed", 1.0) as u64;
+    let dur = f("dur", 15.0);
+    let noise = f("noise", 1e-3);
+    let aa = f("aa", 500.0);
+    let dt = f("dt", 1e-3);
+    let mut pp = QuarterCarParams::car();
+    pp.m_s_kg *= f("ms", 1.0);
+    pp.k_sl_n_per_m *= f("ks", 1.0);
+    pp.k_snl_n_per_m3 *= f("ks", 1.0);
+    pp.b_sl_n_s_per_m *= f("bs", 1.0);
+    pp.b_snl_n_s2_per_m2 *= f("bs", 1.0);
+    let dz = f("dz", 1.0);
+    let actuator = match act.as_str() {
+        "dead-zone" => ActuatorConfig::DeadZone {
+            m: 1.8,
+            b_l: -3.0 * dz,
+            b_r: 2.0 * dz,
+            lag_s: None,
+            saturation_n: None,
+        },
+        "hysteresis" => ActuatorConfig::paper_hysteresis(),
+        _ => ActuatorConfig::ideal(1.8),
+    };
+    let sensors = SensorConfig {
+        accel_noise_density: noise,
+        accel_antialias_hz: if aa > 0.0 { Some(aa) } else { None },
+        seed: seed.wrapping_add(17),
+        ..SensorConfig::default()
+    };
+    let mk = |sensors: SensorConfig| {
+        QuarterCarSim::new(
+            pp,
+            actuator.build().unwrap(),
+            RoadSpec::from_name(&road, seed)
+                .unwrap()
+                .build(None)
+                .unwrap(),
+            sensors,
+            dt / DEFAULT_SUBSTEPS as f64,
+        )
+        .unwrap()
+    };
+    // passive reference
+    let mut sim = mk(sensors);
+    let n = (dur / dt).round() as usize;
+    for _ in 0..n {
+        sim.step(0.0, dt);
+    }
+    let passive = sim.metrics().row();
+
+    let params = LdoSmcParams {
+        w: f("w", 900.0),
+        ..LdoSmcParams::car()
+    };
+    let form = match get("obs", "measured-accel").as_str() {
+        "paper" => ObserverForm::Paper,
+        "ma2" => ObserverForm::MeasuredAccel2,
+        _ => ObserverForm::MeasuredAccel,
+    };
+    let model = KalmanModel {
+        accel_noise_density: f("kn", noise.max(1e-5)),
+        accel_band_hz: f("kaa", aa),
+        q_disturbance: f("qd", 1e3),
+        q_velocity: f("qv", 1e-6),
+        kinematic: f("kin", 1.0) > 0.5,
+        ..KalmanModel::default()
+    };
+    let est = match get("est", "kalman").as_str() {
+        "differentiator" => {
+            AnyEstimator::Differentiator(Differentiator::new(f("wc", 2.0 * 3.14159 * 100.0), dt))
+        }
+        "kin" => AnyEstimator::Kinematic(ecu::estimator::KinematicKalman::new(&model, dt)),
+        _ => AnyEstimator::Kalman(Box::new(Kalman::new(&params, &model, dt))),
+    };
+    let ctrl = AnyController::LdoSmc(
+        ecu::controller::LdoSmc::new(params, form, dt)
+            .with_observer_substeps(f("sub", 0.0) as u32)
+            .with_lead(f("lead", 0.0)),
+    );
+    if get("est", "") == "ideal" {
+        let mut c = Cont(ecu::controller::LdoSmcContinuous::new(params), 0.0);
+        let mut sim = mk(SensorConfig::ideal());
+        for _ in 0..n {
+            sim.step_with_controller(&mut c, dt);
+        }
+        let row = sim.metrics().row();
+        println!(
+            "ideal continuous: rms {:.5} wrms {:.5} peak {:.4} rms_v {:.1}",
+            row.rms_accel_mps2, row.wrms_accel_mps2, row.peak_accel_mps2, row.rms_v
+        );
+        return;
+    }
+    let exact = get("est", "") == "exact";
+    let mut core = EcuCore::new(
+        est,
+        ctrl,
+        Limits {
+            v_max: 2000.0,
+            rate_max: 1e7,
+        },
+        dt,
+    );
+    let mut sim = mk(sensors);
+    let mut v = 0.0;
+    let mut verr = 0.0;
+    for _ in 0..n {
+        let out = sim.step(v, dt);
+        let y = if exact {
+            Measurement {
+                position_m: out.state[0],
+                accel_mps2: out.sprung_accel_mps2,
+            }
+        } else {
+            Measurement {
+                position_m: out.sensors.position_m,
+                accel_mps2: out.sensors.accel_mps2,
+            }
+        };
+        match core.step(&y, true) {
+            Some(o) => {
+                v = o.applied.v;
+                verr += (o.estimate.x2 - out.state[1]).powi(2);
+            }
+            None => {
+                println!("non-finite");
+                return;
+            }
+        }
+    }
+    let row = sim.metrics().row();
+    println!(
+        "passive rms {:.4}  active rms {:.5} wrms {:.5} peak {:.4} | cut {:.2} % | rms_v {:.1} peak_v {:.1} rsd {:.3} rtf {:.3} | vel err rms {:.2e}",
+        passive.rms_accel_mps2,
+        row.rms_accel_mps2,
+        row.wrms_accel_mps2,
+        row.peak_accel_mps2,
+        100.0 * (1.0 - row.rms_accel_mps2 / passive.rms_accel_mps2),
+        row.rms_v,
+        row.peak_v,
+        row.peak_rsd,
+        row.peak_rtf,
+        (verr / n as f64).sqrt()
+    );
+}
+
+struct Cont(ecu::controller::LdoSmcContinuous, f64);
+impl ContinuousController<1> for Cont {
+    fn output(&mut self, t: f64, x: &State, z: &nalgebra::SVector<f64, 1>) -> f64 {
+        self.0.eval(t, x[0], x[1], z[0]).v
+    }
+    fn derivative(
+        &mut self,
+        t: f64,
+        x: &State,
+        z: &nalgebra::SVector<f64, 1>,
+        _v: f64,
+    ) -> nalgebra::SVector<f64, 1> {
+        nalgebra::SVector::<f64, 1>::new(self.0.eval(t, x[0], x[1], z[0]).p_dot)
+    }
+    fn state(&self) -> nalgebra::SVector<f64, 1> {
+        nalgebra::SVector::<f64, 1>::new(self.1)
+    }
+    fn set_state(&mut self, z: nalgebra::SVector<f64, 1>) {
+        self.1 = z[0];
+    }
+}

@@ -1,0 +1,645 @@
+//! ECU configuration (TOML), validated once at load: every bad value is reported with its key,
+//! the value and the allowed range; unknown keys are errors; LDO-SMC gains are checked for
+//! discrete-time stability at the configured period ([`crate::stability`]).
+
+use crate::controller::{LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
+use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
+use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
+use crate::supervisor::SupervisorConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// A configuration that cannot be used.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// File unreadable.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, wrong type or unknown key (the message names it).
+    #[error("{path}: {message}")]
+    Parse {
+        /// File.
+        path: String,
+        /// toml's message (line, column, key).
+        message: String,
+    },
+    /// A value outside its allowed range.
+    #[error("invalid value for `{key}`: {value} (allowed: {allowed})")]
+    Invalid {
+        /// Dotted key.
+        key: &'static str,
+        /// Offending value.
+        value: String,
+        /// Allowed range.
+        allowed: String,
+    },
+    /// Gains unstable at the configured period.
+    #[error(
+        "LDO-SMC gains unstable at period {period_us} us: w = {w} 1/s gives a discrete closed-loop \
+         spectral radius of {radius:.3} (must be < 1){why}; {suggestion}"
+    )]
+    Unstable {
+        /// Period.
+        period_us: u64,
+        /// Observer gain.
+        w: f64,
+        /// Worst spectral radius.
+        radius: f64,
+        /// Explanation.
+        why: String,
+        /// What would be stable.
+        suggestion: String,
+    },
+    /// Unknown preset name.
+    #[error("unknown preset `{0}` (allowed: car, car-as-printed, rig)")]
+    UnknownPreset(String),
+}
+
+/// Which controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// LDO-SMC.
+    #[default]
+    LdoSmc,
+    /// v = 0.
+    Passive,
+    /// Skyhook damper.
+    Skyhook,
+}
+
+/// Which disturbance observer LDO-SMC uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObserverKind {
+    /// Eqs (31)-(32) as printed.
+    Paper,
+    /// Eq (33) from the measured acceleration, first order.
+    MeasuredAccel,
+    /// Eq (33) from the measured acceleration, type-2 (double pole at w).
+    #[default]
+    MeasuredAccel2,
+}
+
+/// Which estimator runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorKind {
+    /// Kinematic Kalman filter, accelerometer as input (default).
+    #[default]
+    KinematicKalman,
+    /// Model-based Kalman filter with a disturbance state.
+    ModelKalman,
+    /// Paper's position-only filtered differentiator.
+    Differentiator,
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Controller kind.
+    pub kind: ControllerKind,
+    /// Nominal actuator gain k0.
+    pub k0: f64,
+    /// Nominal sprung mass m_s0 [kg].
+    pub m_s0: f64,
+    /// Nominal stiffness k_s0 [N/m].
+    pub k_s0: f64,
+    /// Nominal damping b_s0 [N s/m].
+    pub b_s0: f64,
+    /// Reaching gain k1 [1/s].
+    pub k1: f64,
+    /// Sliding-surface slope S [1/s].
+    #[serde(rename = "S")]
+    pub s: f64,
+    /// Observer gain w [1/s].
+    pub w: f64,
+    /// Observer form.
+    pub observer: ObserverKind,
+    /// Skyhook damping [N s/m] (skyhook only).
+    pub skyhook_c: f64,
+    /// Actuator-gain ratio range over which stability is required.
+    pub gain_ratio_min: f64,
+    /// Upper end of that range.
+    pub gain_ratio_max: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        let p = LdoSmcParams::car();
+        Self {
+            kind: ControllerKind::LdoSmc,
+            k0: p.k0,
+            m_s0: p.m_s0,
+            k_s0: p.k_s0,
+            b_s0: p.b_s0,
+            k1: p.k1,
+            s: p.s,
+            w: 200.0,
+            observer: ObserverKind::MeasuredAccel2,
+            skyhook_c: 2500.0,
+            gain_ratio_min: 0.5,
+            gain_ratio_max: 2.0,
+        }
+    }
+}
+
+/// `[estimator]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// Estimator kind.
+    pub kind: EstimatorKind,
+    /// Differentiator corner [Hz].
+    pub differentiator_hz: f64,
+    /// Encoder resolution [m].
+    pub position_step_m: f64,
+    /// Accelerometer noise density [(m/s^2)/sqrt(Hz)] (the sensor's data sheet).
+    pub accel_noise_density: f64,
+    /// Accelerometer anti-alias band [Hz] (0 = none).
+    pub accel_band_hz: f64,
+    /// Accelerometer resolution [m/s^2].
+    pub accel_step: f64,
+    /// Disturbance random-walk intensity (model-kalman).
+    pub q_disturbance: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        let m = KalmanModel::default();
+        Self {
+            kind: EstimatorKind::KinematicKalman,
+            differentiator_hz: 100.0,
+            position_step_m: m.position_step_m,
+            accel_noise_density: m.accel_noise_density,
+            accel_band_hz: m.accel_band_hz,
+            accel_step: m.accel_step,
+            q_disturbance: m.q_disturbance,
+        }
+    }
+}
+
+/// `[limits]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// |v| limit.
+    pub v_max: f64,
+    /// |dv/dt| limit [1/s].
+    pub rate_max_per_s: f64,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self {
+            v_max: 2000.0,
+            rate_max_per_s: 1.0e6,
+        }
+    }
+}
+
+/// `[supervisor]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorToml {
+    /// N.
+    pub init_good_frames: u32,
+    /// K.
+    pub max_hold_cycles: u32,
+    /// T_safe [us].
+    pub t_safe_us: u64,
+    /// M.
+    pub recover_good_frames: u32,
+    /// A sensor frame older than this when processed is stale and rejected [us].
+    pub max_frame_age_us: u64,
+    /// A cycle counts as missed when no good frame arrived within period + this [us].
+    pub deadline_slack_us: u64,
+}
+
+impl Default for SupervisorToml {
+    fn default() -> Self {
+        let s = SupervisorConfig::default();
+        Self {
+            init_good_frames: s.init_good_frames,
+            max_hold_cycles: s.max_hold_cycles,
+            t_safe_us: s.t_safe_us,
+            recover_good_frames: s.recover_good_frames,
+            max_frame_age_us: 500,
+            deadline_slack_us: 500,
+        }
+    }
+}
+
+/// `[realtime]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority (1-99), 0 = normal scheduling.
+    pub sched_fifo_priority: u8,
+    /// Lock memory (mlockall).
+    pub mlockall: bool,
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EcuConfig {
+    /// ECU period [us] (the sensor frame period).
+    pub period_us: u64,
+    /// Controller.
+    pub controller: ControllerConfig,
+    /// Estimator.
+    pub estimator: EstimatorConfig,
+    /// Command limits.
+    pub limits: LimitsConfig,
+    /// Supervisor.
+    pub supervisor: SupervisorToml,
+    /// Real-time options.
+    pub realtime: RealtimeConfig,
+}
+
+impl Default for EcuConfig {
+    fn default() -> Self {
+        Self {
+            period_us: 1000,
+            controller: ControllerConfig::default(),
+            estimator: EstimatorConfig::default(),
+            limits: LimitsConfig::default(),
+            supervisor: SupervisorToml::default(),
+            realtime: RealtimeConfig::default(),
+        }
+    }
+}
+
+fn range(key: &'static str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: v.to_string(),
+            allowed: format!("{lo} ..= {hi}"),
+        })
+    }
+}
+
+fn range_u(key: &'static str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigError> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: v.to_string(),
+            allowed: format!("{lo} ..= {hi}"),
+        })
+    }
+}
+
+impl EcuConfig {
+    /// The shipped car configuration (paper's Section 5 gains, this ECU's observer design).
+    pub fn car() -> Self {
+        Self::default()
+    }
+    /// Section 5 with w literally as printed (315,000 1/s) and the paper's observer: refused
+    /// by [`EcuConfig::validate`] at 1 ms.
+    pub fn car_as_printed() -> Self {
+        let p = LdoSmcParams::car_as_printed();
+        Self {
+            controller: ControllerConfig {
+                w: p.w,
+                observer: ObserverKind::Paper,
+                ..ControllerConfig::default()
+            },
+            ..Self::default()
+        }
+    }
+    /// Section 6 rig values (m_s0 = 2, k_s0 = 800, b_s0 = 6, w = 100, S = 2).
+    pub fn rig() -> Self {
+        let p = LdoSmcParams::rig();
+        Self {
+            controller: ControllerConfig {
+                m_s0: p.m_s0,
+                k_s0: p.k_s0,
+                b_s0: p.b_s0,
+                w: p.w,
+                ..ControllerConfig::default()
+            },
+            limits: LimitsConfig {
+                v_max: 50.0,
+                rate_max_per_s: 1.0e5,
+            },
+            ..Self::default()
+        }
+    }
+    /// A preset by name: `car`, `car-as-printed`, `rig` (not validated).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "car" => Ok(Self::car()),
+            "car-as-printed" => Ok(Self::car_as_printed()),
+            "rig" => Ok(Self::rig()),
+            _ => Err(ConfigError::UnknownPreset(name.to_string())),
+        }
+    }
+
+    /// Parses TOML text (`origin` names it in errors) and validates.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// ECU period [s].
+    pub fn dt(&self) -> f64 {
+        self.period_us as f64 * 1e-6
+    }
+
+    /// The LDO-SMC parameters.
+    pub fn ldo_params(&self) -> LdoSmcParams {
+        let c = &self.controller;
+        LdoSmcParams {
+            k0: c.k0,
+            m_s0: c.m_s0,
+            k_s0: c.k_s0,
+            b_s0: c.b_s0,
+            k1: c.k1,
+            s: c.s,
+            w: c.w,
+        }
+    }
+
+    fn form(&self) -> ObserverForm {
+        match self.controller.observer {
+            ObserverKind::Paper => ObserverForm::Paper,
+            ObserverKind::MeasuredAccel => ObserverForm::MeasuredAccel,
+            ObserverKind::MeasuredAccel2 => ObserverForm::MeasuredAccel2,
+        }
+    }
+
+    /// Checks every value and the discrete-time stability of the gains.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        range_u("period_us", self.period_us, 100, 100_000)?;
+        let c = &self.controller;
+        range("controller.k0", c.k0, 1e-6, 1e6)?;
+        range("controller.m_s0", c.m_s0, 1e-3, 1e5)?;
+        range("controller.k_s0", c.k_s0, 0.0, 1e8)?;
+        range("controller.b_s0", c.b_s0, 0.0, 1e7)?;
+        range("controller.k1", c.k1, 0.0, 1e4)?;
+        range("controller.S", c.s, 0.0, 1e4)?;
+        range("controller.w", c.w, 1e-3, 1e7)?;
+        range("controller.skyhook_c", c.skyhook_c, 0.0, 1e6)?;
+        range("controller.gain_ratio_min", c.gain_ratio_min, 0.01, 1.0)?;
+        range("controller.gain_ratio_max", c.gain_ratio_max, 1.0, 100.0)?;
+        let e = &self.estimator;
+        range(
+            "estimator.differentiator_hz",
+            e.differentiator_hz,
+            0.1,
+            0.5e6 / self.period_us as f64,
+        )?;
+        range("estimator.position_step_m", e.position_step_m, 0.0, 1e-2)?;
+        range(
+            "estimator.accel_noise_density",
+            e.accel_noise_density,
+            0.0,
+            1.0,
+        )?;
+        range("estimator.accel_band_hz", e.accel_band_hz, 0.0, 1e5)?;
+        range("estimator.accel_step", e.accel_step, 0.0, 1.0)?;
+        range("estimator.q_disturbance", e.q_disturbance, 1e-9, 1e12)?;
+        if c.kind == ControllerKind::LdoSmc
+            && e.kind == EstimatorKind::Differentiator
+            && c.observer != ObserverKind::Paper
+        {
+            return Err(ConfigError::Invalid {
+                key: "controller.observer",
+                value: format!("{:?}", c.observer),
+                allowed: "\"paper\" with estimator.kind = \"differentiator\" (no accelerometer)"
+                    .into(),
+            });
+        }
+        range("limits.v_max", self.limits.v_max, 1e-3, 2000.0)?;
+        range(
+            "limits.rate_max_per_s",
+            self.limits.rate_max_per_s,
+            1e-3,
+            1e9,
+        )?;
+        let s = &self.supervisor;
+        range_u(
+            "supervisor.init_good_frames",
+            s.init_good_frames.into(),
+            1,
+            10_000,
+        )?;
+        range_u(
+            "supervisor.max_hold_cycles",
+            s.max_hold_cycles.into(),
+            0,
+            100,
+        )?;
+        range_u(
+            "supervisor.t_safe_us",
+            s.t_safe_us,
+            self.period_us,
+            10_000_000,
+        )?;
+        range_u(
+            "supervisor.recover_good_frames",
+            s.recover_good_frames.into(),
+            1,
+            100_000,
+        )?;
+        range_u(
+            "supervisor.max_frame_age_us",
+            s.max_frame_age_us,
+            1,
+            1_000_000,
+        )?;
+        range_u(
+            "supervisor.deadline_slack_us",
+            s.deadline_slack_us,
+            0,
+            self.period_us,
+        )?;
+        range_u(
+            "realtime.sched_fifo_priority",
+            self.realtime.sched_fifo_priority.into(),
+            0,
+            99,
+        )?;
+        if c.kind == ControllerKind::LdoSmc {
+            self.check_stability()?;
+        }
+        Ok(())
+    }
+
+    fn check_stability(&self) -> Result<(), ConfigError> {
+        let p = self.ldo_params();
+        let dt = self.dt();
+        let gr = (
+            self.controller.gain_ratio_min,
+            self.controller.gain_ratio_max,
+        );
+        let r = crate::stability::check(&p, self.form(), dt, gr);
+        if r.spectral_radius < 1.0 {
+            return Ok(());
+        }
+        let why = if self.form() == ObserverForm::Paper {
+            format!(
+                ": eq (32) integrated at T makes d1_hat a filter with pole 1 - wT = {:.1}, \
+                 outside the unit circle unless wT < 2 (here wT = {:.1}; at gain ratio {:.2})",
+                1.0 - p.w * dt,
+                p.w * dt,
+                r.worst_gamma
+            )
+        } else {
+            format!(" at actuator-gain ratio {:.2}", r.worst_gamma)
+        };
+        let suggestion = match crate::stability::max_stable_w(&p, self.form(), dt, gr, 1.0) {
+            Some(w) => format!(
+                "stable for w <= {w:.0} 1/s at this period (the paper-fit reading is w = 900, \
+                 an observer pole of 900 rad/s), or a period <= {:.1} us for this w",
+                max_stable_period_us(&p, self.form(), gr).unwrap_or(0.0)
+            ),
+            None => "no w is stable with these k1, S at this period".to_string(),
+        };
+        Err(ConfigError::Unstable {
+            period_us: self.period_us,
+            w: p.w,
+            radius: r.spectral_radius,
+            why,
+            suggestion,
+        })
+    }
+
+    /// Builds the ECU core (estimator + controller + limits). Call after [`Self::validate`].
+    pub fn build_core(&self) -> EcuCore {
+        let dt = self.dt();
+        let p = self.ldo_params();
+        let e = &self.estimator;
+        let model = KalmanModel {
+            position_step_m: e.position_step_m,
+            accel_noise_density: e.accel_noise_density,
+            accel_band_hz: e.accel_band_hz,
+            accel_step: e.accel_step,
+            q_disturbance: e.q_disturbance,
+            ..KalmanModel::default()
+        };
+        let estimator = match e.kind {
+            EstimatorKind::KinematicKalman => {
+                AnyEstimator::Kinematic(KinematicKalman::new(&model, dt))
+            }
+            EstimatorKind::ModelKalman => AnyEstimator::Kalman(Box::new(Kalman::new(
+                &p,
+                &KalmanModel {
+                    kinematic: false,
+                    ..model
+                },
+                dt,
+            ))),
+            EstimatorKind::Differentiator => AnyEstimator::Differentiator(Differentiator::new(
+                2.0 * std::f64::consts::PI * e.differentiator_hz,
+                dt,
+            )),
+        };
+        let controller = match self.controller.kind {
+            ControllerKind::LdoSmc => AnyController::LdoSmc(LdoSmc::new(p, self.form(), dt)),
+            ControllerKind::Passive => AnyController::Passive(Passive),
+            ControllerKind::Skyhook => AnyController::Skyhook(Skyhook {
+                c_sky: self.controller.skyhook_c,
+                k0: p.k0,
+            }),
+        };
+        let limits = Limits {
+            v_max: self.limits.v_max,
+            rate_max: self.limits.rate_max_per_s,
+        };
+        EcuCore::new(estimator, controller, limits, dt)
+    }
+
+    /// The supervisor configuration.
+    pub fn supervisor_config(&self) -> SupervisorConfig {
+        let s = &self.supervisor;
+        SupervisorConfig {
+            init_good_frames: s.init_good_frames,
+            max_hold_cycles: s.max_hold_cycles,
+            t_safe_us: s.t_safe_us,
+            recover_good_frames: s.recover_good_frames,
+        }
+    }
+}
+
+/// Largest period [us] at which `p` is stable (bisection), `None` if not even at 0.1 us.
+fn max_stable_period_us(p: &LdoSmcParams, form: ObserverForm, gr: (f64, f64)) -> Option<f64> {
+    let ok = |us: f64| crate::stability::check(p, form, us * 1e-6, gr).spectral_radius < 1.0;
+    let (mut lo, mut hi) = (0.1f64, 1000.0f64);
+    if !ok(lo) {
+        return None;
+    }
+    for _ in 0..40 {
+        let mid = (lo * hi).sqrt();
+        if ok(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(lo)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_except_as_printed() {
+        EcuConfig::car().validate().unwrap();
+        EcuConfig::rig().validate().unwrap();
+        let e = EcuConfig::car_as_printed().validate().unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("315000") && msg.contains("stable for w <="),
+            "{msg}"
+        );
+        assert!(msg.contains("wT < 2"), "{msg}");
+        println!("{msg}");
+    }
+
+    #[test]
+    fn unknown_key_and_bad_value_are_named() {
+        let e = EcuConfig::from_toml_str("[controller]\nwx = 3\n", "t.toml").unwrap_err();
+        assert!(e.to_string().contains("wx"), "{e}");
+        let e = EcuConfig::from_toml_str("[controller]\nk1 = -1.0\n", "t.toml").unwrap_err();
+        let m = e.to_string();
+        assert!(
+            m.contains("controller.k1") && m.contains("-1") && m.contains("0 ..="),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = EcuConfig::rig();
+        let t = toml::to_string(&c).unwrap();
+        assert_eq!(EcuConfig::from_toml_str(&t, "x").unwrap(), c);
+    }
+}

@@ -1,0 +1,573 @@
+//! Control laws: the paper's LDO-SMC (eqs (25)-(32)), a passive baseline and a skyhook damper,
+//! all behind [`Controller`].
+//!
+//! # Discretisation (ECU period `T`)
+//! The ECU samples the states at `t_k = k T` and holds its command over `[t_k, t_k + T)`.
+//! - Eqs (25), (27)-(29) and (31) are algebraic and evaluated at `t_k`.
+//! - [`ObserverForm::Paper`]: eq (32) is integrated by one forward-Euler step per period,
+//!   `p_{k+1} = p_k - T w (S x2_k - (k_s0 x1_k + b_s0 x2_k)/m_s0 + d1_hat_k + k0 v_k/m_s0)`,
+//!   where `v_k` is the command actually applied during the interval (after saturation, rate
+//!   limit and safe state: [`Controller::commit`]). With eq (31) this makes
+//!   `d1_hat_{k+1} = (1 - wT) d1_hat_k + wT d1_k`, a first-order filter of the finite-difference
+//!   disturbance `d1_k = (sigma_{k+1} - sigma_k)/T - (nominal terms)` with unit DC gain; it is
+//!   stable only for `wT < 2` (see [`crate::stability`]).
+//! - [`ObserverForm::MeasuredAccel`]: eq (33) `d1_hat' = w (d1 - d1_hat)` driven by the
+//!   disturbance computed from the measured acceleration and the nominal model, eq (23):
+//!   `d1_k = a_k - (-k_s0 x1_k - b_s0 x2_k + k0 v_{k-1})/m_s0` (`v_{k-1}` is the command applied
+//!   while the acceleration `a_k` was produced). The filter is discretised exactly for a held
+//!   input (`alpha = 1 - exp(-wT)`), the limit of ever finer Euler sub-steps
+//!   ([`LdoSmc::with_observer_substeps`] exists to show it).
+//!   In continuous time both forms give the same `d1_hat` (eq 33).
+
+/// Nominal plant and control parameters of LDO-SMC, with the paper's names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LdoSmcParams {
+    /// Nominal actuator gain k0 [-].
+    pub k0: f64,
+    /// Nominal sprung mass m_s0 [kg].
+    pub m_s0: f64,
+    /// Nominal suspension stiffness k_s0 [N/m].
+    pub k_s0: f64,
+    /// Nominal suspension damping b_s0 [N s/m].
+    pub b_s0: f64,
+    /// Reaching gain k1 of eq (28) [1/s].
+    pub k1: f64,
+    /// Sliding-surface slope S of eq (25) [1/s].
+    pub s: f64,
+    /// Observer gain w of eqs (31)-(32) [1/s] (the observer pole in rad/s).
+    pub w: f64,
+}
+
+impl LdoSmcParams {
+    /// Section 5, paper-fit reading: observer pole 900 rad/s (paper-notes.md).
+    pub const fn car() -> Self {
+        Self {
+            k0: 1.0,
+            m_s0: 350.0,
+            k_s0: 13500.0,
+            b_s0: 1250.0,
+            k1: 20.0,
+            s: 2.0,
+            w: 900.0,
+        }
+    }
+    /// Section 5 with w literally as printed, `m_s0 x 900 = 315,000 1/s` (refused at 1 ms).
+    pub const fn car_as_printed() -> Self {
+        Self {
+            w: 350.0 * 900.0,
+            ..Self::car()
+        }
+    }
+    /// Section 6 (rig): m_s0 = 2, k_s0 = 800, b_s0 = 6, S = 2, w printed as `m_s0 x 100`, read
+    /// like the car as an observer pole of 100 rad/s; k0 = 1 and k1 = 20 as in Section 5.
+    pub const fn rig() -> Self {
+        Self {
+            k0: 1.0,
+            m_s0: 2.0,
+            k_s0: 800.0,
+            b_s0: 6.0,
+            k1: 20.0,
+            s: 2.0,
+            w: 100.0,
+        }
+    }
+    /// Nominal acceleration of eq (23) without the disturbance [m/s^2].
+    #[inline]
+    pub fn nominal_accel(&self, x1: f64, x2: f64, v: f64) -> f64 {
+        (-self.k_s0 * x1 - self.b_s0 * x2 + self.k0 * v) / self.m_s0
+    }
+    /// Sliding variable sigma, eq (25) [m/s].
+    #[inline]
+    pub fn sigma(&self, x1: f64, x2: f64) -> f64 {
+        self.s * x1 + x2
+    }
+    /// Equivalent control v_eq, eq (28).
+    #[inline]
+    pub fn v_eq(&self, x1: f64, x2: f64) -> f64 {
+        let sigma = self.sigma(x1, x2);
+        -self.m_s0 / self.k0
+            * (self.s * x2 + self.k1 * sigma - (self.k_s0 * x1 + self.b_s0 * x2) / self.m_s0)
+    }
+    /// Disturbance-compensating control v_n, eq (29).
+    #[inline]
+    pub fn v_n(&self, d1_hat: f64) -> f64 {
+        -self.m_s0 / self.k0 * d1_hat
+    }
+    /// Right-hand side of eq (32), `p'`, for the applied command `v`.
+    #[inline]
+    pub fn p_dot(&self, x1: f64, x2: f64, d1_hat: f64, v: f64) -> f64 {
+        -self.w
+            * (self.s * x2 - (self.k_s0 * x1 + self.b_s0 * x2) / self.m_s0
+                + d1_hat
+                + self.k0 * v / self.m_s0)
+    }
+}
+
+/// What the estimator hands to the controller at one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControllerInput {
+    /// Sprung-mass displacement estimate x1 [m].
+    pub x1: f64,
+    /// Sprung-mass velocity estimate x2 [m/s].
+    pub x2: f64,
+    /// Sprung-mass acceleration estimate at this sample [m/s^2], `None` without accelerometer.
+    pub accel: Option<f64>,
+}
+
+/// A controller step's result and internals (for status frames and plots).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControlOutput {
+    /// Sliding variable sigma, eq (25) [m/s].
+    pub sigma: f64,
+    /// Disturbance estimate d1_hat, eq (31) [m/s^2].
+    pub d1_hat: f64,
+    /// Equivalent control v_eq, eq (28).
+    pub v_eq: f64,
+    /// Disturbance-compensating control v_n, eq (29).
+    pub v_n: f64,
+    /// Requested control v = v_eq + v_n, eq (27) (before saturation and rate limit).
+    pub v: f64,
+}
+
+/// A discrete-time control law. `compute` then `commit` once per ECU period.
+pub trait Controller {
+    /// Computes the requested command for this sample (does not advance internal state).
+    fn compute(&mut self, input: &ControllerInput) -> ControlOutput;
+    /// Advances internal state with the command actually applied over the coming period.
+    fn commit(&mut self, v_applied: f64);
+    /// Bumpless re-initialisation (after SAFE): internal state consistent with `input` and a
+    /// zero applied command.
+    fn reinit(&mut self, input: &ControllerInput);
+    /// Short name for logs.
+    fn name(&self) -> &'static str;
+}
+
+/// How LDO-SMC estimates the lumped disturbance d1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ObserverForm {
+    /// Eqs (31)-(32) as printed: `d1_hat = p + w sigma` (velocity only).
+    Paper,
+    /// Eq (33) driven by the disturbance computed from the measured acceleration, eq (23).
+    #[default]
+    MeasuredAccel,
+    /// As [`ObserverForm::MeasuredAccel`] with a second-order (type-2) tracking filter with a
+    /// double pole at w: it follows a ramp in d1 without lag, so a lower w (less noise) keeps
+    /// the tracking error of a higher one.
+    MeasuredAccel2,
+}
+
+/// The paper's LDO-SMC, discretised at period `dt` (see the module docs).
+#[derive(Debug, Clone)]
+pub struct LdoSmc {
+    params: LdoSmcParams,
+    form: ObserverForm,
+    dt: f64,
+    alpha: f64,
+    substeps: u32,
+    /// Observer state p of eq (32) [m/s^2] (Paper form).
+    p: f64,
+    /// d1_hat held by the MeasuredAccel forms [m/s^2].
+    d1_hat: f64,
+    /// d1 rate of the type-2 filter [m/s^3].
+    d1_rate: f64,
+    pending_rate: f64,
+    beta: f64,
+    lead: f64,
+    /// Command applied during the last interval (feeds eqs (23) and (32)).
+    v_prev: f64,
+    last: ControlOutput,
+    last_in: ControllerInput,
+}
+
+impl LdoSmc {
+    /// A controller at period `dt` [s]. Parameters must have passed [`crate::stability`].
+    pub fn new(params: LdoSmcParams, form: ObserverForm, dt: f64) -> Self {
+        Self {
+            params,
+            form,
+            dt,
+            alpha: match form {
+                ObserverForm::MeasuredAccel2 => 1.0 - (-2.0 * params.w * dt).exp(),
+                _ => 1.0 - (-params.w * dt).exp(),
+            },
+            substeps: 0,
+            p: 0.0,
+            d1_hat: 0.0,
+            d1_rate: 0.0,
+            pending_rate: 0.0,
+            beta: {
+                let z = (-params.w * dt).exp();
+                (1.0 - z) * (1.0 - z)
+            },
+            lead: 0.0,
+            v_prev: 0.0,
+            last: ControlOutput::default(),
+            last_in: ControllerInput::default(),
+        }
+    }
+    /// Discretises eq (33) (MeasuredAccel form) with `n` forward-Euler sub-steps instead of
+    /// the exact exponential (`n = 0`), to show the exact form is the fine-step limit.
+    pub fn with_observer_substeps(mut self, n: u32) -> Self {
+        self.substeps = n;
+        if n > 0 && self.form == ObserverForm::MeasuredAccel {
+            self.alpha = 1.0 - (1.0 - self.params.w * self.dt / n as f64).powi(n as i32);
+        }
+        self
+    }
+    /// Uses `d1_hat + lead * d1_rate` (type-2 form) in eq (29): `lead` [s] predicts the
+    /// disturbance into the hold interval.
+    pub fn with_lead(mut self, lead_s: f64) -> Self {
+        self.lead = lead_s;
+        self
+    }
+    /// The parameters.
+    pub fn params(&self) -> &LdoSmcParams {
+        &self.params
+    }
+    /// Observer state p of eq (32) (Paper form; in MeasuredAccel form `d1_hat - w sigma`).
+    pub fn p(&self) -> f64 {
+        match self.form {
+            ObserverForm::Paper => self.p,
+            _ => self.d1_hat - self.params.w * self.last.sigma,
+        }
+    }
+    /// Observer form.
+    pub fn form(&self) -> ObserverForm {
+        self.form
+    }
+    /// Type-2 filter rate state (stability analysis).
+    pub(crate) fn set_rate(&mut self, r: f64) {
+        self.d1_rate = r;
+    }
+    /// Type-2 filter rate state [m/s^3].
+    pub fn rate(&self) -> f64 {
+        self.d1_rate
+    }
+    /// Sets the internal state (stability analysis): p, d1_hat, applied command.
+    pub(crate) fn set_internal(&mut self, p: f64, d1_hat: f64, v_prev: f64) {
+        self.p = p;
+        self.d1_hat = d1_hat;
+        self.v_prev = v_prev;
+    }
+}
+
+impl Controller for LdoSmc {
+    fn compute(&mut self, input: &ControllerInput) -> ControlOutput {
+        let pr = &self.params;
+        let sigma = pr.sigma(input.x1, input.x2); // eq (25)
+        let d1_hat = match self.form {
+            ObserverForm::Paper => self.p + pr.w * sigma, // eq (31)
+            ObserverForm::MeasuredAccel => match input.accel {
+                Some(a) => {
+                    // eq (23) solved for d1 with the command that produced `a`.
+                    let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev);
+                    self.d1_hat + self.alpha * (d1 - self.d1_hat) // eq (33), exact ZOH
+                }
+                None => self.d1_hat,
+            },
+            ObserverForm::MeasuredAccel2 => match input.accel {
+                Some(a) => {
+                    let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev);
+                    let pred = self.d1_hat + self.dt * self.d1_rate;
+                    let e = d1 - pred;
+                    self.pending_rate = self.d1_rate + self.beta / self.dt * e;
+                    pred + self.alpha * e
+                }
+                None => self.d1_hat,
+            },
+        };
+        let v_eq = pr.v_eq(input.x1, input.x2); // eq (28)
+        let d1_used = if self.form == ObserverForm::MeasuredAccel2 {
+            d1_hat + self.lead * self.pending_rate
+        } else {
+            d1_hat
+        };
+        let v_n = pr.v_n(d1_used); // eq (29)
+        let out = ControlOutput {
+            sigma,
+            d1_hat,
+            v_eq,
+            v_n,
+            v: v_eq + v_n,
+        }; // eq (27)
+        self.last = out;
+        self.last_in = *input;
+        out
+    }
+
+    fn commit(&mut self, v_applied: f64) {
+        match self.form {
+            ObserverForm::Paper => {
+                // eq (32), forward Euler, fed the applied command.
+                let i = &self.last_in;
+                self.p += self.dt * self.params.p_dot(i.x1, i.x2, self.last.d1_hat, v_applied);
+            }
+            ObserverForm::MeasuredAccel => self.d1_hat = self.last.d1_hat,
+            ObserverForm::MeasuredAccel2 => {
+                self.d1_hat = self.last.d1_hat;
+                self.d1_rate = self.pending_rate;
+            }
+        }
+        self.v_prev = v_applied;
+    }
+
+    fn reinit(&mut self, input: &ControllerInput) {
+        let pr = self.params;
+        let sigma = pr.sigma(input.x1, input.x2);
+        // Start from the disturbance the measurement implies with v = 0 (or zero without one).
+        let d1 = input
+            .accel
+            .map_or(0.0, |a| a - pr.nominal_accel(input.x1, input.x2, 0.0));
+        self.d1_hat = d1;
+        self.d1_rate = 0.0;
+        self.pending_rate = 0.0;
+        self.p = d1 - pr.w * sigma;
+        self.v_prev = 0.0;
+        self.last = ControlOutput {
+            sigma,
+            d1_hat: d1,
+            ..ControlOutput::default()
+        };
+        self.last_in = *input;
+    }
+
+    fn name(&self) -> &'static str {
+        "ldo-smc"
+    }
+}
+
+/// Passive suspension: v = 0 always.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Passive;
+
+impl Controller for Passive {
+    fn compute(&mut self, _input: &ControllerInput) -> ControlOutput {
+        ControlOutput::default()
+    }
+    fn commit(&mut self, _v_applied: f64) {}
+    fn reinit(&mut self, _input: &ControllerInput) {}
+    fn name(&self) -> &'static str {
+        "passive"
+    }
+}
+
+/// Skyhook damper (Karnopp): a force `-c_sky x2` from an inertial damper, the classical
+/// active-suspension reference; `v = -c_sky x2 / k0`.
+#[derive(Debug, Clone, Copy)]
+pub struct Skyhook {
+    /// Skyhook damping coefficient [N s/m].
+    pub c_sky: f64,
+    /// Nominal actuator gain k0 [-].
+    pub k0: f64,
+}
+
+impl Controller for Skyhook {
+    fn compute(&mut self, input: &ControllerInput) -> ControlOutput {
+        let v = -self.c_sky * input.x2 / self.k0;
+        ControlOutput {
+            v,
+            v_eq: v,
+            ..ControlOutput::default()
+        }
+    }
+    fn commit(&mut self, _v_applied: f64) {}
+    fn reinit(&mut self, _input: &ControllerInput) {}
+    fn name(&self) -> &'static str {
+        "skyhook"
+    }
+}
+
+/// LDO-SMC in continuous time on exact states, for the ideal path (`--path ideal`).
+///
+/// The observer state p of eq (32) is part of the integrated state: at every RK4 stage the
+/// plant calls [`LdoSmcContinuous::eval`] with `(t, x1, x2, p)` and integrates `p_dot`
+/// together with its own states.
+#[derive(Debug, Clone, Copy)]
+pub struct LdoSmcContinuous {
+    /// Parameters (w is used as printed in eqs (31)-(32)).
+    pub params: LdoSmcParams,
+}
+
+/// Result of [`LdoSmcContinuous::eval`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContinuousEval {
+    /// Control v, eq (27).
+    pub v: f64,
+    /// Observer derivative p', eq (32), with v applied unchanged.
+    pub p_dot: f64,
+    /// Internals at this instant.
+    pub out: ControlOutput,
+}
+
+impl LdoSmcContinuous {
+    /// Continuous-time law with these parameters.
+    pub fn new(params: LdoSmcParams) -> Self {
+        Self { params }
+    }
+    /// Initial observer state p(0) = 0 (d1_hat(0) = w sigma(0), as eq (31) gives at rest).
+    pub fn p0(&self) -> f64 {
+        0.0
+    }
+    /// Control and observer derivative at time `t` [s] for exact states `x1`, `x2` and
+    /// observer state `p`. The law is time-invariant; `t` is accepted for the RK4 interface.
+    pub fn eval(&self, _t: f64, x1: f64, x2: f64, p: f64) -> ContinuousEval {
+        let pr = &self.params;
+        let sigma = pr.sigma(x1, x2);
+        let d1_hat = p + pr.w * sigma;
+        let v_eq = pr.v_eq(x1, x2);
+        let v_n = pr.v_n(d1_hat);
+        let v = v_eq + v_n;
+        ContinuousEval {
+            v,
+            p_dot: pr.p_dot(x1, x2, d1_hat, v),
+            out: ControlOutput {
+                sigma,
+                d1_hat,
+                v_eq,
+                v_n,
+                v,
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Nominal plant (eq 23) with a constant disturbance, integrated finely, exact states fed to
+    /// the continuous law: d1_hat -> d1 with time constant 1/w, sigma follows eq (30).
+    #[test]
+    fn continuous_observer_converges_with_time_constant_one_over_w() {
+        let pr = LdoSmcParams {
+            w: 50.0,
+            ..LdoSmcParams::car()
+        };
+        let law = LdoSmcContinuous::new(pr);
+        let d1 = 0.3; // m/s^2
+        let (mut x1, mut x2, mut p) = (0.0f64, 0.0f64, 0.0f64);
+        let h = 1e-5;
+        let mut sigma_pred = 0.0; // integrates eq (30) with d1_tilde from the simulation
+        let t_end = 1.0 / pr.w; // one time constant
+        let n = (t_end / h).round() as usize;
+        for _ in 0..n {
+            let e = law.eval(0.0, x1, x2, p);
+            let d_tilde = d1 - e.out.d1_hat;
+            let a = pr.nominal_accel(x1, x2, e.v) + d1;
+            sigma_pred += h * (-pr.k1 * sigma_pred + d_tilde);
+            x1 += h * x2;
+            x2 += h * a;
+            p += h * e.p_dot;
+        }
+        let e = law.eval(0.0, x1, x2, p);
+        // eq (34) with d1' = 0: d1_tilde(t) = d1 exp(-w t) -> after 1/w: d1 (1 - 1/e).
+        let expect = d1 * (1.0 - (-1.0f64).exp());
+        assert!(
+            (e.out.d1_hat - expect).abs() < 1e-3 * d1,
+            "{} vs {}",
+            e.out.d1_hat,
+            expect
+        );
+        assert!(
+            (e.out.sigma - sigma_pred).abs() < 1e-6,
+            "{} vs {}",
+            e.out.sigma,
+            sigma_pred
+        );
+        // And analytically: sigma(t) = d1/(w - k1) (exp(-k1 t) - exp(-w t)).
+        let t = n as f64 * h;
+        let s_an = d1 / (pr.w - pr.k1) * ((-pr.k1 * t).exp() - (-pr.w * t).exp());
+        assert!(
+            (e.out.sigma - s_an).abs() < 1e-3 * s_an.abs(),
+            "{} vs {}",
+            e.out.sigma,
+            s_an
+        );
+    }
+
+    fn run_discrete(form: ObserverForm, w: f64, dt: f64, d1: f64, t_end: f64) -> (f64, f64) {
+        let pr = LdoSmcParams {
+            w,
+            ..LdoSmcParams::car()
+        };
+        let mut c = LdoSmc::new(pr, form, dt);
+        let (mut x1, mut x2) = (0.0f64, 0.0f64);
+        let sub = 100;
+        let h = dt / sub as f64;
+        let mut v_prev = 0.0;
+        let mut out = ControlOutput::default();
+        for _ in 0..(t_end / dt).round() as usize {
+            let a = pr.nominal_accel(x1, x2, v_prev) + d1;
+            out = c.compute(&ControllerInput {
+                x1,
+                x2,
+                accel: Some(a),
+            });
+            c.commit(out.v);
+            v_prev = out.v;
+            for _ in 0..sub {
+                let a = pr.nominal_accel(x1, x2, out.v) + d1;
+                x1 += h * x2;
+                x2 += h * a;
+            }
+        }
+        (out.d1_hat, out.sigma)
+    }
+
+    #[test]
+    fn discrete_forms_estimate_a_constant_disturbance() {
+        for form in [ObserverForm::Paper, ObserverForm::MeasuredAccel] {
+            let (d1_hat, sigma) = run_discrete(form, 900.0, 1e-3, 0.5, 2.0);
+            assert!((d1_hat - 0.5).abs() < 1e-6, "{form:?}: {d1_hat}");
+            assert!(sigma.abs() < 1e-6, "{form:?}: {sigma}");
+        }
+    }
+
+    #[test]
+    fn paper_form_with_w_as_printed_diverges_at_1ms() {
+        let (d1_hat, _) = run_discrete(ObserverForm::Paper, 315_000.0, 1e-3, 0.5, 0.02);
+        assert!(!d1_hat.is_finite() || d1_hat.abs() > 1e6, "{d1_hat}");
+    }
+
+    #[test]
+    fn exact_observer_discretisation_is_the_fine_substep_limit() {
+        let pr = LdoSmcParams::car();
+        let exact = LdoSmc::new(pr, ObserverForm::MeasuredAccel, 1e-3).alpha;
+        let fine = LdoSmc::new(pr, ObserverForm::MeasuredAccel, 1e-3)
+            .with_observer_substeps(1000)
+            .alpha;
+        assert!((exact - fine).abs() < 1e-3 * exact);
+    }
+
+    #[test]
+    fn equation_pieces_match_the_paper() {
+        let pr = LdoSmcParams::car();
+        let (x1, x2, d1_hat) = (0.01, -0.02, 0.1);
+        let sigma = 2.0 * x1 + x2;
+        let v_eq = -350.0 * (2.0 * x2 + 20.0 * sigma - (13500.0 * x1 + 1250.0 * x2) / 350.0);
+        assert!((pr.v_eq(x1, x2) - v_eq).abs() < 1e-12);
+        assert!((pr.v_n(d1_hat) + 35.0).abs() < 1e-12);
+        let mut c = LdoSmc::new(pr, ObserverForm::Paper, 1e-3);
+        let out = c.compute(&ControllerInput {
+            x1,
+            x2,
+            accel: None,
+        });
+        assert!((out.d1_hat - 900.0 * sigma).abs() < 1e-12); // p = 0
+        assert!((out.v - (out.v_eq + out.v_n)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reinit_is_bumpless() {
+        let pr = LdoSmcParams::car();
+        let mut c = LdoSmc::new(pr, ObserverForm::Paper, 1e-3);
+        let input = ControllerInput {
+            x1: 0.01,
+            x2: 0.0,
+            accel: Some(-13500.0 * 0.01 / 350.0),
+        };
+        c.reinit(&input);
+        let out = c.compute(&input);
+        assert!(out.d1_hat.abs() < 1e-12);
+    }
+}

@@ -1,0 +1,2 @@
+//! `ecu` binary (work in progress).
+fn main() {}

@@ -1,0 +1,408 @@
+//! Sans-IO ECU node (docs/DESIGN.md "Node cores"): frames and time in, frames out.
+//!
+//! - [`EcuNode::on_frame`]: a good SprungSensors frame yields one ActuatorCommand in the same
+//!   call (event-driven). A rejected or stale frame yields nothing; the supervisor degrades.
+//! - [`EcuNode::on_tick`]: deadline watchdog (a cycle without a good frame: hold at most K
+//!   cycles, SAFE after T_safe), EcuStatus every 10 ms, EcuStats every 100 ms.
+//!
+//! A command is only ever computed from the frame that was just accepted; no heap per cycle.
+
+use crate::config::EcuConfig;
+use crate::controller::ControlOutput;
+use crate::core::EcuCore;
+use crate::estimator::Measurement;
+use crate::supervisor::{MissAction, Supervisor};
+use can_protocol::{
+    AppMessage, CanFrame, Command, EcuMode, EcuStats, EcuStatus, Receiver, RxFrame, Sender,
+    SensorSample,
+};
+use embedded_can::Frame as _;
+
+/// Up to 4 outgoing frames, no heap.
+#[derive(Debug, Clone, Copy)]
+pub struct Outgoing {
+    frames: [CanFrame; 4],
+    len: usize,
+}
+
+impl Outgoing {
+    fn new() -> Self {
+        Self {
+            frames: [CanFrame::zeroed(Command::SPEC.can_id(), 0); 4],
+            len: 0,
+        }
+    }
+    fn push(&mut self, f: CanFrame) {
+        if self.len < self.frames.len() {
+            self.frames[self.len] = f;
+            self.len += 1;
+        }
+    }
+    /// The frames.
+    pub fn as_slice(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
+    }
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    /// No frames.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl<'a> IntoIterator for &'a Outgoing {
+    type Item = &'a CanFrame;
+    type IntoIter = core::slice::Iter<'a, CanFrame>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.as_slice().iter()
+    }
+}
+
+/// Counters since start.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NodeCounters {
+    /// Good sensor frames.
+    pub good_frames: u64,
+    /// Rejected sensor frames (E2E).
+    pub rejected_frames: u64,
+    /// Stale sensor frames (older than `max_frame_age_us` when processed).
+    pub stale_frames: u64,
+    /// Missed cycles.
+    pub missed_cycles: u64,
+    /// Held commands sent.
+    pub held_commands: u64,
+    /// Commands sent.
+    pub commands: u64,
+    /// Overruns reported by the shell.
+    pub overruns: u64,
+    /// Frames dropped on a full transmit queue (reported by the shell).
+    pub tx_dropped: u64,
+    /// Saturated commands.
+    pub saturated: u64,
+    /// Rate-limited commands.
+    pub rate_limited: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct PeriodFlags {
+    invalid: bool,
+    overrun: bool,
+    tx_overflow: bool,
+    saturated: bool,
+    rate_limited: bool,
+    degraded: bool,
+}
+
+/// The ECU node.
+#[derive(Debug, Clone)]
+pub struct EcuNode {
+    core: EcuCore,
+    sup: Supervisor,
+    rx: Receiver<SensorSample>,
+    tx_cmd: Sender<Command>,
+    tx_status: Sender<EcuStatus>,
+    tx_stats: Sender<EcuStats>,
+    period_us: u64,
+    slack_us: u64,
+    max_age_us: u64,
+    next_deadline_us: Option<u64>,
+    next_status_us: Option<u64>,
+    next_stats_us: Option<u64>,
+    last_echo: u8,
+    last_out: ControlOutput,
+    last_mode: EcuMode,
+    flags: PeriodFlags,
+    non_finite: bool,
+    counters: NodeCounters,
+}
+
+impl EcuNode {
+    /// A node from a validated configuration.
+    pub fn new(cfg: &EcuConfig) -> Self {
+        Self::from_core(cfg.build_core(), cfg)
+    }
+
+    /// A node around an explicit core (studies, tests).
+    pub fn from_core(core: EcuCore, cfg: &EcuConfig) -> Self {
+        Self {
+            core,
+            sup: Supervisor::new(cfg.supervisor_config()),
+            rx: Receiver::new(),
+            tx_cmd: Sender::new(),
+            tx_status: Sender::new(),
+            tx_stats: Sender::new(),
+            period_us: cfg.period_us,
+            slack_us: cfg.supervisor.deadline_slack_us,
+            max_age_us: cfg.supervisor.max_frame_age_us,
+            next_deadline_us: None,
+            next_status_us: None,
+            next_stats_us: None,
+            last_echo: 0,
+            last_out: ControlOutput::default(),
+            last_mode: EcuMode::Init,
+            flags: PeriodFlags::default(),
+            non_finite: false,
+            counters: NodeCounters::default(),
+        }
+    }
+
+    /// Supervisor state.
+    pub fn mode(&self) -> EcuMode {
+        self.sup.state()
+    }
+    /// The supervisor (transition counts).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.sup
+    }
+    /// Counters.
+    pub fn counters(&self) -> &NodeCounters {
+        &self.counters
+    }
+    /// Internals of the last control step.
+    pub fn last_control(&self) -> &ControlOutput {
+        &self.last_out
+    }
+    /// The command applied since the last command frame.
+    pub fn v_applied(&self) -> f64 {
+        self.core.v_applied()
+    }
+    /// The core (estimator, controller).
+    pub fn core(&self) -> &EcuCore {
+        &self.core
+    }
+
+    fn command(&mut self, mode: EcuMode, v: f64) -> Option<CanFrame> {
+        let cmd = Command {
+            mode,
+            sensor_counter_echo: self.last_echo,
+            v,
+        };
+        self.last_mode = mode;
+        match self.tx_cmd.encode(&cmd) {
+            Ok(f) => {
+                self.counters.commands += 1;
+                Some(f)
+            }
+            Err(_) => None, // non-finite: cannot happen (checked), never sent
+        }
+    }
+
+    /// A received frame, processed at its receive time.
+    pub fn on_frame(&mut self, rx: &RxFrame) -> Outgoing {
+        self.on_frame_at(rx, rx.t_us)
+    }
+
+    /// A received frame processed at `now_us` (a frame older than `max_frame_age_us` is stale).
+    pub fn on_frame_at(&mut self, rx: &RxFrame, now_us: u64) -> Outgoing {
+        let mut out = Outgoing::new();
+        if rx.frame.raw_id() != SensorSample::SPEC.id || rx.frame.is_extended() {
+            return out; // not ours: status frames of other nodes are ignored
+        }
+        if now_us.saturating_sub(rx.t_us) > self.max_age_us {
+            self.counters.stale_frames += 1;
+            self.counters.rejected_frames += 1;
+            self.flags.invalid = true;
+            self.sup.on_bad_frame(now_us);
+            return out;
+        }
+        let r = self.rx.receive(rx.frame.data(), rx.t_us);
+        let Some(sample) = r.value else {
+            self.counters.rejected_frames += 1;
+            self.flags.invalid = true;
+            self.sup.on_bad_frame(now_us);
+            return out;
+        };
+        self.counters.good_frames += 1;
+        self.last_echo = r.check.counter.unwrap_or(0);
+        self.next_deadline_us = Some(rx.t_us + self.period_us + self.slack_us);
+        let action = self.sup.on_good_frame(rx.t_us);
+        let y = Measurement {
+            position_m: sample.position_m,
+            accel_mps2: sample.accel_mps2,
+        };
+        if action.mode == EcuMode::Fault {
+            out.extend(self.command(EcuMode::Fault, 0.0));
+            return out;
+        }
+        if action.reinit {
+            self.core.reinit(&y);
+        }
+        match self.core.step(&y, action.apply) {
+            Some(o) => {
+                self.last_out = o.control;
+                if o.applied.saturated {
+                    self.flags.saturated = true;
+                    self.counters.saturated += 1;
+                }
+                if o.applied.rate_limited {
+                    self.flags.rate_limited = true;
+                    self.counters.rate_limited += 1;
+                }
+                let v = if action.apply { o.applied.v } else { 0.0 };
+                out.extend(self.command(action.mode, v));
+            }
+            None => {
+                self.non_finite = true;
+                self.sup.on_fault();
+                self.core.set_applied(0.0);
+                out.extend(self.command(EcuMode::Fault, 0.0));
+            }
+        }
+        out
+    }
+
+    /// Time passes: deadline watchdog and status frames. Call at least once per period.
+    pub fn on_tick(&mut self, now_us: u64) -> Outgoing {
+        let mut out = Outgoing::new();
+        if self.next_status_us.is_none() {
+            self.next_status_us = Some(now_us);
+            self.next_stats_us = Some(now_us);
+        }
+        // Missed cycles (at most a few per tick: never loop without bound on a time jump).
+        let mut n = 0;
+        while let Some(d) = self.next_deadline_us {
+            if now_us < d || n >= 2 {
+                break;
+            }
+            n += 1;
+            self.next_deadline_us = Some(d + self.period_us);
+            self.counters.missed_cycles += 1;
+            match self.sup.on_missed_cycle(now_us) {
+                MissAction::Hold => {
+                    self.flags.degraded = true;
+                    self.counters.held_commands += 1;
+                    let v = self.core.hold();
+                    out.extend(self.command(EcuMode::Degraded, v));
+                }
+                MissAction::Zero(mode) => {
+                    self.flags.degraded |= mode == EcuMode::Degraded;
+                    self.core.set_applied(0.0);
+                    out.extend(self.command(mode, 0.0));
+                }
+                MissAction::None => {}
+            }
+        }
+        if let Some(MissAction::Zero(mode)) = self.sup.check_timeout(now_us) {
+            self.core.set_applied(0.0);
+            out.extend(self.command(mode, 0.0));
+        }
+        if let Some(next) = due(&mut self.next_status_us, now_us, STATUS_PERIOD_US) {
+            self.next_status_us = Some(next);
+            if let Some(f) = self.status_frame() {
+                out.push(f);
+            }
+        }
+        if let Some(next) = due(&mut self.next_stats_us, now_us, STATS_PERIOD_US) {
+            self.next_stats_us = Some(next);
+            if let Some(f) = self.stats_frame() {
+                out.push(f);
+            }
+        }
+        out
+    }
+
+    /// The shell reports a cycle that missed its deadline.
+    pub fn record_overrun(&mut self) {
+        self.counters.overruns += 1;
+        self.flags.overrun = true;
+    }
+    /// The shell reports a frame dropped on a full transmit queue.
+    pub fn record_tx_dropped(&mut self) {
+        self.counters.tx_dropped += 1;
+        self.flags.tx_overflow = true;
+    }
+
+    /// Orderly stop: SAFE command (v = 0) and a final status frame.
+    pub fn shutdown(&mut self) -> Outgoing {
+        let mut out = Outgoing::new();
+        self.sup.on_shutdown();
+        self.core.set_applied(0.0);
+        let mode = self.sup.state();
+        out.extend(self.command(mode, 0.0));
+        if let Some(f) = self.status_frame() {
+            out.push(f);
+        }
+        if let Some(f) = self.stats_frame() {
+            out.push(f);
+        }
+        out
+    }
+
+    /// The current EcuStatus view (flags of the running status period).
+    pub fn status(&self) -> EcuStatus {
+        EcuStatus {
+            state: self.sup.state(),
+            fault_sensor_timeout: self.sup.timed_out(),
+            fault_sensor_invalid: self.flags.invalid,
+            fault_non_finite: self.non_finite,
+            fault_overrun: self.flags.overrun,
+            fault_tx_overflow: self.flags.tx_overflow,
+            fault_saturated: self.flags.saturated,
+            fault_rate_limited: self.flags.rate_limited,
+            fault_degraded: self.flags.degraded,
+            d1_hat: finite_or_zero(self.last_out.d1_hat),
+            sigma: finite_or_zero(self.last_out.sigma),
+            rejected_frames: (self.counters.rejected_frames % 256) as u8,
+            overruns: (self.counters.overruns % 256) as u8,
+        }
+    }
+
+    /// The current EcuStats view.
+    pub fn stats(&self) -> EcuStats {
+        let sat = |v: u64| v.min(u64::from(u16::MAX)) as u16;
+        EcuStats {
+            state_transitions: sat(u64::from(self.sup.transitions())),
+            rejected_total: sat(self.counters.rejected_frames),
+            overruns_total: sat(self.counters.overruns),
+            tx_dropped: sat(self.counters.tx_dropped),
+        }
+    }
+
+    fn status_frame(&mut self) -> Option<CanFrame> {
+        let s = self.status();
+        self.flags = PeriodFlags::default();
+        self.tx_status.encode(&s).ok()
+    }
+
+    fn stats_frame(&mut self) -> Option<CanFrame> {
+        let s = self.stats();
+        self.tx_stats.encode(&s).ok()
+    }
+}
+
+/// EcuStatus period (DBC GenMsgCycleTime 10 ms).
+pub const STATUS_PERIOD_US: u64 = 10_000;
+/// EcuStats period (DBC GenMsgCycleTime 100 ms).
+pub const STATS_PERIOD_US: u64 = 100_000;
+
+/// If `next` is due at `now`, the following due time (phase kept; after a long gap, restarted).
+fn due(next: &mut Option<u64>, now: u64, period: u64) -> Option<u64> {
+    let t = (*next)?;
+    if now < t {
+        return None;
+    }
+    let n = t + period;
+    Some(if n <= now { now + period } else { n })
+}
+
+fn finite_or_zero(v: f64) -> f64 {
+    if v.is_finite() {
+        v
+    } else {
+        0.0
+    }
+}
+
+trait ExtendOpt {
+    fn extend(&mut self, f: Option<CanFrame>);
+}
+
+impl ExtendOpt for Outgoing {
+    fn extend(&mut self, f: Option<CanFrame>) {
+        if let Some(f) = f {
+            self.push(f);
+        }
+    }
+}

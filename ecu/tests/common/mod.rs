@@ -1,0 +1,137 @@
+//! Closed-loop harness: plant-emulator's `PlantNode` and the `EcuNode` exchanging real frames
+//! (E2E, supervisor, estimator) in lockstep at 1 kHz, no sockets.
+#![allow(dead_code)]
+
+use can_protocol::RxFrame;
+use ecu::config::EcuConfig;
+use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
+use ecu::node::{EcuNode, NodeCounters};
+use plant_emulator::node::{PlantNode, PlantNodeConfig};
+use plant_emulator::prelude::*;
+
+/// A closed-loop case.
+#[derive(Clone, Copy)]
+pub struct Case<'a> {
+    pub road: &'a str,
+    pub actuator: ActuatorConfig,
+    pub sensors: SensorConfig,
+    pub params: QuarterCarParams,
+    pub duration_s: f64,
+    pub seed: u64,
+}
+
+impl Case<'_> {
+    pub fn road1(actuator: ActuatorConfig) -> Self {
+        Case {
+            road: "bump-dip",
+            actuator,
+            sensors: SensorConfig {
+                seed: 7,
+                ..SensorConfig::default()
+            },
+            params: QuarterCarParams::car(),
+            duration_s: 15.0,
+            seed: 1,
+        }
+    }
+    fn sim(&self, sensors: SensorConfig) -> QuarterCarSim {
+        QuarterCarSim::new(
+            self.params,
+            self.actuator.build().unwrap(),
+            RoadSpec::from_name(self.road, self.seed)
+                .unwrap()
+                .build(None)
+                .unwrap(),
+            sensors,
+            1e-3 / DEFAULT_SUBSTEPS as f64,
+        )
+        .unwrap()
+    }
+}
+
+pub struct StackResult {
+    pub row: RideRow,
+    pub counters: NodeCounters,
+    pub transitions: u32,
+}
+
+/// Plant node and ECU node over frames, lockstep.
+pub fn run_stack(cfg: &EcuConfig, case: &Case) -> StackResult {
+    let mut plant = PlantNode::new(case.sim(case.sensors), PlantNodeConfig::default());
+    let mut ecu = EcuNode::new(cfg);
+    let n = (case.duration_s * 1000.0).round() as u64;
+    for k in 0..n {
+        let now = k * 1000;
+        let t_rx = now + 1000;
+        let frames = plant.cycle(now);
+        for f in frames.iter() {
+            let out = ecu.on_frame(&RxFrame {
+                frame: *f,
+                t_us: t_rx,
+            });
+            for c in &out {
+                plant.on_frame(&RxFrame {
+                    frame: *c,
+                    t_us: t_rx,
+                });
+            }
+        }
+        for c in &ecu.on_tick(t_rx) {
+            plant.on_frame(&RxFrame {
+                frame: *c,
+                t_us: t_rx,
+            });
+        }
+    }
+    StackResult {
+        row: plant.sim().metrics().row(),
+        counters: *ecu.counters(),
+        transitions: ecu.supervisor().transitions(),
+    }
+}
+
+/// v = 0 on the same plant and road.
+pub fn run_passive(case: &Case) -> RideRow {
+    let mut sim = case.sim(case.sensors);
+    for _ in 0..(case.duration_s * 1000.0).round() as u64 {
+        sim.step(0.0, 1e-3);
+    }
+    sim.metrics().row()
+}
+
+struct Cont(LdoSmcContinuous, f64);
+
+impl ContinuousController<1> for Cont {
+    fn output(&mut self, t: f64, x: &State, z: &nalgebra::SVector<f64, 1>) -> f64 {
+        self.0.eval(t, x[0], x[1], z[0]).v
+    }
+    fn derivative(
+        &mut self,
+        t: f64,
+        x: &State,
+        z: &nalgebra::SVector<f64, 1>,
+        _v: f64,
+    ) -> nalgebra::SVector<f64, 1> {
+        nalgebra::SVector::<f64, 1>::new(self.0.eval(t, x[0], x[1], z[0]).p_dot)
+    }
+    fn state(&self) -> nalgebra::SVector<f64, 1> {
+        nalgebra::SVector::<f64, 1>::new(self.1)
+    }
+    fn set_state(&mut self, z: nalgebra::SVector<f64, 1>) {
+        self.1 = z[0];
+    }
+}
+
+/// The ideal path: continuous-time LDO-SMC (paper-fit, w = 900) on exact states.
+pub fn run_ideal(case: &Case) -> RideRow {
+    let mut sim = case.sim(SensorConfig::ideal());
+    let mut c = Cont(LdoSmcContinuous::new(LdoSmcParams::car()), 0.0);
+    for _ in 0..(case.duration_s * 1000.0).round() as u64 {
+        sim.step_with_controller(&mut c, 1e-3);
+    }
+    sim.metrics().row()
+}
+
+pub fn cut(active: &RideRow, passive: &RideRow) -> f64 {
+    100.0 * (1.0 - active.rms_accel_mps2 / passive.rms_accel_mps2)
+}
