@@ -116,6 +116,9 @@ pub trait Bench {
     fn sample(&mut self) -> Result<BenchSample, BenchError>;
     /// Writes both drives.
     fn apply(&mut self, drive: &BenchDrive) -> Result<(), BenchError>;
+    /// Called once at the end of every bus cycle, after [`Bench::apply`]. A physical bench
+    /// does nothing (time passes on its own); the simulated bench integrates one cycle.
+    fn end_cycle(&mut self) {}
     /// Turns both drives off (best effort on every output, first error returned).
     fn motor_off(&mut self) -> Result<(), BenchError> {
         self.apply(&BenchDrive::OFF)

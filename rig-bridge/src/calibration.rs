@@ -636,8 +636,8 @@ mod tests {
     #[test]
     fn motor_force_constant() {
         let c = Calibration::sim_default();
-        // 0.9 * 14 * 7.68e-3 / 0.019 = 5.093 N/A
-        assert!((c.motor.force_per_amp() - 5.0931).abs() < 1e-3);
-        assert!((c.motor.emf_per_mps() - 14.0 * 7.68e-3 / 0.019).abs() < 1e-9);
+        // 0.9 * 14 * 7.68e-3 / 0.0095 = 10.186 N/A
+        assert!((c.motor.force_per_amp() - 10.1861).abs() < 1e-3);
+        assert!((c.motor.emf_per_mps() - 14.0 * 7.68e-3 / 0.0095).abs() < 1e-9);
     }
 }

@@ -15,5 +15,6 @@ pub mod linux;
 pub mod node;
 pub mod road_servo;
 pub mod safety;
+pub mod shell;
 pub mod sim;
 pub mod table5;

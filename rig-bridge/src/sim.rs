@@ -10,8 +10,9 @@
 //!   deviations from static equilibrium), servo motor `L i_r' = V_r - R i_r - k_E,r z_p'`;
 //!   a disabled road servo holds its plate (brake);
 //! - sensors: 10-bit encoders quantise x1, x3 and z_p to whole counts (round to nearest);
-//!   the accelerometer reads `x2' + g` plus white noise of the stated density through a
-//!   first-order anti-alias filter, quantised to its IIO scale.
+//!   the accelerometer is plant-emulator's model (white noise of the stated density through a
+//!   2nd-order Butterworth anti-alias filter at `sim.accel_bandwidth_hz`, seeded) plus g,
+//!   quantised to its IIO scale (the raw count times `in_accel_scale`).
 //!
 //! The motor values are those of `config/sim-bench.toml` (stated there; assumed, the paper
 //! gives none). Rotor inertia and friction are taken as part of Table 4's masses and damping.
@@ -21,10 +22,8 @@ use crate::calibration::Calibration;
 use plant_emulator::metrics::{MetricSample, RideMetrics};
 use plant_emulator::params::QuarterCarParams;
 use plant_emulator::road::RoadSample;
+use plant_emulator::sensors::{SensorConfig, SensorModel};
 use plant_emulator::sim::{derivative, State};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 
 type Y = [f64; 8];
 
@@ -77,10 +76,8 @@ pub struct SimBench {
     accel_sign: f64,
     gravity: f64,
     accel_scale: f64,
-    noise_sd_per_substep: f64,
-    aa_alpha: f64,
-    accel_f: f64,
-    rng: ChaCha8Rng,
+    accel: SensorModel,
+    accel_now: f64,
     y: Y,
     drive: BenchDrive,
     estop: bool,
@@ -112,8 +109,15 @@ impl SimBench {
         let r = &cal.road_servo.motor;
         let s = &cal.sim;
         let h_s = cycle_s / f64::from(s.substeps);
-        // One-sided density rho: discrete white noise of variance rho^2 / (2 h) per sub-step.
-        let noise_sd = s.accel_noise_density / (2.0 * h_s).sqrt();
+        let accel = SensorModel::new(SensorConfig {
+            encoder_counts_per_m: 0.0,
+            encoder_noise_m: 0.0,
+            accel_noise_density: s.accel_noise_density,
+            accel_antialias_hz: Some(s.accel_bandwidth_hz),
+            accel_quantum_mps2: 0.0,
+            seed: s.seed,
+        })
+        .map_err(|e| BenchError::Config(format!("accelerometer: {e}")))?;
         Ok(SimBench {
             p: params,
             kf_a: m.force_per_amp(),
@@ -137,10 +141,8 @@ impl SimBench {
             accel_sign: cal.accelerometer.polarity.sign(),
             gravity: cal.accelerometer.gravity_mps2,
             accel_scale: s.accel_scale_mps2_per_count,
-            noise_sd_per_substep: noise_sd,
-            aa_alpha: 1.0 - (-2.0 * std::f64::consts::PI * s.accel_bandwidth_hz * h_s).exp(),
-            accel_f: 0.0,
-            rng: ChaCha8Rng::seed_from_u64(s.seed),
+            accel,
+            accel_now: 0.0,
             y: [0.0; 8],
             drive: BenchDrive::OFF,
             estop: false,
@@ -251,12 +253,11 @@ impl SimBench {
                 force_n: f_act,
                 lifted: tyre >= load,
             });
-            // Accelerometer: white noise through the first-order anti-alias filter.
-            let n: f64 = StandardNormal.sample(&mut self.rng);
-            let a_meas = acc + self.noise_sd_per_substep * n;
-            self.accel_f += self.aa_alpha * (a_meas - self.accel_f);
+            self.accel.substep(acc, h);
         }
-        self.t_s += h * f64::from(self.substeps);
+        let cycle_s = h * f64::from(self.substeps);
+        self.accel_now = self.accel.read(0.0, last.2, cycle_s).accel_mps2;
+        self.t_s += cycle_s;
         let y = self.y;
         self.truth = SimTruth {
             t_s: self.t_s,
@@ -280,7 +281,7 @@ impl SimBench {
 
 impl Bench for SimBench {
     fn sample(&mut self) -> Result<BenchSample, BenchError> {
-        let raw = ((self.accel_sign * self.accel_f + self.gravity) / self.accel_scale).round();
+        let raw = ((self.accel_sign * self.accel_now + self.gravity) / self.accel_scale).round();
         Ok(BenchSample {
             sprung_counts: self.counts(self.y[0], 0),
             unsprung_counts: self.counts(self.y[2], 1),
@@ -298,6 +299,10 @@ impl Bench for SimBench {
     fn apply(&mut self, drive: &BenchDrive) -> Result<(), BenchError> {
         self.drive = *drive;
         Ok(())
+    }
+
+    fn end_cycle(&mut self) {
+        self.advance();
     }
 }
 
@@ -355,11 +360,15 @@ mod tests {
         .unwrap();
         b.advance();
         let t = b.truth();
+        // Electrical steady state including the back-EMF of the plates now moving apart.
+        let m = &cal.motor;
+        let i_ss = (r.voltage_v - m.emf_per_mps() * (t.x[1] - t.x[3])) / m.armature_resistance_ohm;
+        assert!((t.motor_current_a - i_ss).abs() < 0.01 * i_ss, "{t:?}");
+        assert!((t.actuator_force_n - m.force_per_amp() * t.motor_current_a).abs() < 1e-9);
         assert!(
-            (t.motor_current_a - r.current_a).abs() < 0.02 * r.current_a,
+            t.actuator_force_n > 9.0 && t.actuator_force_n <= 10.0,
             "{t:?}"
         );
-        assert!((t.actuator_force_n - 10.0).abs() < 0.3, "{t:?}");
         assert!(t.x[1] > 0.0 && t.x[3] < 0.0);
         // Driver disabled: no current, no force.
         b.apply(&BenchDrive::OFF).unwrap();
@@ -379,7 +388,8 @@ mod tests {
             sum2 += a * a;
         }
         let rms = (sum2 / n as f64).sqrt();
-        let expect = 1e-3 * (std::f64::consts::PI / 2.0 * 500.0).sqrt(); // 0.028
+        // 2nd-order Butterworth: noise bandwidth 1.11 f_c -> 0.0236 m/s^2.
+        let expect = 1e-3 * (1.11f64 * 500.0).sqrt();
         assert!(
             (rms / expect - 1.0).abs() < 0.15,
             "rms {rms} expected {expect}"

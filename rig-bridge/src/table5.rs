@@ -219,3 +219,88 @@ pub fn run_case(
 pub fn rms_reduction(passive: &Row, row: &Row) -> f64 {
     1.0 - row.ours.rms_accel_mps2 / passive.ours.rms_accel_mps2
 }
+
+/// The ECU for the table: the `ecu` crate's [`ecu::core::EcuCore`] (LDO-SMC with Section 6's
+/// values, `LdoSmcParams::rig()`, and its Kalman estimator told the bench's encoder step)
+/// behind the protocol: every `SprungSensors` frame is E2E-checked and decoded, the core steps,
+/// and an `ActuatorCommand` (mode ACTIVE after `warmup` good frames, INIT before) answers it.
+/// A rejected or missing sensor frame holds the last command for that period.
+pub struct CoreEcu {
+    core: ecu::core::EcuCore,
+    rx: can_protocol::Receiver<can_protocol::SensorSample>,
+    tx: can_protocol::Sender<can_protocol::Command>,
+    good: u32,
+    warmup: u32,
+}
+
+impl CoreEcu {
+    /// The rig ECU for an encoder of `position_step_m` [m per count].
+    pub fn rig(position_step_m: f64) -> CoreEcu {
+        Self::with_params(ecu::controller::LdoSmcParams::rig(), position_step_m)
+    }
+
+    /// As [`CoreEcu::rig`] with explicit LDO-SMC parameters.
+    pub fn with_params(params: ecu::controller::LdoSmcParams, position_step_m: f64) -> CoreEcu {
+        use ecu::controller::ObserverForm;
+        use ecu::estimator::KalmanModel;
+        let model = KalmanModel {
+            position_step_m,
+            ..KalmanModel::default()
+        };
+        let limits = ecu::core::Limits {
+            v_max: 100.0,
+            rate_max: 1e6,
+        };
+        CoreEcu {
+            core: ecu::core::ldo_smc_kalman(
+                params,
+                ObserverForm::MeasuredAccel,
+                &model,
+                limits,
+                CYCLE_US as f64 * 1e-6,
+            ),
+            rx: can_protocol::Receiver::new(),
+            tx: can_protocol::Sender::new(),
+            good: 0,
+            warmup: 10,
+        }
+    }
+}
+
+impl EcuPeer for CoreEcu {
+    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>) {
+        use can_protocol::AppMessage as _;
+        if rx.frame.raw_id() != can_protocol::SensorSample::SPEC.id {
+            return;
+        }
+        use embedded_can::Frame as _;
+        let counter = can_protocol::messages::SprungSensors::try_from(rx.frame.data())
+            .map(|m| m.alive_counter_phys() as u8)
+            .unwrap_or(0);
+        let r = self.rx.receive_frame(&rx.frame, rx.t_us);
+        let Some(s) = r.value else { return };
+        self.good = self.good.saturating_add(1);
+        let active = self.good > self.warmup;
+        let y = ecu::estimator::Measurement {
+            position_m: s.position_m,
+            accel_mps2: s.accel_mps2,
+        };
+        let v = match self.core.step(&y, active) {
+            Some(o) => o.applied.v,
+            None => 0.0,
+        };
+        let cmd = can_protocol::Command {
+            mode: if active {
+                can_protocol::EcuMode::Active
+            } else {
+                can_protocol::EcuMode::Init
+            },
+            sensor_counter_echo: counter,
+            v,
+        };
+        if let Ok(f) = self.tx.encode(&cmd) {
+            out.push(f);
+        }
+    }
+    fn on_tick(&mut self, _now_us: u64, _out: &mut Vec<CanFrame>) {}
+}
