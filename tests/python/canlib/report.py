@@ -34,6 +34,12 @@ def print_summary(write):
         write("==== vcan tier measurements (this VM run; see tests/artifacts/vcan-measurements.json) ====")
         for key, val in data.items():
             write(f"{key}: {json.dumps(val)}")
+        ecu = data.get("ecu_reaction_latency")
+        for base in ("kernel_one_way_send_to_rx_timestamp", "kernel_rx_to_echo_rx_python_raw"):
+            b = data.get(base)
+            if ecu and b and ecu.get("p99_us") and b.get("p99_us"):
+                write(f"ECU reaction p99 / {base} p99 = {ecu['p99_us'] / b['p99_us']:.2f} "
+                      f"(p50 ratio {ecu['p50_us'] / b['p50_us']:.2f}; goal p99 <= 2x the bare round trip)")
     if FAULT_RESULTS.exists():
         rows = [json.loads(x) for x in FAULT_RESULTS.read_text().splitlines() if x.strip()]
         write("")

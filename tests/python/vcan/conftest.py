@@ -14,7 +14,21 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def pytest_terminal_summary(terminalreporter):
-    from canlib.report import print_summary
+_RAN = {"vcan": False}
 
-    print_summary(terminalreporter.write_line)
+
+def pytest_sessionstart(session):
+    """Measurements and the fault table are of this run only."""
+    if Path("/sys/class/net/vcan0").exists():
+        from canlib.report import FAULT_RESULTS, MEASUREMENTS
+
+        for f in (FAULT_RESULTS, MEASUREMENTS):
+            f.unlink(missing_ok=True)
+        _RAN["vcan"] = True
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _RAN["vcan"]:
+        from canlib.report import print_summary
+
+        print_summary(terminalreporter.write_line)

@@ -1,0 +1,364 @@
+"""Start the real nodes on vcan, switch faults, and judge what the capture shows.
+
+Topology (every fault test): the plant on vcan1, the ECU on vcan0, can-gw forwarding between
+them (the sensor route owned by tools/splice.py, which applies per-frame faults), a candump -L
+capture of both interfaces kept as the test's artifact. Extra frames (spoofs, floods) are
+injected with raw sockets.
+
+    with Rig(artifact_dir) as rig:
+        rig.start()
+        rig.wait_ecu("ACTIVE", timeout=10)
+        fault = rig.fault({"op": "drop", "count": 3})
+        rig.sleep(0.5)
+    verdict = rig.analysis()            # after the with-block: capture parsed
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from . import rawcan
+from .capture import Candump, Frame
+from .dbc import REPO_ROOT, e2e_spec, message
+from .e2echeck import Checker
+from .stats import summary_us
+from .tools import binary
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+SENSOR, COMMAND, ECU_STATUS, PLANT_STATUS = "SprungSensors", "ActuatorCommand", "EcuStatus", "PlantStatus"
+PLANT_IF, ECU_IF = "vcan1", "vcan0"
+
+
+def choices(msg_name: str, sig_name: str) -> dict[str, int]:
+    """Label -> value of a DBC enumeration (VAL_ table)."""
+    sig = message(msg_name).get_signal_by_name(sig_name)
+    return {str(label): int(value) for value, label in sig.choices.items()}
+
+
+ECU_STATE = choices(ECU_STATUS, "EcuState")
+ECU_MODE = choices(COMMAND, "EcuMode")
+PLANT_STATE = choices(PLANT_STATUS, "PlantState")
+
+
+def scenario_path() -> Path | None:
+    env = os.environ.get("CANTEST_SCENARIO")
+    if env:
+        return REPO_ROOT / env
+    files = sorted((REPO_ROOT / "scenarios").glob("*.toml"))
+    pref = [f for f in files if "road1" in f.name and "dead" in f.name] or [f for f in files if "road1" in f.name]
+    return (pref or files or [None])[0]
+
+
+def missing_prerequisites() -> str | None:
+    for b in ("ecu", "plant-emulator"):
+        if binary(b) is None:
+            return f"target/*/{b} not built (cargo build --release -p ecu -p plant-emulator)"
+    if scenario_path() is None or not scenario_path().exists():
+        return "no scenario file in scenarios/"
+    if not (REPO_ROOT / "ecu" / "config" / "car.toml").exists():
+        return "ecu/config/car.toml missing"
+    return None
+
+
+class Node:
+    def __init__(self, name: str, argv: list[str], log: Path):
+        self.name, self.argv = name, [str(a) for a in argv]
+        self._log = open(log, "ab")
+        self._log.write(f"$ {' '.join(self.argv)}\n".encode())
+        self._log.flush()
+        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
+        self.t_start = time.time()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGTERM, timeout=10.0) -> int:
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+class Monitor(threading.Thread):
+    """Collects EcuStatus / PlantStatus / ActuatorCommand frames seen on vcan0 (raw socket, kernel
+    timestamps) so a test can wait for a state while it runs."""
+
+    def __init__(self, iface=ECU_IF):
+        super().__init__(daemon=True)
+        ids = [message(n).frame_id for n in (ECU_STATUS, PLANT_STATUS)]
+        self.sock = rawcan.open_raw(iface, filters=[(i, 0x7FF) for i in ids], timestamps=True)
+        self.sock.settimeout(0.2)
+        self.frames: list[Frame] = []
+        self.lock = threading.Lock()
+        self.running = True
+
+    def run(self):
+        while self.running:
+            try:
+                fid, data, t = rawcan.recv_ts(self.sock)
+            except (socket.timeout, OSError):
+                continue
+            with self.lock:
+                self.frames.append(Frame(t, ECU_IF, fid, data))
+
+    def latest(self, name: str) -> tuple[float, dict] | None:
+        fid = message(name).frame_id
+        with self.lock:
+            for f in reversed(self.frames):
+                if f.id == fid:
+                    return f.t, f.decode()
+        return None
+
+    def stop(self):
+        self.running = False
+        self.join(2)
+        self.sock.close()
+
+
+class Rig:
+    def __init__(self, artifact_dir: Path, timing: str | None = None):
+        self.dir = Path(artifact_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.timing = timing or os.environ.get("CANTEST_TIMING", "realtime")
+        self.ecu: Node | None = None
+        self.plant: Node | None = None
+        self.exits: dict[str, list[int]] = {"ecu": [], "plant": []}
+        self.frames: list[Frame] = []
+        self.events: list[tuple[float, str]] = []
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def __enter__(self):
+        subprocess.run(["cangw", "-F"], capture_output=True)
+        self.capture = Candump(self.dir / "candump.log", [ECU_IF, PLANT_IF])
+        self.routes = []
+        for src, dst, name in ((PLANT_IF, ECU_IF, PLANT_STATUS), (PLANT_IF, ECU_IF, "UnsprungMonitor"),
+                               (ECU_IF, PLANT_IF, COMMAND), (ECU_IF, PLANT_IF, ECU_STATUS),
+                               (ECU_IF, PLANT_IF, "EcuStats")):
+            self.route(src, dst, message(name).frame_id, True)
+        self.splice = subprocess.Popen([sys.executable, str(TOOLS / "splice.py"), "--src", PLANT_IF, "--dst", ECU_IF,
+                                        "--id", str(message(SENSOR).frame_id)],
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        ready = self.splice.stdout.readline().strip()
+        assert ready == "ready", f"splice did not start: {ready!r}"
+        self.monitor = Monitor()
+        self.monitor.start()
+        return self
+
+    def route(self, src, dst, fid, on: bool):
+        rule = ["-s", src, "-d", dst, "-e", "-f", f"{fid:03X}:7FF"]
+        subprocess.run(["cangw", "-A" if on else "-D", *rule], check=True, capture_output=True)
+        self.event(f"route {src}->{dst} {fid:03X} {'on' if on else 'off'}")
+
+    def __exit__(self, *exc):
+        for name in ("ecu", "plant"):
+            node = getattr(self, name)
+            if node is not None:
+                self.exits[name].append(node.stop())
+        self.monitor.stop()
+        self.splice.stdin.close()
+        self.splice.wait(20)
+        subprocess.run(["cangw", "-F"], capture_output=True)
+        self.frames = self.capture.stop()
+        (self.dir / "events.json").write_text(json.dumps(self.events, indent=0))
+
+    def event(self, what: str):
+        self.events.append((time.time(), what))
+
+    def start_plant(self):
+        exe = binary("plant-emulator")
+        self.plant = Node("plant", [exe, "--can", PLANT_IF, "--scenario", scenario_path(), "--timing", self.timing],
+                          self.dir / "plant.log")
+        self.event("plant started")
+
+    def start_ecu(self):
+        exe = binary("ecu")
+        self.ecu = Node("ecu", [exe, "--can", ECU_IF, "--config", REPO_ROOT / "ecu" / "config" / "car.toml"],
+                        self.dir / "ecu.log")
+        self.event("ecu started")
+
+    def start(self):
+        self.start_ecu()
+        self.start_plant()
+
+    def stop_node(self, name: str, sig=signal.SIGTERM) -> int:
+        node = getattr(self, name)
+        self.event(f"{name} signal {sig.name}")
+        rc = node.stop(sig)
+        self.exits[name].append(rc)
+        setattr(self, name, None)
+        return rc
+
+    # -- waiting ------------------------------------------------------------------------------
+    def sleep(self, s: float):
+        time.sleep(s)
+
+    def wait_ecu(self, state: str, timeout: float = 10.0) -> float:
+        """Wait for an EcuStatus with EcuState == state; returns its time."""
+        return self._wait(ECU_STATUS, "EcuState", ECU_STATE[state], timeout)
+
+    def wait_plant(self, state: str, timeout: float = 10.0) -> float:
+        return self._wait(PLANT_STATUS, "PlantState", PLANT_STATE[state], timeout)
+
+    def _wait(self, msg, sig, value, timeout):
+        t_end = time.time() + timeout
+        t0 = time.time()
+        while time.time() < t_end:
+            got = self.monitor.latest(msg)
+            if got and got[0] >= t0 - 0.05 and got[1].get(sig) == value:
+                return got[0]
+            for n in (self.ecu, self.plant):
+                if n is not None and not n.alive():
+                    raise AssertionError(f"{n.name} exited with {n.proc.returncode} while waiting for {sig}={value}")
+            time.sleep(0.02)
+        last = self.monitor.latest(msg)
+        raise AssertionError(f"timeout waiting for {msg}.{sig} == {value}; last {last}")
+
+    # -- faults -------------------------------------------------------------------------------
+    def fault(self, cmd: dict) -> dict:
+        """A sensor-path fault (see tools/splice.py); returns when can-gw forwards again."""
+        self.event(f"fault {json.dumps(cmd)}")
+        self.splice.stdin.write(json.dumps(cmd) + "\n")
+        self.splice.stdin.flush()
+        line = self.splice.stdout.readline().strip()
+        kind, _, payload = line.partition(" ")
+        assert kind == "ok", f"splice: {line}"
+        res = json.loads(payload)
+        self.event(f"fault done {cmd['op']}")
+        return res
+
+    def inject(self, iface: str, frames: list[tuple[int, bytes]], rate_hz: float) -> tuple[int, float]:
+        """Send frames paced at rate_hz (schedule-based); returns (sent, seconds)."""
+        s = rawcan.open_raw(iface, filters=[])
+        period = 1.0 / rate_hz
+        t0 = time.monotonic()
+        t_next = t0
+        sent = 0
+        for fid, data in frames:
+            now = time.monotonic()
+            if t_next > now:
+                time.sleep(t_next - now)
+            try:
+                s.send(rawcan.pack(fid, data))
+                sent += 1
+            except OSError:
+                pass
+            t_next += period
+        s.close()
+        return sent, time.monotonic() - t0
+
+    # -- judging the capture ------------------------------------------------------------------
+    def on(self, iface: str, name: str) -> list[Frame]:
+        fid = message(name).frame_id
+        return [f for f in self.frames if f.channel == iface and f.id == fid]
+
+
+class Analysis:
+    """What the capture of vcan0 (the ECU's side) and vcan1 (the plant's side) shows."""
+
+    def __init__(self, rig: Rig):
+        self.rig = rig
+        sens_spec = e2e_spec(SENSOR)
+        self.t_safe = sens_spec.timeout_ms / 1000.0
+        self.cycle = sens_spec.cycle_ms / 1000.0
+        chk = Checker(SENSOR)
+        self.sensors = [(f, chk.check(f.data)) for f in rig.on(ECU_IF, SENSOR)]
+        self.commands = [(f, f.decode()) for f in rig.on(ECU_IF, COMMAND) if len(f.data) == e2e_spec(COMMAND).dlc]
+        self.ecu_status = [(f, f.decode()) for f in rig.on(ECU_IF, ECU_STATUS) if f.decode()]
+        self.plant_status = [(f, f.decode()) for f in rig.on(PLANT_IF, PLANT_STATUS) if f.decode()]
+
+    def valid_sensor_times(self):
+        return [f.t for f, v in self.sensors if v == "ok"]
+
+    def commands_from_bad_frames(self) -> list[dict]:
+        """Commands in ACTIVE/DEGRADED whose SensorCounterEcho matches no valid sensor frame
+        received on vcan0 within T_safe before the command (computed from an invalid or stale frame)."""
+        bad = []
+        live = {ECU_MODE["ACTIVE"], ECU_MODE["DEGRADED"]}
+        sensors = [(f.t, sens_counter(f), v) for f, v in self.sensors]
+        j = 0
+        window = []
+        for f, sig in self.commands:
+            if sig["EcuMode"] not in live:
+                continue
+            while j < len(sensors) and sensors[j][0] <= f.t:
+                window.append(sensors[j])
+                j += 1
+            window = [w for w in window if w[0] >= f.t - self.t_safe]
+            echo = sig["SensorCounterEcho"]
+            if not any(c == echo and v == "ok" for _t, c, v in window):
+                bad.append({"t": f.t, "echo": echo, "mode": sig["EcuMode"],
+                            "candidates": [(round(t, 6), c, v) for t, c, v in window if c == echo]})
+        return bad
+
+    def first(self, seq, pred, after: float, before: float | None = None):
+        for f, sig in seq:
+            if f.t >= after and (before is None or f.t <= before) and pred(sig):
+                return f.t
+        return None
+
+    def ecu_first_safe(self, after: float):
+        """First indication of SAFE (a command with EcuMode SAFE, or EcuStatus SAFE) after t."""
+        a = self.first(self.commands, lambda s: s["EcuMode"] == ECU_MODE["SAFE"], after)
+        b = self.first(self.ecu_status, lambda s: s["EcuState"] == ECU_STATE["SAFE"], after)
+        cands = [x for x in (a, b) if x is not None]
+        return (min(cands), "command" if a is not None and min(cands) == a else "status") if cands else (None, None)
+
+    def ecu_first_detect(self, after: float):
+        """First frame showing the ECU noticed something: a fault flag, a state other than ACTIVE,
+        or a rejected-frame counter above its value before `after`."""
+        before = [s for f, s in self.ecu_status if f.t < after]
+        base = before[-1]["RejectedFrames"] if before else 0
+        a = self.first(self.ecu_status, lambda s: s["EcuState"] != ECU_STATE["ACTIVE"] or s["FaultSensorInvalid"]
+                       or s["FaultSensorTimeout"] or s["FaultDegraded"] or s["RejectedFrames"] != base, after)
+        b = self.first(self.commands, lambda s: s["EcuMode"] != ECU_MODE["ACTIVE"], after)
+        cands = [x for x in (a, b) if x is not None]
+        return min(cands) if cands else None
+
+    def rejected_between(self, t0: float, t1: float) -> int | None:
+        before = [s["RejectedFrames"] for f, s in self.ecu_status if f.t < t0]
+        after = [s["RejectedFrames"] for f, s in self.ecu_status if f.t <= t1]
+        if not before or not after:
+            return None
+        return (after[-1] - before[-1]) % 256
+
+    def ecu_active_after(self, t: float):
+        return self.first(self.ecu_status, lambda s: s["EcuState"] == ECU_STATE["ACTIVE"], t)
+
+    def plant_first(self, pred, after: float):
+        return self.first(self.plant_status, pred, after)
+
+    def reaction_latency(self, t0=None, t1=None) -> dict:
+        """Sensor frame in -> command out on vcan0 (candump kernel timestamps), matched by
+        SensorCounterEcho to the latest sensor frame with that counter."""
+        lat = []
+        last_by_counter = {}
+        events = sorted([(f.t, 0, f) for f, v in self.sensors if v == "ok"] +
+                        [(f.t, 1, (f, s)) for f, s in self.commands], key=lambda e: (e[0], e[1]))
+        for t, kind, obj in events:
+            if t0 is not None and t < t0 or t1 is not None and t > t1:
+                continue
+            if kind == 0:
+                last_by_counter[sens_counter(obj)] = t
+            else:
+                f, s = obj
+                ts = last_by_counter.pop(s["SensorCounterEcho"], None)
+                if ts is not None and 0 <= t - ts < 0.05:
+                    lat.append(t - ts)
+        return summary_us(lat)
+
+
+def sens_counter(f: Frame) -> int | None:
+    return e2e_spec(SENSOR).counter(f.data) if len(f.data) == e2e_spec(SENSOR).dlc else None

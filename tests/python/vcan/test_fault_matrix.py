@@ -1,0 +1,336 @@
+"""The fault matrix of issue 6 against the real ECU and plant binaries on vcan.
+
+Each test starts both nodes (plant on vcan1, ECU on vcan0, can-gw between them), waits for
+ACTIVE / RUNNING, applies one fault, and judges the candump capture (kept in
+tests/artifacts/vcan/<test>/candump.log). Pass criteria, for every test:
+  - no command in ACTIVE/DEGRADED is computed from an invalid or stale sensor frame
+    (its SensorCounterEcho matches a valid frame received within T_safe before it);
+  - if valid sensor data stopped for longer than T_safe + one cycle, the ECU shows SAFE within
+    T_safe + one cycle of the last valid frame (+ one EcuStatus period when only the status
+    frame shows it);
+  - the ECU is ACTIVE again within RECOVER_S after clean data returns;
+  - the plant shows CMD_TIMEOUT (zero force) within its command timeout (+ one PlantStatus
+    period) whenever commands stop;
+  - no process crashes (exit status 0 on the final SIGTERM, or the intended signal).
+T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs / GenMsgCycleTime.
+"""
+
+from __future__ import annotations
+
+import random
+import signal
+import time
+
+import pytest
+
+from canlib.capture import ARTIFACTS
+from canlib.dbc import DB, e2e_spec, message
+from canlib.measure import record
+from canlib.report import record_fault
+from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_STATUS, PLANT_IF, PLANT_STATE, PLANT_STATUS,
+                        SENSOR, Analysis, Rig, missing_prerequisites)
+
+pytestmark = pytest.mark.faults
+
+RECOVER_S = 3.0
+START_S = 30.0  # the VM is slow to start processes
+SENS = e2e_spec(SENSOR)
+CMD = e2e_spec(COMMAND)
+T_SAFE = SENS.timeout_ms / 1000.0
+CYCLE = SENS.cycle_ms / 1000.0
+T_CMD = CMD.timeout_ms / 1000.0
+ECU_STATUS_PERIOD = e2e_spec(ECU_STATUS).cycle_ms / 1000.0
+PLANT_STATUS_PERIOD = e2e_spec(PLANT_STATUS).cycle_ms / 1000.0
+
+
+@pytest.fixture(autouse=True)
+def _needs_nodes():
+    why = missing_prerequisites()
+    if why:
+        pytest.skip(f"fault matrix needs the real nodes: {why}")
+
+
+@pytest.fixture
+def artifact_dir(request):
+    d = ARTIFACTS / "vcan" / request.node.name.replace("/", "_").replace("[", "-").replace("]", "")
+    d.mkdir(parents=True, exist_ok=True)
+    for f in d.glob("*"):
+        f.unlink()
+    return d
+
+
+def _started(rig: Rig):
+    rig.start()
+    rig.wait_plant("RUNNING", START_S)
+    rig.wait_ecu("ACTIVE", START_S)
+    rig.sleep(0.5)
+
+
+def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect: bool, note: str = "",
+           expect_plant_timeout: bool = False, allow_exit: dict | None = None) -> dict:
+    an = Analysis(rig)
+    problems = []
+    # 1. no command from an invalid or stale frame
+    bad_cmds = an.commands_from_bad_frames()
+    if bad_cmds:
+        problems.append(f"{len(bad_cmds)} commands from invalid/stale frames, first {bad_cmds[:2]}")
+    # 2. SAFE when valid data stopped for longer than T_safe + 1 cycle
+    valid = [t for t in an.valid_sensor_times() if t_fault0 - 0.2 <= t <= t_fault1 + 0.5]
+    gaps = [(b - a, a) for a, b in zip(valid, valid[1:])]
+    gap, t_last = max(gaps) if gaps else (None, None)
+    safe_ms = None
+    if gap is not None and gap > T_SAFE + CYCLE:
+        t_safe, via = an.ecu_first_safe(t_last)
+        allowed = T_SAFE + CYCLE + (ECU_STATUS_PERIOD if via == "status" else 0.0)
+        if t_safe is None:
+            problems.append(f"valid sensor data stopped {gap * 1e3:.1f} ms, ECU never showed SAFE")
+        else:
+            safe_ms = (t_safe - t_last) * 1e3
+            if t_safe - t_last > allowed:
+                problems.append(f"SAFE after {safe_ms:.1f} ms (via {via}), allowed {allowed * 1e3:.0f} ms")
+    # detection
+    t_det = an.ecu_first_detect(t_fault0)
+    detected = t_det is not None and t_det <= t_fault1 + 1.0
+    if expect_detect and not detected:
+        problems.append("fault not detected by the ECU")
+    det_ms = (t_det - t_fault0) * 1e3 if detected else None
+    # 3. recovery
+    t_clean = next((t for t in an.valid_sensor_times() if t > t_fault1), None)
+    t_act = an.ecu_active_after(t_fault1) if t_clean is not None else None
+    rec_ms = (t_act - t_fault1) * 1e3 if t_act is not None else None
+    if t_act is None or t_act - t_fault1 > RECOVER_S:
+        problems.append(f"ECU not ACTIVE within {RECOVER_S} s after the fault ended")
+    # 4. plant zero force when commands stop
+    plant_ms = None
+    if expect_plant_timeout:
+        cmds = [f.t for f, _s in an.commands if t_fault0 - 0.2 <= f.t] 
+        t_last_cmd = max([t for t in cmds if t <= t_fault0 + 0.05] or [t_fault0])
+        t_to = an.plant_first(lambda s: s["PlantState"] == PLANT_STATE["CMD_TIMEOUT"] or s["FlagCmdTimeout"],
+                              t_last_cmd)
+        if t_to is None:
+            problems.append("plant never showed CMD_TIMEOUT")
+        else:
+            plant_ms = (t_to - t_last_cmd) * 1e3
+            if t_to - t_last_cmd > T_CMD + PLANT_STATUS_PERIOD:
+                problems.append(f"plant CMD_TIMEOUT after {plant_ms:.1f} ms > {(T_CMD + PLANT_STATUS_PERIOD) * 1e3:.0f}")
+    # 5. no crash
+    allow_exit = allow_exit or {}
+    for name, codes in rig.exits.items():
+        for rc in codes:
+            if rc != 0 and rc not in allow_exit.get(name, ()):
+                problems.append(f"{name} exit status {rc}")
+    rejected = an.rejected_between(t_fault0 - 0.05, t_fault1 + 0.3)
+    row = {"fault": fault, "detected": detected, "detection_ms": det_ms, "recovery_ms": rec_ms,
+           "rejected": rejected, "safe_ms": safe_ms, "max_valid_gap_ms": gap * 1e3 if gap else None,
+           "plant_timeout_ms": plant_ms, "passed": not problems,
+           "note": "; ".join(p for p in [note] + problems if p)}
+    record_fault(row)
+    (rig.dir / "verdict.txt").write_text("\n".join(problems) or "pass")
+    return row
+
+
+def _sensor_fault(artifact_dir, fault: str, cmd: dict, expect_detect=True, settle=1.0):
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        res = rig.fault(cmd)
+        affected = [a["t_rx"] for a in res["affected"]]
+        t0 = min(affected) if affected else res["t_start"]
+        t1 = max(affected) if affected else res["t_end"]
+        rig.sleep(settle + RECOVER_S / 2)
+    row = _judge(rig, fault, t0, t1, expect_detect, note=f"{len(affected)} frames affected")
+    assert row["passed"], row["note"]
+
+
+def test_sensor_loss_1_frame(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor loss 1 frame", {"op": "drop", "count": 1})
+
+
+def test_sensor_loss_burst_3(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor loss burst of 3", {"op": "drop", "count": 3})
+
+
+def test_sensor_loss_20ms(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor loss 20 ms", {"op": "drop_for", "ms": 20})
+
+
+def test_sensor_loss_10pct_random(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor loss 10 % random (1 s)", {"op": "drop_random", "p": 0.1, "ms": 1000, "seed": 6})
+
+
+def test_sensor_delay_2ms(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor delay 2 ms (1 s)", {"op": "delay", "ms": 2, "for_ms": 1000},
+                  expect_detect=False)
+
+
+def test_sensor_delay_5ms_jitter(artifact_dir):
+    _sensor_fault(artifact_dir, "sensor delay 0-5 ms jitter (1 s)",
+                  {"op": "delay", "ms": 0, "jitter_ms": 5, "for_ms": 1000, "seed": 3})
+
+
+def test_crc_corruption(artifact_dir):
+    _sensor_fault(artifact_dir, "CRC corruption (5 frames)", {"op": "corrupt", "count": 5, "byte": 3, "xor": 0x10})
+
+
+def test_counter_stuck(artifact_dir):
+    _sensor_fault(artifact_dir, "counter stuck 20 ms", {"op": "counter_stuck", "ms": 20})
+
+
+def test_counter_jump(artifact_dir):
+    _sensor_fault(artifact_dir, "counter jump (+8, injected)", {"op": "counter_jump", "by": 8})
+
+
+def test_wrong_dlc(artifact_dir):
+    _sensor_fault(artifact_dir, "wrong DLC (5 frames)", {"op": "dlc", "count": 5, "dlc": SENS.dlc - 1})
+
+
+def test_out_of_range_value(artifact_dir):
+    sig = message(SENSOR).get_signal_by_name("SprungPosition")
+    beyond = sig.maximum + 20 * sig.scale  # representable in the bits, outside the DBC range
+    _sensor_fault(artifact_dir, "out-of-range position (5 frames)",
+                  {"op": "set_signal", "count": 5, "signal": "SprungPosition", "value": beyond})
+
+
+def test_unknown_id_flood(artifact_dir):
+    """Unknown-id frames on the ECU's bus at >= 90 % of a 500 kbit/s bus for 1 s: the ECU
+    keeps ACTIVE and answers (>= 95 % of valid sensor frames answered)."""
+    bits = 8 * 8 + 47 + (34 + 8 * 8 - 1) // 4  # worst-case stuffed 8-byte standard frame
+    rate = 0.9 * 500_000 / bits
+    n = int(rate * 1.0)
+    unknown = 0x7FE
+    assert unknown not in [m.frame_id for m in DB.messages]
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        rng = random.Random(1)
+        t0 = time.time()
+        sent, secs = rig.inject(ECU_IF, [(unknown, rng.randbytes(8)) for _ in range(n)], rate)
+        t1 = time.time()
+        rig.sleep(RECOVER_S / 2)
+    an = Analysis(rig)
+    flood = [f for f in rig.frames if f.channel == ECU_IF and f.id == unknown]
+    span = (flood[-1].t - flood[0].t) if len(flood) > 1 else secs
+    load = len(flood) * bits / span / 500_000 if span > 0 else 0.0
+    valid = [f for f, v in an.sensors if v == "ok" and t0 <= f.t <= t1]
+    answered = [f for f, s in an.commands if t0 <= f.t <= t1 + 0.01]
+    ratio = len(answered) / max(1, len(valid))
+    row = _judge(rig, "unknown-id flood", t0, t1, expect_detect=False,
+                 note=f"flood {len(flood)} frames, {load * 100:.0f} % of 500 kbit/s; {ratio * 100:.0f} % answered")
+    assert load >= 0.9, f"flood reached only {load * 100:.0f} % of the bus in this VM (goal >= 90 %)"
+    assert ratio >= 0.95, f"only {ratio * 100:.0f} % of sensor frames answered during the flood"
+    assert row["passed"], row["note"]
+
+
+def test_spoofed_actuator_command(artifact_dir):
+    """A third node sends valid-CRC ActuatorCommand frames with its own counter sequence on the
+    plant's bus: the plant must flag FlagSpoofDetected."""
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        frames = [(CMD.frame_id, CMD.encode({"EcuMode": ECU_MODE["ACTIVE"], "SensorCounterEcho": 0,
+                                              "ControlInput": 500.0}, counter=(7 * i) & 0x0F)) for i in range(200)]
+        t0 = time.time()
+        rig.inject(PLANT_IF, frames, 1000)
+        t1 = time.time()
+        rig.sleep(RECOVER_S / 2)
+    an = Analysis(rig)
+    t_flag = an.plant_first(lambda s: s["FlagSpoofDetected"] == 1, t0)
+    row = _judge(rig, "spoofed actuator command", t0, t1, expect_detect=False,
+                 note=f"plant spoof flag {'after %.1f ms' % ((t_flag - t0) * 1e3) if t_flag else 'never'}")
+    assert t_flag is not None and t_flag <= t1 + 0.1, "plant did not flag the conflicting counter sequence"
+    assert row["passed"], row["note"]
+
+
+def test_command_loss_toward_plant(artifact_dir):
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rig.route(ECU_IF, PLANT_IF, CMD.frame_id, False)
+        rig.sleep(0.1)
+        rig.route(ECU_IF, PLANT_IF, CMD.frame_id, True)
+        t1 = time.time()
+        rig.sleep(RECOVER_S / 2)
+    an = Analysis(rig)
+    t_run = an.plant_first(lambda s: s["PlantState"] == PLANT_STATE["RUNNING"] and not s["FlagCmdTimeout"], t1)
+    row = _judge(rig, "command loss toward plant 100 ms", t0, t1, expect_detect=False, expect_plant_timeout=True,
+                 note=f"plant RUNNING again {'after %.0f ms' % ((t_run - t1) * 1e3) if t_run else 'never'}")
+    assert t_run is not None, "plant did not return to RUNNING"
+    assert row["passed"], row["note"]
+
+
+def test_ecu_killed(artifact_dir):
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rig.stop_node("ecu", signal.SIGKILL)
+        rig.sleep(0.5)
+        rig.start_ecu()  # so the recovery criterion is judged too
+        rig.wait_ecu("ACTIVE", START_S)
+        t1 = t0 + 0.5
+        rig.sleep(0.5)
+    row = _judge(rig, "ECU killed (SIGKILL), restarted", t0, t1, expect_detect=False, expect_plant_timeout=True,
+                 allow_exit={"ecu": (-signal.SIGKILL,)})
+    assert row["passed"], row["note"]
+
+
+def test_ecu_restarted(artifact_dir):
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rc = rig.stop_node("ecu", signal.SIGTERM)
+        rig.start_ecu()
+        rig.wait_ecu("ACTIVE", START_S)
+        t1 = time.time()
+        rig.sleep(0.5)
+    row = _judge(rig, "ECU restarted (SIGTERM + start)", t0, t1, expect_detect=False, expect_plant_timeout=True,
+                 note=f"ECU exit {rc}")
+    assert row["passed"], row["note"]
+
+
+def test_plant_restarted(artifact_dir):
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rig.stop_node("plant", signal.SIGTERM)
+        rig.sleep(0.2)
+        rig.start_plant()
+        rig.wait_plant("RUNNING", START_S)
+        t1 = time.time()
+        rig.sleep(RECOVER_S / 2)
+    row = _judge(rig, "plant restarted", t0, t1, expect_detect=True)
+    assert row["passed"], row["note"]
+
+
+def test_ecu_sigterm(artifact_dir):
+    """SIGTERM: the ECU leaves cleanly (exit 0) and the plant goes to zero force."""
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rc = rig.stop_node("ecu", signal.SIGTERM)
+        rig.sleep(0.3)
+        t1 = time.time()
+        rig.start_ecu()
+        rig.wait_ecu("ACTIVE", START_S)
+        rig.sleep(0.3)
+    an = Analysis(rig)
+    last_cmds = [s for f, s in an.commands if t0 - 0.05 <= f.t <= t1]
+    row = _judge(rig, "ECU stopped with SIGTERM", t0, t1, expect_detect=False, expect_plant_timeout=True,
+                 note=f"exit {rc}; last command mode {last_cmds[-1]['EcuMode'] if last_cmds else '-'}")
+    assert rc == 0, f"ECU exit status {rc} on SIGTERM"
+    assert row["passed"], row["note"]
+
+
+def test_reaction_latency(artifact_dir):
+    """ECU reaction latency on vcan0 (sensor frame in -> command out, candump timestamps) over
+    5 s of clean running, recorded beside the kernel round trips of this same VM run."""
+    with Rig(artifact_dir) as rig:
+        _started(rig)
+        t0 = time.time()
+        rig.sleep(5.0)
+        t1 = time.time()
+    an = Analysis(rig)
+    lat = an.reaction_latency(t0, t1)
+    valid = [f for f, v in an.sensors if v == "ok" and t0 <= f.t <= t1]
+    rate = len(valid) / (t1 - t0)
+    record("ecu_reaction_latency", {**lat, "sensor_rate_hz": round(rate, 1)})
+    assert lat["n"] > 0.5 * len(valid), lat
+    assert not an.commands_from_bad_frames()
+
+
