@@ -123,6 +123,9 @@ pub struct ControllerConfig {
     pub w: f64,
     /// Observer form.
     pub observer: ObserverKind,
+    /// Prediction of d1 into the hold interval for eq (29), `d1_hat + lead d1_rate` [s]
+    /// (type-2 observer only; T/2 compensates the zero-order hold).
+    pub d1_lead_s: f64,
     /// Skyhook damping [N s/m] (skyhook only).
     pub skyhook_c: f64,
     /// Actuator-gain ratio range over which stability is required.
@@ -144,6 +147,7 @@ impl Default for ControllerConfig {
             s: p.s,
             w: 200.0,
             observer: ObserverKind::MeasuredAccel2,
+            d1_lead_s: 0.0005,
             skyhook_c: 2500.0,
             gain_ratio_min: 0.5,
             gain_ratio_max: 2.0,
@@ -405,6 +409,7 @@ impl EcuConfig {
         range("controller.k1", c.k1, 0.0, 1e4)?;
         range("controller.S", c.s, 0.0, 1e4)?;
         range("controller.w", c.w, 1e-3, 1e7)?;
+        range("controller.d1_lead_s", c.d1_lead_s, 0.0, self.dt())?;
         range("controller.skyhook_c", c.skyhook_c, 0.0, 1e6)?;
         range("controller.gain_ratio_min", c.gain_ratio_min, 0.01, 1.0)?;
         range("controller.gain_ratio_max", c.gain_ratio_max, 1.0, 100.0)?;
@@ -499,7 +504,7 @@ impl EcuConfig {
             self.controller.gain_ratio_min,
             self.controller.gain_ratio_max,
         );
-        let r = crate::stability::check(&p, self.form(), dt, gr);
+        let r = crate::stability::check_lead(&p, self.form(), dt, gr, self.controller.d1_lead_s);
         if r.spectral_radius < 1.0 {
             return Ok(());
         }
@@ -562,7 +567,9 @@ impl EcuConfig {
             )),
         };
         let controller = match self.controller.kind {
-            ControllerKind::LdoSmc => AnyController::LdoSmc(LdoSmc::new(p, self.form(), dt)),
+            ControllerKind::LdoSmc => AnyController::LdoSmc(
+                LdoSmc::new(p, self.form(), dt).with_lead(self.controller.d1_lead_s),
+            ),
             ControllerKind::Passive => AnyController::Passive(Passive),
             ControllerKind::Skyhook => AnyController::Skyhook(Skyhook {
                 c_sky: self.controller.skyhook_c,

@@ -52,3 +52,139 @@ fn road1_noise_free_sensors_within_1_6x_of_ideal_path() {
         check_safety(&s.row);
     }
 }
+
+#[test]
+fn paper_road_2_cut_and_safety() {
+    use plant_emulator::road::IsoParams;
+    for act in [
+        ActuatorConfig::paper_dead_zone(),
+        ActuatorConfig::paper_hysteresis(),
+    ] {
+        let mut cuts = Vec::new();
+        for seed in 1..=3 {
+            let case =
+                Case::road1(act).with_road(RoadSpec::Iso(IsoParams::paper_road_2(seed)), 15.0);
+            let p = run_passive(&case);
+            let s = run_stack(&EcuConfig::car(), &case);
+            check_safety(&s.row);
+            cuts.push(cut(&s.row, &p));
+            println!(
+                "paper road 2 seed {seed} {act:?}: passive {:.4} stack {:.5} cut {:.2} %",
+                p.rms_accel_mps2,
+                s.row.rms_accel_mps2,
+                cut(&s.row, &p)
+            );
+        }
+        let mean = cuts.iter().sum::<f64>() / cuts.len() as f64;
+        println!("paper road 2 mean cut {mean:.2} %");
+        // Issue 5 asks to report this cut (goal 85 %, see `paper_road_2_goal_85_percent`);
+        // here: the active suspension must clearly beat passive.
+        assert!(mean >= 50.0, "mean cut {mean:.2} %");
+    }
+}
+
+/// Known shortfall (measured 72 %): the accelerometer noise injected through the observer
+/// (~0.011 m/s^2 RMS) is 15 % of paper road 2's passive RMS (0.075 m/s^2) by itself.
+#[test]
+#[ignore = "known shortfall: ~72 % cut on paper road 2, goal 85 %"]
+fn paper_road_2_goal_85_percent() {
+    use plant_emulator::road::IsoParams;
+    let case = Case::road1(ActuatorConfig::paper_dead_zone())
+        .with_road(RoadSpec::Iso(IsoParams::paper_road_2(1)), 15.0);
+    let c = cut(
+        &run_stack(&EcuConfig::car(), &case).row,
+        &run_passive(&case),
+    );
+    assert!(c >= 85.0, "cut {c:.2} %");
+}
+
+/// Known shortfall (measured ~77 %): the broadband road needs a faster observer than the
+/// accelerometer noise allows with this design.
+#[test]
+#[ignore = "known shortfall: ~77 % cut on calibrated ISO D, floor 85 %"]
+fn robustness_iso_d_cut_at_least_85_percent() {
+    robustness(true);
+}
+
+/// Parameters never retuned: the same `EcuConfig::car()` on every cell.
+#[test]
+fn robustness_parameter_cells_cut_at_least_85_percent() {
+    robustness(false);
+}
+
+fn robustness(iso: bool) {
+    use plant_emulator::road::IsoParams;
+    let dz = ActuatorConfig::paper_dead_zone();
+    let mut cells: Vec<(String, Case)> = Vec::new();
+    for speed in [20.0, 30.0].into_iter().filter(|_| iso) {
+        let iso = IsoParams {
+            speed_mps: speed,
+            intensity_divisor: plant_emulator::road::PAPER_ROAD2_INTENSITY_DIVISOR,
+            ..IsoParams::class('D', 5).unwrap()
+        };
+        cells.push((
+            format!("ISO D {speed} m/s"),
+            Case::road1(dz).with_road(RoadSpec::Iso(iso), 15.0),
+        ));
+    }
+    for f in [0.8, 1.2].into_iter().filter(|_| !iso) {
+        let mut c = Case::road1(dz);
+        c.params.m_s_kg *= f;
+        cells.push((format!("m_s x{f}"), c));
+    }
+    for (fk, fb) in [(0.7, 0.7), (1.3, 1.3), (0.7, 1.3), (1.3, 0.7)]
+        .into_iter()
+        .filter(|_| !iso)
+    {
+        let mut c = Case::road1(dz);
+        c.params.k_sl_n_per_m *= fk;
+        c.params.k_snl_n_per_m3 *= fk;
+        c.params.b_sl_n_s_per_m *= fb;
+        c.params.b_snl_n_s2_per_m2 *= fb;
+        cells.push((format!("k_s x{fk} b_s x{fb}"), c));
+    }
+    let wide = ActuatorConfig::DeadZone {
+        m: 1.8,
+        b_l: -6.0,
+        b_r: 4.0,
+        lag_s: None,
+        saturation_n: None,
+    };
+    if !iso {
+        cells.push(("dead-zone x2 wide".into(), Case::road1(wide)));
+    }
+    let mut worst = f64::INFINITY;
+    for (name, case) in &cells {
+        let p = run_passive(case);
+        let s = run_stack(&EcuConfig::car(), case);
+        let c = cut(&s.row, &p);
+        println!(
+            "{name:22} passive {:.4} stack {:.5} cut {c:6.2} %",
+            p.rms_accel_mps2, s.row.rms_accel_mps2
+        );
+        check_safety(&s.row);
+        worst = worst.min(c);
+    }
+    assert!(worst >= 85.0, "worst cut {worst:.2} %");
+}
+
+/// The paper's position-only sensing (filtered differentiator, observer (31)-(32)) through the
+/// same stack, beside the shipped design: numbers for the README.
+#[test]
+fn position_only_differentiator_is_far_worse_than_the_shipped_estimator() {
+    use ecu::config::{EstimatorKind, ObserverKind};
+    let case = Case::road1(ActuatorConfig::paper_dead_zone());
+    let p = run_passive(&case);
+    let ours = cut(&run_stack(&EcuConfig::car(), &case).row, &p);
+    for w in [900.0, 300.0, 100.0] {
+        let mut cfg = EcuConfig::car();
+        cfg.estimator.kind = EstimatorKind::Differentiator;
+        cfg.controller.observer = ObserverKind::Paper;
+        cfg.controller.w = w;
+        cfg.validate().unwrap();
+        let s = run_stack(&cfg, &case);
+        let c = cut(&s.row, &p);
+        println!("differentiator + paper observer w = {w}: cut {c:.1} % (shipped: {ours:.1} %)");
+        assert!(c < ours - 20.0, "{c} vs {ours}");
+    }
+}

@@ -10,9 +10,9 @@ use plant_emulator::node::{PlantNode, PlantNodeConfig};
 use plant_emulator::prelude::*;
 
 /// A closed-loop case.
-#[derive(Clone, Copy)]
-pub struct Case<'a> {
-    pub road: &'a str,
+#[derive(Clone)]
+pub struct Case {
+    pub road: RoadSpec,
     pub actuator: ActuatorConfig,
     pub sensors: SensorConfig,
     pub params: QuarterCarParams,
@@ -20,10 +20,10 @@ pub struct Case<'a> {
     pub seed: u64,
 }
 
-impl Case<'_> {
+impl Case {
     pub fn road1(actuator: ActuatorConfig) -> Self {
         Case {
-            road: "bump-dip",
+            road: RoadSpec::from_name("bump-dip", 0).unwrap(),
             actuator,
             sensors: SensorConfig {
                 seed: 7,
@@ -34,14 +34,16 @@ impl Case<'_> {
             seed: 1,
         }
     }
+    pub fn with_road(mut self, road: RoadSpec, duration_s: f64) -> Self {
+        self.road = road;
+        self.duration_s = duration_s;
+        self
+    }
     fn sim(&self, sensors: SensorConfig) -> QuarterCarSim {
         QuarterCarSim::new(
             self.params,
             self.actuator.build().unwrap(),
-            RoadSpec::from_name(self.road, self.seed)
-                .unwrap()
-                .build(None)
-                .unwrap(),
+            self.road.build(None).unwrap(),
             sensors,
             1e-3 / DEFAULT_SUBSTEPS as f64,
         )
