@@ -9,8 +9,8 @@ fn bench(c: &mut Criterion) {
     // one iteration = 1 simulated second (1000 bus cycles)
     g.throughput(Throughput::Elements(1));
     for (name, sub) in [
-        ("substeps_4", DEFAULT_SUBSTEPS),
-        ("substeps_8", 2 * DEFAULT_SUBSTEPS),
+        ("substeps_default_2", DEFAULT_SUBSTEPS),
+        ("substeps_4", 2 * DEFAULT_SUBSTEPS),
     ] {
         g.bench_function(name, |b| {
             let mut sim = QuarterCarSim::new(

@@ -269,6 +269,10 @@ fn halving_the_step_changes_every_metric_less_than_half_percent() {
             let b = metrics_for(act, 2 * DEFAULT_SUBSTEPS, ideal);
             for i in 0..8 {
                 let rel = ((a[i] - b[i]) / b[i]).abs();
+                eprintln!(
+                    "{act:?} ideal={ideal} {}: rel change {rel:.2e}",
+                    RideRow::COLUMNS[i]
+                );
                 assert!(
                     rel < 0.005,
                     "{act:?} ideal={ideal} {}: {} vs {} ({rel})",
@@ -306,4 +310,41 @@ fn ideal_path_controller_reduces_acceleration() {
         active[1],
         p.rms_accel_mps2
     );
+}
+
+#[test]
+fn first_order_lag_and_saturation() {
+    // tau = 10 ms: after one time constant the force is 1 - 1/e of the step
+    let act = ActuatorConfig::Ideal {
+        k: 1.0,
+        lag_s: Some(0.01),
+        saturation_n: Some(80.0),
+    };
+    let mut s = sim(
+        QuarterCarParams::car(),
+        act,
+        Box::new(Flat),
+        DEFAULT_SUBSTEPS,
+    );
+    let mut out = None;
+    for _ in 0..10 {
+        out = Some(s.step(100.0, 1e-3));
+    }
+    let o = out.unwrap();
+    let expect = 100.0 * (1.0 - (-1.0f64).exp());
+    assert!(
+        (o.actuator_force_n - expect).abs() < 0.01,
+        "{}",
+        o.actuator_force_n
+    );
+    assert!(!o.actuator_saturated);
+    for _ in 0..40 {
+        out = Some(s.step(100.0, 1e-3));
+    }
+    let o = out.unwrap();
+    assert_eq!(o.actuator_force_n, 80.0);
+    assert!(o.actuator_saturated);
+    // disabled actuator: zero force whatever the command (watchdog path)
+    s.set_actuator_enabled(false);
+    assert_eq!(s.step(100.0, 1e-3).actuator_force_n, 0.0);
 }
