@@ -92,9 +92,10 @@ fn main() {
         ..KalmanModel::default()
     };
     let est = match get("est", "kalman").as_str() {
-        "differentiator" => {
-            AnyEstimator::Differentiator(Differentiator::new(f("wc", 2.0 * 3.14159 * 100.0), dt))
-        }
+        "differentiator" => AnyEstimator::Differentiator(Differentiator::new(
+            f("wc", 2.0 * std::f64::consts::PI * 100.0),
+            dt,
+        )),
         "kin" => AnyEstimator::Kinematic(ecu::estimator::KinematicKalman::new(&model, dt)),
         _ => AnyEstimator::Kalman(Box::new(Kalman::new(&params, &model, dt))),
     };

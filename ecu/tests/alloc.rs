@@ -1,0 +1,75 @@
+//! Zero heap allocations per cycle: a counting global allocator over 10,000 steady-state
+//! cycles of the node (check + decode + estimate + control + protect + encode + watchdog).
+use can_protocol::{RxFrame, Sender, SensorSample};
+use ecu::config::EcuConfig;
+use ecu::node::EcuNode;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    // Count only on the measuring thread (libtest's own threads allocate meanwhile).
+    static ON: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if ON.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        count();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        count();
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn no_allocation_in_10000_steady_state_cycles() {
+    // Sanity: the counter does count on this thread.
+    ON.with(|c| c.set(true));
+    let probe = ALLOCS.load(Ordering::Relaxed);
+    std::hint::black_box(vec![1u8; 16]);
+    assert!(ALLOCS.load(Ordering::Relaxed) > probe);
+    ON.with(|c| c.set(false));
+    let mut node = EcuNode::new(&EcuConfig::car());
+    let mut tx = Sender::<SensorSample>::new();
+    let mut cycle = |k: u64, node: &mut EcuNode| {
+        let t = k * 1000;
+        let x = 0.01 * (k as f64 * 0.006).sin();
+        let f = tx
+            .encode(&SensorSample {
+                position_m: x,
+                accel_mps2: -0.3 * x,
+            })
+            .unwrap();
+        let out = node.on_frame(&RxFrame { frame: f, t_us: t });
+        let tick = node.on_tick(t + 5);
+        std::hint::black_box((out, tick));
+    };
+    for k in 0..200 {
+        cycle(k, &mut node); // reach ACTIVE
+    }
+    let before = ALLOCS.load(Ordering::Relaxed);
+    ON.with(|c| c.set(true));
+    for k in 200..10_200 {
+        cycle(k, &mut node);
+    }
+    ON.with(|c| c.set(false));
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    assert_eq!(n, 0, "{n} allocations in 10,000 cycles");
+    assert_eq!(node.counters().commands, 10_200);
+}
