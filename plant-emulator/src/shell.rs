@@ -86,7 +86,7 @@ pub async fn run_realtime<T: CanTx + CanRx>(
     let mut report = ShellReport::default();
     let mut tx = TxStats::default();
     for k in 0..cycles {
-        let deadline = epoch + period * (k as u32);
+        let deadline = epoch + Duration::from_micros(k * cycle_us);
         // receive until this cycle's deadline (absolute, so lateness never accumulates)
         loop {
             tokio::select! {
