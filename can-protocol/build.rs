@@ -335,6 +335,12 @@ fn generate(dbc: &Dbc) -> String {
             writeln!(o, "            max: {},", lit_f64(num(&s.max))).unwrap();
             writeln!(o, "            raw_min: {rmin},").unwrap();
             writeln!(o, "            raw_max: {rmax},").unwrap();
+            writeln!(
+                o,
+                "            needs_range_check: {},",
+                (rmin, rmax) != bit_range(s)
+            )
+            .unwrap();
             writeln!(o, "            values: &[{}],", vals.join(", ")).unwrap();
             writeln!(
                 o,

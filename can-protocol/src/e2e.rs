@@ -255,7 +255,7 @@ impl E2eChecker {
             .and_then(|i| (spec.signals[i].get_raw)(data))
             .map(|c| (c & 0x0F) as u8);
         // Range check before any state changes: a bad frame is rejected whole.
-        for s in spec.signals {
+        for s in spec.signals.iter().filter(|s| s.needs_range_check) {
             match (s.get_raw)(data) {
                 Some(raw) if raw >= s.raw_min && raw <= s.raw_max => {}
                 _ => {

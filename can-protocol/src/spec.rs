@@ -51,6 +51,8 @@ pub struct SignalSpec {
     pub raw_min: i64,
     /// Largest raw value inside the DBC range.
     pub raw_max: i64,
+    /// Whether the DBC range is narrower than what the bits can hold (else no check is needed).
+    pub needs_range_check: bool,
     /// VAL_ table (raw value, label); empty if none.
     pub values: &'static [(i64, &'static str)],
     /// Raw value read through the dbc-codegen getter; `None` if `data` has the wrong length.
