@@ -84,6 +84,7 @@ pub enum ObserverKind {
     MeasuredAccel,
     /// Eq (33) from the measured acceleration, type-2 (double pole at w).
     #[default]
+    #[serde(rename = "measured-accel-2")]
     MeasuredAccel2,
 }
 

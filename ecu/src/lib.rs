@@ -7,5 +7,6 @@ pub mod controller;
 pub mod core;
 pub mod estimator;
 pub mod node;
+pub mod shell;
 pub mod stability;
 pub mod supervisor;

@@ -1,2 +1,121 @@
-//! `ecu` binary (work in progress).
-fn main() {}
+//! `ecu`: the active-suspension ECU on SocketCAN.
+//!
+//! ```text
+//! ecu --can can0 --config /etc/ecu/car.toml   run (SIGINT/SIGTERM: SAFE command, exit 0)
+//! ecu --check-config FILE                     validate a configuration and exit
+//! ```
+use anyhow::{bail, Context, Result};
+use can_protocol::socketcan_transport::SocketCanTransport;
+use can_protocol::{AppMessage, SensorSample};
+use clap::Parser;
+use ecu::config::EcuConfig;
+use ecu::node::EcuNode;
+use std::path::PathBuf;
+use tracing::{info, warn};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ecu",
+    version,
+    about = "Active-suspension ECU: LDO-SMC over SocketCAN"
+)]
+struct Cli {
+    /// CAN interface (e.g. can0, vcan0).
+    #[arg(long, value_name = "IFACE", required_unless_present = "check_config")]
+    can: Option<String>,
+    /// Configuration file (TOML).
+    #[arg(long, value_name = "FILE", required_unless_present = "check_config")]
+    config: Option<PathBuf>,
+    /// Validate FILE and exit (0 = valid).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["can", "config"])]
+    check_config: Option<PathBuf>,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("ecu: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    if let Some(path) = cli.check_config {
+        let cfg = EcuConfig::load(&path)?;
+        println!(
+            "{}: valid ({} controller, {:?} observer, w = {} 1/s, {} estimator, period {} us)",
+            path.display(),
+            match cfg.controller.kind {
+                ecu::config::ControllerKind::LdoSmc => "ldo-smc",
+                ecu::config::ControllerKind::Passive => "passive",
+                ecu::config::ControllerKind::Skyhook => "skyhook",
+            },
+            cfg.controller.observer,
+            cfg.controller.w,
+            match cfg.estimator.kind {
+                ecu::config::EstimatorKind::KinematicKalman => "kinematic-kalman",
+                ecu::config::EstimatorKind::ModelKalman => "model-kalman",
+                ecu::config::EstimatorKind::Differentiator => "differentiator",
+            },
+            cfg.period_us
+        );
+        return Ok(());
+    }
+    let (Some(iface), Some(path)) = (cli.can, cli.config) else {
+        bail!("--can and --config are required");
+    };
+    let cfg = EcuConfig::load(&path)?;
+    info!(config = %path.display(), iface = %iface, "configuration valid");
+    for w in ecu::shell::setup_realtime(cfg.realtime.sched_fifo_priority, cfg.realtime.mlockall) {
+        warn!("{w}");
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    rt.block_on(async move {
+        let epoch = tokio::time::Instant::now();
+        let mut bus =
+            SocketCanTransport::open_with_epoch(&iface, &[SensorSample::SPEC.can_id()], epoch)
+                .with_context(|| format!("cannot open CAN interface {iface}"))?;
+        let mut node = EcuNode::new(&cfg);
+        let now_us = move || epoch.elapsed().as_micros() as u64;
+        let shutdown = async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => info!("SIGINT: going SAFE"),
+                _ = term.recv() => info!("SIGTERM: going SAFE"),
+            }
+        };
+        info!(
+            period_us = cfg.period_us,
+            "running (event-driven on SprungSensors)"
+        );
+        let rep = ecu::shell::run_realtime(&mut node, &mut bus, now_us, cfg.period_us, shutdown)
+            .await
+            .context("CAN I/O failed")?;
+        let c = node.counters();
+        info!(
+            frames_in = rep.frames_in,
+            frames_out = rep.frames_out,
+            tx_dropped = rep.tx_dropped,
+            overruns = rep.overruns,
+            max_latency_us = rep.max_latency_us,
+            mean_latency_us = rep.mean_latency_us,
+            good = c.good_frames,
+            rejected = c.rejected_frames,
+            transitions = node.supervisor().transitions(),
+            "stopped: SAFE command and final status sent"
+        );
+        Ok(())
+    })
+}

@@ -1,0 +1,162 @@
+//! Real-time shell: runs an [`EcuNode`] on any transport (SocketCAN, in-process bus, fake).
+//!
+//! Event-driven: the command is computed and sent in the same wake-up as the sensor frame
+//! that triggered it (latency = one node cycle, about a microsecond, see the criterion
+//! bench), with a 1 ms watchdog tick between frames. A time-triggered 1 kHz loop would add a
+//! free-running phase offset of 0 to 1 ms between the sample and the command (0.5 ms on
+//! average, varying as the clocks drift): a transport delay the observer has to absorb
+//! (paper-notes: a one-sample delay makes the printed observer diverge). So the ECU follows
+//! the plant's sampling clock, and the tick only supervises.
+
+use crate::node::EcuNode;
+use can_protocol::{AppMessage, CanFrame, CanRx, CanTx, Command, RxError, TxError};
+use std::future::Future;
+use std::time::Duration;
+
+/// What the shell measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ShellReport {
+    /// Frames received.
+    pub frames_in: u64,
+    /// Frames sent.
+    pub frames_out: u64,
+    /// Frames dropped on a full queue.
+    pub tx_dropped: u64,
+    /// Largest receive-to-send latency of a command [us] (receive timestamp to `try_send`).
+    pub max_latency_us: u64,
+    /// Mean of that latency [us].
+    pub mean_latency_us: f64,
+    /// Node calls that took longer than one period.
+    pub overruns: u64,
+}
+
+/// Why the shell stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    /// Receive failed.
+    #[error(transparent)]
+    Rx(#[from] RxError),
+    /// Transmit failed (other than a full queue).
+    #[error(transparent)]
+    Tx(#[from] TxError),
+}
+
+fn send<T: CanTx>(
+    tx: &mut T,
+    node: &mut EcuNode,
+    frames: &[CanFrame],
+    rep: &mut ShellReport,
+) -> Result<(), ShellError> {
+    for f in frames {
+        match tx.try_send(f) {
+            Ok(()) => rep.frames_out += 1,
+            Err(TxError::QueueFull) => {
+                rep.tx_dropped += 1;
+                node.record_tx_dropped();
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
+}
+
+/// Runs `node` on `transport` until `shutdown` resolves, then sends the SAFE command and the
+/// final status. `now_us` is the transport's time base (the one its receive stamps use).
+pub async fn run_realtime<T, C, S>(
+    node: &mut EcuNode,
+    transport: &mut T,
+    now_us: C,
+    period_us: u64,
+    shutdown: S,
+) -> Result<ShellReport, ShellError>
+where
+    T: CanTx + CanRx,
+    C: Fn() -> u64,
+    S: Future<Output = ()>,
+{
+    let mut rep = ShellReport::default();
+    let mut lat_sum = 0u64;
+    let mut lat_n = 0u64;
+    tokio::pin!(shutdown);
+    let mut next_tick = now_us();
+    loop {
+        let now = now_us();
+        let wait = Duration::from_micros(next_tick.saturating_sub(now));
+        let deadline = tokio::time::Instant::now() + wait;
+        let rx = tokio::select! {
+            biased;
+            _ = &mut shutdown => break,
+            r = transport.recv_until(deadline) => r?,
+        };
+        if let Some(rx) = rx {
+            rep.frames_in += 1;
+            let t0 = now_us();
+            let out = node.on_frame_at(&rx, t0);
+            send(transport, node, out.as_slice(), &mut rep)?;
+            let t1 = now_us();
+            if out
+                .as_slice()
+                .iter()
+                .any(|f| f.raw_id() == Command::SPEC.id)
+            {
+                let lat = t1.saturating_sub(rx.t_us);
+                rep.max_latency_us = rep.max_latency_us.max(lat);
+                lat_sum += lat;
+                lat_n += 1;
+            }
+            if t1 - t0 > period_us {
+                rep.overruns += 1;
+                node.record_overrun();
+            }
+        }
+        let now = now_us();
+        if now >= next_tick {
+            let out = node.on_tick(now);
+            send(transport, node, out.as_slice(), &mut rep)?;
+            next_tick += period_us;
+            if next_tick <= now {
+                next_tick = now + period_us; // fell behind: do not burst
+            }
+        }
+    }
+    let out = node.shutdown();
+    send(transport, node, out.as_slice(), &mut rep)?;
+    rep.mean_latency_us = if lat_n > 0 {
+        lat_sum as f64 / lat_n as f64
+    } else {
+        0.0
+    };
+    Ok(rep)
+}
+
+/// Optional real-time setup: SCHED_FIFO at `priority` (1-99, 0 = skip) and mlockall. Returns
+/// human-readable warnings for what was not permitted (never an error).
+pub fn setup_realtime(priority: u8, lock_memory: bool) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: i32::from(priority),
+        };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            warnings.push(format!(
+                "SCHED_FIFO priority {priority} not permitted ({}); running with normal \
+                 scheduling (grant CAP_SYS_NICE or LimitRTPRIO)",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if lock_memory {
+        // SAFETY: plain syscall, no pointers.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc != 0 {
+            warnings.push(format!(
+                "mlockall not permitted ({}); memory may be paged (grant CAP_IPC_LOCK or \
+                 LimitMEMLOCK=infinity)",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    warnings
+}
