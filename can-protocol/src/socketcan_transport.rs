@@ -93,6 +93,7 @@ fn filter_for(id: Id) -> CanFilter {
 
 impl SocketCanTransport {
     /// Open `ifname`, receiving only `ids` (all frames if empty); `t_us` counts from now.
+    /// Must be called inside a tokio runtime (an error otherwise).
     pub fn open(ifname: &str, ids: &[Id]) -> Result<Self, OpenError> {
         Self::open_with_epoch(ifname, ids, tokio::time::Instant::now())
     }
@@ -104,6 +105,14 @@ impl SocketCanTransport {
         ids: &[Id],
         epoch: tokio::time::Instant,
     ) -> Result<Self, OpenError> {
+        if tokio::runtime::Handle::try_current().is_err() {
+            let source = std::io::Error::other("must be called from within a tokio runtime");
+            return Err(OpenError::Io {
+                ifname: ifname.into(),
+                what: "register with the tokio reactor",
+                source,
+            });
+        }
         let sock =
             socketcan::tokio::CanSocket::open(ifname).map_err(|e| match e.raw_os_error() {
                 Some(libc::EAFNOSUPPORT) => OpenError::NoCanSupport {
@@ -263,6 +272,12 @@ mod tests {
             ),
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn open_outside_a_runtime_is_an_error_not_a_panic() {
+        let e = SocketCanTransport::open("vcan0", &[]).unwrap_err();
+        assert!(e.to_string().contains("tokio runtime"), "{e}");
     }
 
     /// Needs a real (v)can interface: set `CAN_TEST_IFACE=vcan0` (the VM tier does).

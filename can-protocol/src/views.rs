@@ -448,6 +448,10 @@ impl<T: AppMessage> Receiver<T> {
     pub fn receive_frame(&mut self, frame: &CanFrame, now_us: u64) -> Received<T> {
         self.receive(frame.data(), now_us)
     }
+    /// Stream status at `now_us` (`NoData`, `Valid`, `Invalid`, `TimedOut`).
+    pub fn status(&self, now_us: u64) -> crate::MessageStatus {
+        self.checker.status(now_us)
+    }
     /// The underlying checker (status, timeout, stats).
     pub fn checker(&self) -> &E2eChecker {
         &self.checker
