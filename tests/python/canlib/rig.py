@@ -30,7 +30,7 @@ from .capture import Candump, Frame
 from .dbc import REPO_ROOT, e2e_spec, message
 from .e2echeck import Checker
 from .stats import summary_us
-from .tools import binary
+from .tools import binary  # noqa: F401  (re-exported for the tests)
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 SENSOR, COMMAND, ECU_STATUS, PLANT_STATUS = "SprungSensors", "ActuatorCommand", "EcuStatus", "PlantStatus"
@@ -52,6 +52,9 @@ def scenario_path() -> Path | None:
     env = os.environ.get("CANTEST_SCENARIO")
     if env:
         return REPO_ROOT / env
+    own = Path(__file__).resolve().parents[1] / "scenarios" / "vcan-faults.toml"
+    if own.exists():  # road 1, dead zone, 600 s, real time: outlives every test
+        return own
     files = sorted((REPO_ROOT / "scenarios").glob("*.toml"))
     pref = [f for f in files if "road1" in f.name and "dead" in f.name] or [f for f in files if "road1" in f.name]
     return (pref or files or [None])[0]

@@ -112,9 +112,11 @@ class Splice:
         affected = []
         self.fresh_arrival()
         self.set_rule(rule)
+        t_switch = time.time()
         while len(affected) < count:
             data, t = self.arrival()
-            affected.append({"t_rx": t, "data": data.hex()})
+            if t > t_switch:  # frames queued before the switch went through the old rule
+                affected.append({"t_rx": t, "data": data.hex()})
         self.set_rule(self.plain)
         return affected
 
@@ -122,7 +124,8 @@ class Splice:
         affected = []
         self.fresh_arrival()
         self.set_rule(rule)
-        t_end = time.time() + ms / 1000.0
+        t_switch = time.time()
+        t_end = t_switch + ms / 1000.0
         self.rx.settimeout(0.05)
         try:
             while time.time() < t_end:
@@ -130,7 +133,7 @@ class Splice:
                     data, t = self.arrival()
                 except TimeoutError:
                     continue
-                if time.time() < t_end:
+                if t_switch < t < t_end:
                     affected.append({"t_rx": t, "data": data.hex()})
         finally:
             self.rx.settimeout(None)

@@ -79,6 +79,7 @@ def test_splice_fault(case):
     assert set(counts) <= kinds | {"ok"}, (counts, expect)
     for k in kinds - {"counter_jump"}:
         assert counts.get(k, 0) >= 1, (counts, expect)
-    assert 1 <= counts.get("counter_jump", 0) <= 2 or "counter_jump" not in expect, counts
+    # the frame after the damaged ones is a counter jump, unless a multiple of 16 were hit
+    assert counts.get("counter_jump", 0) <= 2, counts
     (d / "result.json").write_text(json.dumps({"requested": cmd, "python_affected": n_aff, "missing": missing,
                                                "counts": counts, "src": len(src), "dst": len(dst)}))
