@@ -1,9 +1,11 @@
 //! Thin tokio shells that run a [`PlantNode`] on any transport (SocketCAN, in-process bus).
 //!
 //! * [`run_realtime`]: absolute deadlines `epoch + k T` on tokio's monotonic clock; frames are
-//!   fed to the node as they arrive; a cycle that starts more than half a period late counts as
-//!   a deadline miss (reported in PlantStatus). A late cycle still runs (physics time never
-//!   skips); it is not retried or dropped.
+//!   fed to the node as they arrive; a cycle that starts a whole period (or more) late counts as
+//!   a deadline miss (reported in PlantStatus); the lateness of every cycle is also tracked
+//!   (max and mean in the report). tokio's timer has 1 ms granularity, so wake-ups are
+//!   typically 0-1 ms late: that is jitter, not a miss. A late cycle still runs (physics time
+//!   never skips); it is not retried or dropped.
 //! * [`run_lockstep`]: deterministic virtual time `k T`. After sending sensor frame k it waits
 //!   for the command whose SensorCounterEcho answers it, at most `lockstep_timeout` of wall
 //!   time, then advances anyway (counted), so it never hangs.
@@ -19,12 +21,16 @@ use tokio::sync::watch;
 use tokio::time::Instant;
 
 /// What a shell run did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct ShellReport {
     /// Bus cycles run.
     pub cycles: u64,
-    /// Realtime: cycles started more than half a period late.
+    /// Realtime: cycles started a whole period (or more) late.
     pub deadline_misses: u64,
+    /// Realtime: largest cycle start lateness [us].
+    pub max_lateness_us: u64,
+    /// Realtime: mean cycle start lateness [us].
+    pub mean_lateness_us: f64,
     /// Lockstep: cycles advanced without an answering command.
     pub lockstep_timeouts: u64,
     /// Frames sent.
@@ -102,7 +108,10 @@ pub async fn run_realtime<T: CanTx + CanRx>(
             }
         }
         let late = Instant::now().saturating_duration_since(deadline);
-        if late > period / 2 {
+        let late_us = late.as_micros() as u64;
+        report.max_lateness_us = report.max_lateness_us.max(late_us);
+        report.mean_lateness_us += (late_us as f64 - report.mean_lateness_us) / (k + 1) as f64;
+        if late >= period {
             report.deadline_misses += 1;
             node.note_deadline_misses(1);
         }

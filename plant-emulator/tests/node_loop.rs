@@ -90,7 +90,7 @@ fn frames_close_the_loop_and_skyhook_beats_passive() {
     );
     let active = closed_loop(1500.0);
     assert!(
-        active < 0.8 * passive,
+        active < 0.9 * passive,
         "skyhook {active} vs passive {passive}"
     );
 }

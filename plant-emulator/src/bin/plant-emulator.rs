@@ -218,9 +218,11 @@ async fn run_node(
         None => println!("{json}"),
     }
     eprintln!(
-        "plant-emulator: {} cycles, {} deadline misses, {} lockstep timeouts{}",
+        "plant-emulator: {} cycles, {} deadline misses (max lateness {} us, mean {:.0} us), {} lockstep timeouts{}",
         report.cycles,
         report.deadline_misses,
+        report.max_lateness_us,
+        report.mean_lateness_us,
         report.lockstep_timeouts,
         if report.stopped_early {
             ", stopped by signal"
