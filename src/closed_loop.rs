@@ -1,0 +1,445 @@
+//! Closed-loop runs: the plant emulator and the ECU as two CAN nodes on one bus (the stack
+//! path), or the controller in continuous time on exact states (the ideal path).
+//!
+//! The stack path uses the same sans-IO node cores as the standalone `plant-emulator` and
+//! `ecu` binaries: every sensor value and command crosses the bus as a DBC frame with E2E
+//! protection, through the ECU's checker, supervisor and estimator, and the plant's command
+//! checker and watchdog. Nothing here reads a plant state to control it.
+
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context, Result};
+use can_protocol::{CanFrame, CanTx, InprocBus};
+use ecu::config::{ControllerKind, EcuConfig};
+use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
+use ecu::node::EcuNode;
+use nalgebra::SVector;
+use plant_emulator::node::{PlantNode, PlantNodeConfig};
+use plant_emulator::prelude::*;
+use serde::Serialize;
+
+/// Nominal bus period [us] (the DBC's SprungSensors cycle time).
+pub const CYCLE_US: u64 = 1000;
+
+/// Which controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerChoice {
+    /// LDO-SMC (eqs 25-32) with the ECU's estimator.
+    LdoSmc,
+    /// v = 0.
+    Passive,
+    /// Skyhook damper.
+    Skyhook,
+}
+
+impl ControllerChoice {
+    /// Row label fragment.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::LdoSmc => "LDO-SMC",
+            Self::Passive => "Passive",
+            Self::Skyhook => "Skyhook",
+        }
+    }
+}
+
+/// Where the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PathChoice {
+    /// Two CAN nodes on a bus.
+    Stack,
+    /// Continuous time, exact states.
+    Ideal,
+}
+
+/// Everything that defines one run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSpec {
+    /// Human-readable name of the road.
+    pub road_name: String,
+    /// Road.
+    #[serde(skip)]
+    pub road: RoadSpec,
+    /// Actuator model.
+    pub actuator: ActuatorConfig,
+    /// Plant parameters.
+    #[serde(skip)]
+    pub params: QuarterCarParams,
+    /// Name of the parameter preset.
+    pub params_name: String,
+    /// Sensor model (stack path only).
+    pub sensors: SensorConfig,
+    /// Controller.
+    pub controller: ControllerChoice,
+    /// ECU configuration (gains, estimator, supervisor, limits).
+    #[serde(skip)]
+    pub ecu: EcuConfig,
+    /// The paper's law for the ideal path (eqs 31-32 as printed, with the preset's w:
+    /// the paper-fit 900 rad/s for `car`, 315,000 1/s for `car-as-printed`).
+    #[serde(skip)]
+    pub ideal_law: LdoSmcParams,
+    /// Path.
+    pub path: PathChoice,
+    /// Duration [s].
+    pub duration_s: f64,
+    /// RK4 sub-steps per bus cycle.
+    pub substeps: u32,
+    /// Bus (and ECU) period [us]; the DBC's nominal value is 1000.
+    pub cycle_us: u64,
+    /// Plant node configuration (watchdog, periods).
+    #[serde(skip)]
+    pub plant_node: PlantNodeConfig,
+    /// Seed (road and sensors).
+    pub seed: u64,
+}
+
+/// Per-cycle samples for plots.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Trace {
+    /// Time [s].
+    pub t_s: Vec<f64>,
+    /// Sprung displacement x1 [m].
+    pub x1_m: Vec<f64>,
+    /// Sprung acceleration [m/s^2].
+    pub accel_mps2: Vec<f64>,
+    /// Control input v applied by the plant.
+    pub v: Vec<f64>,
+    /// Actuator output N(v) [N].
+    pub force_n: Vec<f64>,
+    /// RSD, eq (16).
+    pub rsd: Vec<f64>,
+    /// RTF, eq (17).
+    pub rtf: Vec<f64>,
+    /// Road height [m].
+    pub road_m: Vec<f64>,
+}
+
+impl Trace {
+    fn push(&mut self, o: &StepOutput) {
+        self.t_s.push(o.t_s);
+        self.x1_m.push(o.state[0]);
+        self.accel_mps2.push(o.sprung_accel_mps2);
+        self.v.push(o.command_v);
+        self.force_n.push(o.actuator_force_n);
+        self.rsd.push(o.rsd);
+        self.rtf.push(o.rtf);
+        self.road_m.push(o.road.z_m);
+    }
+}
+
+/// What the ECU reported over the run (stack path).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct EcuSummary {
+    /// Supervisor state transitions.
+    pub state_transitions: u32,
+    /// Rejected sensor frames.
+    pub rejected_frames: u64,
+    /// Good sensor frames.
+    pub good_frames: u64,
+    /// Commands sent.
+    pub commands: u64,
+    /// Missed cycles (deadline watchdog).
+    pub missed_cycles: u64,
+    /// Overruns.
+    pub overruns: u64,
+    /// Frames dropped on a full transmit queue.
+    pub tx_dropped: u64,
+    /// Commands saturated.
+    pub saturated: u64,
+    /// Commands rate limited.
+    pub rate_limited: u64,
+    /// Final supervisor mode.
+    pub final_mode: &'static str,
+}
+
+/// What the plant node reported (stack path).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct PlantSummary {
+    /// Commands accepted.
+    pub commands_accepted: u64,
+    /// Commands rejected by the E2E check.
+    pub commands_rejected: u64,
+    /// Cycles with the command watchdog expired (zero force).
+    pub timeout_cycles: u64,
+    /// Frames over the wire.
+    pub wire_frames: u64,
+}
+
+/// The result of one run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    /// The paper's table columns.
+    pub metrics: RideRow,
+    /// Extra ride statistics.
+    pub extras: RideExtras,
+    /// ECU statistics (stack path).
+    pub ecu: Option<EcuSummary>,
+    /// Plant node statistics (stack path).
+    pub plant: Option<PlantSummary>,
+    /// Simulated time [s].
+    pub sim_s: f64,
+    /// Wall time [s].
+    pub wall_s: f64,
+    /// Per-cycle samples (when asked for).
+    #[serde(skip)]
+    pub trace: Option<Trace>,
+}
+
+impl RunResult {
+    /// Simulated seconds per wall second.
+    pub fn speedup(&self) -> f64 {
+        self.sim_s / self.wall_s.max(1e-9)
+    }
+}
+
+/// Progress callback: called with (cycles done, cycles in all).
+pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
+
+fn build_sim(spec: &RunSpec, sensors: SensorConfig) -> Result<QuarterCarSim> {
+    let actuator = spec
+        .actuator
+        .build()
+        .with_context(|| format!("actuator {:?}", spec.actuator))?;
+    let road = spec
+        .road
+        .build(None)
+        .with_context(|| format!("road {}", spec.road_name))?;
+    let h = spec.cycle_us as f64 * 1e-6 / f64::from(spec.substeps.max(1));
+    QuarterCarSim::new(spec.params, actuator, road, sensors, h).map_err(|e| anyhow!("plant: {e}"))
+}
+
+fn cycles(spec: &RunSpec) -> Result<u64> {
+    if !(spec.duration_s.is_finite() && spec.duration_s > 0.0) {
+        bail!(
+            "duration {} s: must be a finite number > 0",
+            spec.duration_s
+        );
+    }
+    if spec.cycle_us == 0 {
+        bail!("cycle_us must be > 0");
+    }
+    Ok((spec.duration_s / (spec.cycle_us as f64 * 1e-6)).round() as u64)
+}
+
+/// The ECU configuration a run uses, with the chosen controller kind.
+fn ecu_config(spec: &RunSpec) -> Result<EcuConfig> {
+    let mut cfg = spec.ecu;
+    cfg.period_us = spec.cycle_us;
+    cfg.controller.kind = match spec.controller {
+        ControllerChoice::LdoSmc => ControllerKind::LdoSmc,
+        ControllerChoice::Passive => ControllerKind::Passive,
+        ControllerChoice::Skyhook => ControllerKind::Skyhook,
+    };
+    cfg.validate()
+        .map_err(|e| anyhow!("ECU configuration refused: {e}"))?;
+    Ok(cfg)
+}
+
+fn send_all(ep: &mut impl CanTx, frames: &[CanFrame], dropped: &mut u64) {
+    for f in frames {
+        if ep.try_send(f).is_err() {
+            *dropped += 1;
+        }
+    }
+}
+
+/// Stack path, lockstep, in-process bus, one thread, deterministic.
+///
+/// Cycle k: the plant integrates [k, k+1] ms with the command in force and sends the sensor
+/// frame stamped (k+1) ms; the bus transmits; the ECU checks it and answers with a command in
+/// the same call (event-driven); the bus transmits; the plant takes the command, which is in
+/// force for the next interval. That is one sample of transport delay, as on a real bus.
+pub fn run_stack_lockstep(
+    spec: &RunSpec,
+    keep_trace: bool,
+    progress: Option<Progress<'_>>,
+) -> Result<RunResult> {
+    let n = cycles(spec)?;
+    let cfg = ecu_config(spec)?;
+    let sim = build_sim(spec, spec.sensors)?;
+    let mut node_cfg = spec.plant_node;
+    node_cfg.cycle_us = spec.cycle_us;
+    let mut plant = PlantNode::new(sim, node_cfg);
+    let mut ecu = EcuNode::new(&cfg);
+    let bus = InprocBus::new(can_protocol::BusConfig::lockstep());
+    let mut plant_ep = bus.endpoint("plant");
+    let mut ecu_ep = bus.endpoint("ecu");
+    let mut trace = keep_trace.then(Trace::default);
+    let mut plant_tx_dropped = 0u64;
+    let mut ecu_tx_dropped = 0u64;
+    let mut progress = progress;
+    let t0 = Instant::now();
+    for k in 0..n {
+        let now = k * spec.cycle_us;
+        let out = plant.cycle(now);
+        let frames: Vec<CanFrame> = out.iter().copied().collect();
+        send_all(&mut plant_ep, &frames, &mut plant_tx_dropped);
+        if let (Some(tr), Some(o)) = (trace.as_mut(), plant.last_output()) {
+            tr.push(o);
+        }
+        let t_frame = now + spec.cycle_us;
+        bus.advance_to(t_frame);
+        while let Some(rx) = ecu_ep.try_recv() {
+            let o = ecu.on_frame(&rx);
+            for f in o.as_slice() {
+                if ecu_ep.try_send(f).is_err() {
+                    ecu_tx_dropped += 1;
+                    ecu.record_tx_dropped();
+                }
+            }
+        }
+        let o = ecu.on_tick(t_frame);
+        for f in o.as_slice() {
+            if ecu_ep.try_send(f).is_err() {
+                ecu_tx_dropped += 1;
+                ecu.record_tx_dropped();
+            }
+        }
+        bus.flush();
+        while let Some(rx) = plant_ep.try_recv() {
+            plant.on_frame(&rx);
+        }
+        if let Some(p) = progress.as_mut() {
+            if k % 500 == 0 {
+                p(k, n);
+            }
+        }
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let c = ecu.counters();
+    let ps = plant.stats();
+    let metrics = plant.sim().metrics();
+    Ok(RunResult {
+        metrics: metrics.row(),
+        extras: metrics.extras(),
+        ecu: Some(EcuSummary {
+            state_transitions: ecu.supervisor().transitions(),
+            rejected_frames: c.rejected_frames,
+            good_frames: c.good_frames,
+            commands: c.commands,
+            missed_cycles: c.missed_cycles,
+            overruns: c.overruns,
+            tx_dropped: c.tx_dropped + ecu_tx_dropped.saturating_sub(c.tx_dropped),
+            saturated: c.saturated,
+            rate_limited: c.rate_limited,
+            final_mode: mode_name(ecu.mode()),
+        }),
+        plant: Some(PlantSummary {
+            commands_accepted: ps.commands_accepted,
+            commands_rejected: ps.commands_rejected,
+            timeout_cycles: ps.timeout_cycles,
+            wire_frames: bus.wire_frames(),
+        }),
+        sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
+        wall_s,
+        trace,
+    })
+}
+
+/// Name of an ECU mode as in the DBC's VAL_ table.
+pub fn mode_name(m: can_protocol::EcuMode) -> &'static str {
+    use can_protocol::EcuMode::*;
+    match m {
+        Init => "INIT",
+        Active => "ACTIVE",
+        Degraded => "DEGRADED",
+        Safe => "SAFE",
+        Fault => "FAULT",
+    }
+}
+
+/// The continuous-time LDO-SMC as a plant-side controller with one state (p of eq 32).
+struct IdealLdoSmc {
+    law: LdoSmcContinuous,
+    p: f64,
+}
+
+impl ContinuousController<1> for IdealLdoSmc {
+    fn output(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>) -> f64 {
+        self.law.eval(t_s, x[0], x[1], z[0]).v
+    }
+    fn derivative(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>, _v: f64) -> SVector<f64, 1> {
+        SVector::<f64, 1>::new(self.law.eval(t_s, x[0], x[1], z[0]).p_dot)
+    }
+    fn state(&self) -> SVector<f64, 1> {
+        SVector::<f64, 1>::new(self.p)
+    }
+    fn set_state(&mut self, z: SVector<f64, 1>) {
+        if z[0].is_finite() {
+            self.p = z[0];
+        }
+    }
+}
+
+/// Ideal path: the controller in continuous time on exact states, evaluated at every RK4
+/// stage; no bus, no sampling, no quantisation (the paper's setting).
+pub fn run_ideal(
+    spec: &RunSpec,
+    keep_trace: bool,
+    progress: Option<Progress<'_>>,
+) -> Result<RunResult> {
+    let n = cycles(spec)?;
+    let mut sim = build_sim(spec, SensorConfig::ideal())?;
+    let dt = spec.cycle_us as f64 * 1e-6;
+    let mut trace = keep_trace.then(Trace::default);
+    let mut progress = progress;
+    let t0 = Instant::now();
+    let c = &spec.ecu.controller;
+    match spec.controller {
+        ControllerChoice::LdoSmc => {
+            let law = LdoSmcContinuous::new(spec.ideal_law);
+            let mut ctrl = IdealLdoSmc { p: law.p0(), law };
+            for k in 0..n {
+                let o = sim.step_with_controller(&mut ctrl, dt);
+                if let Some(tr) = trace.as_mut() {
+                    tr.push(&o);
+                }
+                if let Some(p) = progress.as_mut() {
+                    if k % 500 == 0 {
+                        p(k, n);
+                    }
+                }
+            }
+        }
+        ControllerChoice::Passive | ControllerChoice::Skyhook => {
+            let gain = if spec.controller == ControllerChoice::Skyhook {
+                c.skyhook_c / c.k0
+            } else {
+                0.0
+            };
+            let mut ctrl = FnController(move |_t: f64, x: &State| -gain * x[1]);
+            for k in 0..n {
+                let o = sim.step_with_controller(&mut ctrl, dt);
+                if let Some(tr) = trace.as_mut() {
+                    tr.push(&o);
+                }
+                if let Some(p) = progress.as_mut() {
+                    if k % 500 == 0 {
+                        p(k, n);
+                    }
+                }
+            }
+        }
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let m = sim.metrics();
+    Ok(RunResult {
+        metrics: m.row(),
+        extras: m.extras(),
+        ecu: None,
+        plant: None,
+        sim_s: n as f64 * dt,
+        wall_s,
+        trace,
+    })
+}
+
+/// Run on the path the spec names (in-process, lockstep for the stack).
+pub fn run(spec: &RunSpec, keep_trace: bool, progress: Option<Progress<'_>>) -> Result<RunResult> {
+    match spec.path {
+        PathChoice::Stack => run_stack_lockstep(spec, keep_trace, progress),
+        PathChoice::Ideal => run_ideal(spec, keep_trace, progress),
+    }
+}

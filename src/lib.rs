@@ -1,0 +1,13 @@
+//! The closed-loop tool of the LDO-SMC active-suspension stack: runs the plant emulator and
+//! the ECU as CAN nodes (or the controller on exact states), reproduces the paper's tables,
+//! sweeps robustness grids and draws the figures.
+#![deny(missing_docs)]
+
+pub mod cli;
+pub mod closed_loop;
+pub mod paper;
+pub mod plot;
+pub mod report;
+pub mod spec;
+pub mod sweep;
+pub mod tables;

@@ -1,0 +1,182 @@
+//! Issue 5's acceptance values, asserted on the real stack (plant node and ECU node over the
+//! in-process bus, lockstep) and on the ideal path. Thresholds are the issue's floors.
+use suspension::cli::ActuatorArg;
+use suspension::closed_loop::{self, ControllerChoice, PathChoice, RunResult};
+use suspension::paper::{self, PaperRow};
+use suspension::sweep;
+use suspension::tables::{case_spec, Case};
+
+fn run(
+    controller: ControllerChoice,
+    actuator: ActuatorArg,
+    road: &str,
+    path: PathChoice,
+    noise: Option<f64>,
+) -> RunResult {
+    let case = Case {
+        label: "",
+        controller,
+        actuator,
+    };
+    let mut spec = case_spec(&case, road, path, 1).expect("spec");
+    if let Some(n) = noise {
+        spec.sensors.accel_noise_density = n;
+    }
+    closed_loop::run(&spec, false, None).expect("run")
+}
+
+fn rel(ours: f64, paper: f64) -> f64 {
+    (ours / paper - 1.0).abs()
+}
+
+fn paper_row(label: &str) -> PaperRow {
+    paper::find(&paper::TABLE2, label).expect("paper row")
+}
+
+#[test]
+fn passive_road1_matches_table2_within_1pct_through_the_stack() {
+    let r = run(
+        ControllerChoice::Passive,
+        ActuatorArg::DeadZone,
+        "bump-dip",
+        PathChoice::Stack,
+        None,
+    );
+    let p = paper_row("Passive");
+    let m = &r.metrics;
+    let cols = [
+        ("peak accel", m.peak_accel_mps2, p.peak_accel),
+        ("rms accel", m.rms_accel_mps2, p.rms_accel),
+        ("wrms accel", m.wrms_accel_mps2, p.wrms_accel.unwrap()),
+        ("peak rsd", m.peak_rsd, p.peak_rsd),
+        ("peak rtf", m.peak_rtf, p.peak_rtf),
+        ("rms rtf", m.rms_rtf, p.rms_rtf),
+    ];
+    for (name, ours, paper) in cols {
+        assert!(
+            rel(ours, paper) < 0.01,
+            "{name}: ours {ours} vs paper {paper}"
+        );
+    }
+    let e = r.ecu.unwrap();
+    assert_eq!(e.rejected_frames, 0);
+    assert_eq!(
+        e.good_frames, 15_000,
+        "every sensor frame crossed the bus and was accepted"
+    );
+}
+
+#[test]
+fn ideal_path_road1_ldo_smc_matches_table2() {
+    for (act, label) in [
+        (ActuatorArg::DeadZone, "Dead-zone LDO-SMC"),
+        (ActuatorArg::Hysteresis, "Hysteresis LDO-SMC"),
+    ] {
+        let r = run(
+            ControllerChoice::LdoSmc,
+            act,
+            "bump-dip",
+            PathChoice::Ideal,
+            None,
+        );
+        let p = paper_row(label);
+        let m = &r.metrics;
+        assert!(
+            rel(m.rms_accel_mps2, p.rms_accel) < 0.20,
+            "{label} rms {} vs {}",
+            m.rms_accel_mps2,
+            p.rms_accel
+        );
+        assert!(
+            rel(m.wrms_accel_mps2, p.wrms_accel.unwrap()) < 0.20,
+            "{label} wrms {}",
+            m.wrms_accel_mps2
+        );
+        for (name, ours, paper) in [
+            ("peak v", m.peak_v, p.peak_v.unwrap()),
+            ("rms v", m.rms_v, p.rms_v.unwrap()),
+            ("peak rsd", m.peak_rsd, p.peak_rsd),
+            ("peak rtf", m.peak_rtf, p.peak_rtf),
+            ("rms rtf", m.rms_rtf, p.rms_rtf),
+        ] {
+            assert!(
+                rel(ours, paper) < 0.02,
+                "{label} {name}: ours {ours} vs paper {paper}"
+            );
+        }
+    }
+}
+
+#[test]
+fn stack_with_noise_free_sensors_is_within_1_6x_of_ideal() {
+    for act in [ActuatorArg::DeadZone, ActuatorArg::Hysteresis] {
+        let ideal = run(
+            ControllerChoice::LdoSmc,
+            act,
+            "bump-dip",
+            PathChoice::Ideal,
+            None,
+        );
+        let stack = run(
+            ControllerChoice::LdoSmc,
+            act,
+            "bump-dip",
+            PathChoice::Stack,
+            Some(0.0),
+        );
+        let ratio = stack.metrics.rms_accel_mps2 / ideal.metrics.rms_accel_mps2;
+        assert!(ratio <= 1.6, "{act:?}: stack/ideal RMS = {ratio:.3}");
+    }
+}
+
+#[test]
+fn stack_with_default_sensors_cuts_rms_by_90pct_and_keeps_rsd_rtf_below_1() {
+    for road in ["bump-dip", "paper-road-2"] {
+        let passive = run(
+            ControllerChoice::Passive,
+            ActuatorArg::DeadZone,
+            road,
+            PathChoice::Stack,
+            None,
+        );
+        for act in [ActuatorArg::DeadZone, ActuatorArg::Hysteresis] {
+            let r = run(ControllerChoice::LdoSmc, act, road, PathChoice::Stack, None);
+            let cut = 1.0 - r.metrics.rms_accel_mps2 / passive.metrics.rms_accel_mps2;
+            if road == "bump-dip" {
+                assert!(cut >= 0.90, "{road} {act:?}: cut {:.1} %", 100.0 * cut);
+            }
+            assert!(
+                r.extras.max_abs_rsd < 1.0,
+                "{road} {act:?}: |RSD| {}",
+                r.extras.max_abs_rsd
+            );
+            assert!(
+                r.metrics.peak_rtf < 1.0 && r.extras.min_rtf > -1.0,
+                "{road} {act:?}: RTF"
+            );
+            assert_eq!(r.ecu.unwrap().final_mode, "ACTIVE");
+        }
+    }
+}
+
+#[test]
+fn robustness_grid_keeps_85pct_cut_with_unchanged_parameters() {
+    let cells = sweep::run_sweep(false, 1e-3, 1).expect("sweep");
+    let table = sweep::render(&cells);
+    for c in cells.iter().filter(|c| c.acceptance) {
+        assert!(
+            c.cut_pct >= sweep::ACCEPTANCE_CUT_PCT,
+            "{} {}: {:.1} %\n{table}",
+            c.name,
+            c.actuator,
+            c.cut_pct
+        );
+        assert!(
+            c.max_abs_rsd < 1.0,
+            "{} {}: |RSD| {}",
+            c.name,
+            c.actuator,
+            c.max_abs_rsd
+        );
+    }
+}
