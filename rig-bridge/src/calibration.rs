@@ -176,10 +176,34 @@ impl MotorCalibration {
     }
 }
 
-/// PWM H-bridge drive.
+/// What the PWM command of the suspension motor's amplifier means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DriveMode {
+    /// Plain H-bridge: duty x supply is the terminal voltage. The bridge adds the back-EMF
+    /// it estimates from the encoders (if `back_emf_compensation`).
+    #[default]
+    Voltage,
+    /// Current-mode (torque-mode) amplifier: duty x `current_full_scale_a` is the current
+    /// set-point, held by the amplifier's own analog PI current loop (bandwidth
+    /// `current_loop_bandwidth_hz`), which rejects the back-EMF.
+    Current,
+}
+
+/// PWM drive of the suspension motor.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriveCalibration {
+    /// Amplifier type.
+    #[serde(default)]
+    pub mode: DriveMode,
+    /// Current mode: the current set-point at 100 % duty [A].
+    #[serde(default = "default_full_scale")]
+    pub current_full_scale_a: f64,
+    /// Current mode: closed-loop bandwidth of the amplifier's current loop [Hz] (used by the
+    /// simulated bench).
+    #[serde(default = "default_loop_bw")]
+    pub current_loop_bandwidth_hz: f64,
     /// H-bridge supply voltage [V].
     pub supply_voltage_v: f64,
     /// PWM frequency [Hz].
@@ -191,6 +215,12 @@ pub struct DriveCalibration {
 
 fn default_true() -> bool {
     true
+}
+fn default_full_scale() -> f64 {
+    10.0
+}
+fn default_loop_bw() -> f64 {
+    2000.0
 }
 
 /// Safety limits.

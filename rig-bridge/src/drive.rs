@@ -31,6 +31,7 @@ pub struct ForceDrive {
     voltage_limit_v: f64,
     current_limit_a: f64,
     back_emf_compensation: bool,
+    current_full_scale_a: Option<f64>,
 }
 
 impl ForceDrive {
@@ -48,7 +49,16 @@ impl ForceDrive {
             voltage_limit_v: voltage_limit_v.min(supply_v),
             current_limit_a,
             back_emf_compensation,
+            current_full_scale_a: None,
         }
+    }
+
+    /// Current-mode amplifier: the duty encodes the current set-point, 100 % =
+    /// `full_scale_a` [A] (the current limit is capped at the full scale).
+    pub fn current_mode(mut self, full_scale_a: f64) -> ForceDrive {
+        self.current_full_scale_a = Some(full_scale_a);
+        self.current_limit_a = self.current_limit_a.min(full_scale_a);
+        self
     }
 
     /// The motor this drive maps to.
@@ -67,6 +77,24 @@ impl ForceDrive {
         let demand = force_n / self.motor.force_per_amp();
         let current = demand.clamp(-self.current_limit_a, self.current_limit_a);
         let mut saturated = current != demand;
+        if let Some(fs) = self.current_full_scale_a {
+            let i_line = current * self.motor.polarity.sign();
+            let drive = MotorDrive {
+                enabled: true,
+                forward: i_line >= 0.0,
+                duty: (i_line.abs() / fs).clamp(0.0, 1.0),
+            };
+            let v = self.motor.armature_resistance_ohm * current + self.motor.emf_per_mps() * v_rel;
+            return (
+                drive,
+                DriveReport {
+                    current_demand_a: demand,
+                    current_a: current,
+                    voltage_v: v,
+                    saturated,
+                },
+            );
+        }
         let emf = if self.back_emf_compensation {
             self.motor.emf_per_mps() * v_rel
         } else {
@@ -98,6 +126,11 @@ impl ForceDrive {
     pub fn modelled_current(&self, drive: &MotorDrive, v_rel_mps: f64) -> f64 {
         if !drive.enabled {
             return 0.0;
+        }
+        if let Some(fs) = self.current_full_scale_a {
+            // The amplifier holds its set-point (within its voltage headroom).
+            let s = if drive.forward { 1.0 } else { -1.0 };
+            return s * drive.duty * fs * self.motor.polarity.sign();
         }
         let v = drive.terminal_voltage(self.supply_v) * self.motor.polarity.sign();
         (v - self.motor.emf_per_mps() * v_rel_mps) / self.motor.armature_resistance_ohm
@@ -143,6 +176,18 @@ mod tests {
         assert!(r.saturated && drive.duty <= 12.0 / 15.0 + 1e-12);
         let (drive, _) = d.drive(f64::NAN, 0.0);
         assert_eq!(drive.duty, 0.0);
+    }
+
+    #[test]
+    fn current_mode_encodes_the_set_point_in_the_duty() {
+        let c = Calibration::sim_default();
+        let d = ForceDrive::new(c.motor, 15.0, 12.0, 5.0, true).current_mode(10.0);
+        let kf = d.motor().force_per_amp();
+        let (drive, r) = d.drive(20.0, 0.3);
+        assert!((drive.duty - 20.0 / kf / 10.0).abs() < 1e-12 && drive.forward);
+        assert!((d.modelled_current(&drive, 0.3) - r.current_a).abs() < 1e-12);
+        let (drive, r) = d.drive(-1000.0, 0.0);
+        assert!(r.saturated && !drive.forward && (drive.duty - 0.5).abs() < 1e-12);
     }
 
     #[test]

@@ -13,7 +13,7 @@
 //! The node reads no clock: time is `now_us` [us].
 
 use crate::bench::{BenchDrive, BenchSample, MotorDrive};
-use crate::calibration::{ActuatorModel, Calibration};
+use crate::calibration::{ActuatorModel, Calibration, DriveMode};
 use crate::drive::{DriveReport, ForceDrive};
 use crate::road_servo::{RoadServoLoop, ServoStep};
 use crate::safety::{RigState, Safety, SafetyInputs, SafetyVerdict};
@@ -134,13 +134,19 @@ impl BridgeNode {
         let l = &cal.limits;
         let d = &cal.drive;
         BridgeNode {
-            drive: ForceDrive::new(
-                cal.motor,
-                d.supply_voltage_v,
-                l.voltage_v,
-                l.current_a,
-                d.back_emf_compensation,
-            ),
+            drive: {
+                let fd = ForceDrive::new(
+                    cal.motor,
+                    d.supply_voltage_v,
+                    l.voltage_v,
+                    l.current_a,
+                    d.back_emf_compensation,
+                );
+                match d.mode {
+                    DriveMode::Voltage => fd,
+                    DriveMode::Current => fd.current_mode(d.current_full_scale_a),
+                }
+            },
             road_drive: ForceDrive::new(
                 cal.road_servo.motor,
                 d.supply_voltage_v,

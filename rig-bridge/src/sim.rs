@@ -4,8 +4,11 @@
 //! Joint state `[x1, x2, x3, x4, i_a, z_p, z_p', i_r]`:
 //! - quarter car: `plant_emulator::sim::derivative` with the road plate's actual position and
 //!   velocity as the road, and the motor force `N = k_F i_a` as the actuator force;
-//! - suspension motor: `L i_a' = V - R i_a - k_E (x2 - x4)`, `V` from the PWM duty, direction
-//!   and supply; a disabled driver is high impedance (`i_a = 0`, no back-EMF braking);
+//! - suspension motor: `L i_a' = V - R i_a - k_E (x2 - x4)`. Voltage mode: `V` from the PWM
+//!   duty, direction and supply. Current mode: `V = Kp e + Ki integral(e)`, `e = i_ref - i_a`,
+//!   `Kp = L w_c`, `Ki = R w_c` (pole-zero cancellation: a first-order current loop of
+//!   bandwidth `w_c`), `V` clamped to the supply, integration stopped while clamped; `i_ref` =
+//!   duty x full scale. A disabled driver is high impedance (`i_a = 0`, no back-EMF braking);
 //! - road plate: `m_p z_p'' = k_F,r i_r + f_t` (servo force plus the tyre's reaction, both as
 //!   deviations from static equilibrium), servo motor `L i_r' = V_r - R i_r - k_E,r z_p'`;
 //!   a disabled road servo holds its plate (brake);
@@ -25,11 +28,11 @@ use plant_emulator::road::RoadSample;
 use plant_emulator::sensors::{SensorConfig, SensorModel};
 use plant_emulator::sim::{derivative, State};
 
-type Y = [f64; 8];
+type Y = [f64; 9];
 
 fn axpy(y: &Y, a: f64, k: &Y) -> Y {
     let mut o = *y;
-    for i in 0..8 {
+    for i in 0..9 {
         o[i] += a * k[i];
     }
     o
@@ -64,6 +67,8 @@ pub struct SimBench {
     r_a: f64,
     l_a: f64,
     pol_a: f64,
+    /// Current-mode amplifier: (full scale [A], Kp [ohm], Ki [ohm/s]).
+    amp: Option<(f64, f64, f64)>,
     kf_r: f64,
     ke_r: f64,
     r_r: f64,
@@ -125,6 +130,17 @@ impl SimBench {
             r_a: m.armature_resistance_ohm,
             l_a: m.armature_inductance_h,
             pol_a: m.polarity.sign(),
+            amp: match cal.drive.mode {
+                crate::calibration::DriveMode::Voltage => None,
+                crate::calibration::DriveMode::Current => {
+                    let wc = 2.0 * std::f64::consts::PI * cal.drive.current_loop_bandwidth_hz;
+                    Some((
+                        cal.drive.current_full_scale_a,
+                        m.armature_inductance_h * wc,
+                        m.armature_resistance_ohm * wc,
+                    ))
+                }
+            },
             kf_r: r.force_per_amp(),
             ke_r: r.emf_per_mps(),
             r_r: r.armature_resistance_ohm,
@@ -143,7 +159,7 @@ impl SimBench {
             accel_scale: s.accel_scale_mps2_per_count,
             accel,
             accel_now: 0.0,
-            y: [0.0; 8],
+            y: [0.0; 9],
             drive: BenchDrive::OFF,
             estop: false,
             t_s: 0.0,
@@ -183,7 +199,7 @@ impl SimBench {
 
     /// Moves the plates (tests). Currents and road-plate velocity are zeroed.
     pub fn set_positions(&mut self, x1_m: f64, x3_m: f64, z_p_m: f64) {
-        self.y = [x1_m, 0.0, x3_m, 0.0, 0.0, z_p_m, 0.0, 0.0];
+        self.y = [x1_m, 0.0, x3_m, 0.0, 0.0, z_p_m, 0.0, 0.0, 0.0];
     }
 
     fn deriv(&self, y: &Y, va: f64, vr: f64, a_on: bool, r_on: bool) -> (Y, f64, f64, f64) {
@@ -195,10 +211,23 @@ impl SimBench {
         let i_a = if a_on { y[4] } else { 0.0 };
         let f_act = self.kf_a * i_a;
         let (dx, f) = derivative(&self.p, &x, road, f_act);
-        let di_a = if a_on {
-            (va - self.r_a * i_a - self.ke_a * (y[1] - y[3])) / self.l_a
-        } else {
-            0.0
+        // va is the terminal voltage (voltage mode) or the current set-point (current mode).
+        let (di_a, dint) = match (a_on, self.amp) {
+            (false, _) => (0.0, 0.0),
+            (true, None) => (
+                (va - self.r_a * i_a - self.ke_a * (y[1] - y[3])) / self.l_a,
+                0.0,
+            ),
+            (true, Some((_, kp, ki))) => {
+                let e = va - i_a;
+                let v_pi = kp * e + ki * y[8];
+                let v = v_pi.clamp(-self.supply_v, self.supply_v);
+                let dint = if v == v_pi { e } else { 0.0 };
+                (
+                    (v - self.r_a * i_a - self.ke_a * (y[1] - y[3])) / self.l_a,
+                    dint,
+                )
+            }
         };
         let (dz, dv, di_r) = if r_on {
             (
@@ -210,7 +239,7 @@ impl SimBench {
             (0.0, 0.0, 0.0)
         };
         (
-            [dx[0], dx[1], dx[2], dx[3], di_a, dz, dv, di_r],
+            [dx[0], dx[1], dx[2], dx[3], di_a, dz, dv, di_r, dint],
             f_act,
             f.tyre_n,
             dx[1],
@@ -223,12 +252,20 @@ impl SimBench {
         let r_on = self.drive.road.enabled;
         if !a_on {
             self.y[4] = 0.0;
+            self.y[8] = 0.0;
         }
         if !r_on {
             self.y[6] = 0.0;
             self.y[7] = 0.0;
         }
-        let va = self.drive.actuator.terminal_voltage(self.supply_v) * self.pol_a;
+        let va = match self.amp {
+            None => self.drive.actuator.terminal_voltage(self.supply_v) * self.pol_a,
+            Some((fs, _, _)) => {
+                let d = &self.drive.actuator;
+                let s = if d.forward { 1.0 } else { -1.0 };
+                s * d.duty.clamp(0.0, 1.0) * fs * self.pol_a
+            }
+        };
         let vr = self.drive.road.terminal_voltage(self.supply_v) * self.pol_r;
         let h = self.h_s;
         let load = (self.p.m_s_kg + self.p.m_us_kg) * self.p.g_mps2;
@@ -239,7 +276,7 @@ impl SimBench {
             let (k2, ..) = self.deriv(&axpy(&y, 0.5 * h, &k1), va, vr, a_on, r_on);
             let (k3, ..) = self.deriv(&axpy(&y, 0.5 * h, &k2), va, vr, a_on, r_on);
             let (k4, ..) = self.deriv(&axpy(&y, h, &k3), va, vr, a_on, r_on);
-            for i in 0..8 {
+            for i in 0..9 {
                 self.y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
             let y = self.y;
@@ -312,9 +349,11 @@ mod tests {
     use crate::bench::MotorDrive;
     use crate::drive::ForceDrive;
 
+    /// Noise-free bench with a plain H-bridge (voltage mode).
     fn bench() -> SimBench {
         let mut cal = Calibration::sim_default();
         cal.sim.accel_noise_density = 0.0;
+        cal.drive.mode = crate::calibration::DriveMode::Voltage;
         SimBench::new(QuarterCarParams::rig(), &cal, 1e-3).unwrap()
     }
 
@@ -374,6 +413,33 @@ mod tests {
         b.apply(&BenchDrive::OFF).unwrap();
         b.advance();
         assert_eq!(b.truth().actuator_force_n, 0.0);
+    }
+
+    #[test]
+    fn current_mode_amplifier_holds_its_set_point_against_back_emf() {
+        let mut cal = Calibration::sim_default();
+        cal.sim.accel_noise_density = 0.0;
+        cal.drive.mode = crate::calibration::DriveMode::Current;
+        let mut b = SimBench::new(QuarterCarParams::rig(), &cal, 1e-3).unwrap();
+        let fd = ForceDrive::new(cal.motor, 15.0, 12.0, 5.0, true).current_mode(10.0);
+        let (d, r) = fd.drive(10.0, 0.0);
+        b.apply(&BenchDrive {
+            actuator: d,
+            road: MotorDrive::OFF,
+        })
+        .unwrap();
+        for _ in 0..20 {
+            b.advance();
+        }
+        let t = b.truth();
+        assert!(
+            t.x[1] - t.x[3] > 0.05,
+            "plates moving apart: back-EMF present {t:?}"
+        );
+        assert!(
+            (t.motor_current_a - r.current_a).abs() < 0.005 * r.current_a,
+            "{t:?}"
+        );
     }
 
     #[test]

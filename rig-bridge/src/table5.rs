@@ -143,10 +143,21 @@ pub enum Table5Error {
 pub fn run_case(
     case: Case,
     opts: &Options,
+    ecu: Option<&mut dyn EcuPeer>,
+) -> Result<Row, Table5Error> {
+    run_with_actuator(case, case.actuator(), opts, ecu)
+}
+
+/// As [`run_case`] with an explicit emulated actuator (e.g. ideal, for studies); the row is
+/// labelled `case`.
+pub fn run_with_actuator(
+    case: Case,
+    actuator: ActuatorModel,
+    opts: &Options,
     mut ecu: Option<&mut dyn EcuPeer>,
 ) -> Result<Row, Table5Error> {
     let mut cal = opts.calibration.clone();
-    cal.actuator_model = case.actuator();
+    cal.actuator_model = actuator;
     let road = opts
         .road
         .build(None)
@@ -220,87 +231,98 @@ pub fn rms_reduction(passive: &Row, row: &Row) -> f64 {
     1.0 - row.ours.rms_accel_mps2 / passive.ours.rms_accel_mps2
 }
 
-/// The ECU for the table: the `ecu` crate's [`ecu::core::EcuCore`] (LDO-SMC with Section 6's
-/// values, `LdoSmcParams::rig()`, and its Kalman estimator told the bench's encoder step)
-/// behind the protocol: every `SprungSensors` frame is E2E-checked and decoded, the core steps,
-/// and an `ActuatorCommand` (mode ACTIVE after `warmup` good frames, INIT before) answers it.
-/// A rejected or missing sensor frame holds the last command for that period.
-pub struct CoreEcu {
-    core: ecu::core::EcuCore,
-    rx: can_protocol::Receiver<can_protocol::SensorSample>,
-    tx: can_protocol::Sender<can_protocol::Command>,
-    good: u32,
-    warmup: u32,
-}
-
-impl CoreEcu {
-    /// The rig ECU for an encoder of `position_step_m` [m per count].
-    pub fn rig(position_step_m: f64) -> CoreEcu {
-        Self::with_params(ecu::controller::LdoSmcParams::rig(), position_step_m)
-    }
-
-    /// As [`CoreEcu::rig`] with explicit LDO-SMC parameters.
-    pub fn with_params(params: ecu::controller::LdoSmcParams, position_step_m: f64) -> CoreEcu {
-        use ecu::controller::ObserverForm;
-        use ecu::estimator::KalmanModel;
-        let model = KalmanModel {
-            position_step_m,
-            ..KalmanModel::default()
-        };
-        let limits = ecu::core::Limits {
-            v_max: 100.0,
-            rate_max: 1e6,
-        };
-        CoreEcu {
-            core: ecu::core::ldo_smc_kalman(
-                params,
-                ObserverForm::MeasuredAccel,
-                &model,
-                limits,
-                CYCLE_US as f64 * 1e-6,
-            ),
-            rx: can_protocol::Receiver::new(),
-            tx: can_protocol::Sender::new(),
-            good: 0,
-            warmup: 10,
-        }
-    }
-}
-
-impl EcuPeer for CoreEcu {
+impl EcuPeer for ecu::node::EcuNode {
     fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>) {
-        use can_protocol::AppMessage as _;
-        if rx.frame.raw_id() != can_protocol::SensorSample::SPEC.id {
-            return;
-        }
-        use embedded_can::Frame as _;
-        let counter = can_protocol::messages::SprungSensors::try_from(rx.frame.data())
-            .map(|m| m.alive_counter_phys() as u8)
-            .unwrap_or(0);
-        let r = self.rx.receive_frame(&rx.frame, rx.t_us);
-        let Some(s) = r.value else { return };
-        self.good = self.good.saturating_add(1);
-        let active = self.good > self.warmup;
-        let y = ecu::estimator::Measurement {
-            position_m: s.position_m,
-            accel_mps2: s.accel_mps2,
-        };
-        let v = match self.core.step(&y, active) {
-            Some(o) => o.applied.v,
-            None => 0.0,
-        };
-        let cmd = can_protocol::Command {
-            mode: if active {
-                can_protocol::EcuMode::Active
-            } else {
-                can_protocol::EcuMode::Init
-            },
-            sensor_counter_echo: counter,
-            v,
-        };
-        if let Ok(f) = self.tx.encode(&cmd) {
-            out.push(f);
-        }
+        out.extend_from_slice(ecu::node::EcuNode::on_frame(self, rx).as_slice());
     }
-    fn on_tick(&mut self, _now_us: u64, _out: &mut Vec<CanFrame>) {}
+    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>) {
+        out.extend_from_slice(ecu::node::EcuNode::on_tick(self, now_us).as_slice());
+    }
+}
+
+/// The ECU configuration of the table: the `ecu` crate's rig preset (Section 6: m_s0 = 2,
+/// k_s0 = 800, b_s0 = 6, S = 2, w from `EcuConfig::rig()`), with its estimator told the
+/// bench's encoder step `1 / sprung_counts_per_metre` (39 um for the 10-bit encoders).
+pub fn rig_ecu_config(cal: &Calibration) -> ecu::config::EcuConfig {
+    let mut cfg = ecu::config::EcuConfig::rig();
+    cfg.estimator.position_step_m = 1.0 / cal.encoders.sprung_counts_per_metre;
+    cfg
+}
+
+/// Table 5: passive, dead-zone and hysteresis rows with the `ecu` crate's node configured by
+/// `ecu_cfg` (normally [`rig_ecu_config`]), one fresh ECU per row.
+pub fn run(opts: &Options, ecu_cfg: &ecu::config::EcuConfig) -> Result<Vec<Row>, Table5Error> {
+    ecu_cfg
+        .validate()
+        .map_err(|e| Table5Error::Ecu(e.to_string()))?;
+    let mut rows = Vec::with_capacity(3);
+    for case in Case::ALL {
+        let row = if case == Case::Passive {
+            run_case(case, opts, None)?
+        } else {
+            let mut node = ecu::node::EcuNode::new(ecu_cfg);
+            run_case(case, opts, Some(&mut node))?
+        };
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Table 5 with the defaults: `config/sim-bench.toml`, road 3, 15 s, the ECU's rig preset.
+pub fn run_default() -> Result<Vec<Row>, Table5Error> {
+    let opts = Options::default();
+    let cfg = rig_ecu_config(&opts.calibration);
+    run(&opts, &cfg)
+}
+
+/// The rows as a text table, ours beside the paper's (what `tables --rig` prints).
+pub fn format_rows(rows: &[Row]) -> String {
+    use std::fmt::Write as _;
+    let f = |v: f64| {
+        if v.is_nan() {
+            "     -".to_string()
+        } else {
+            format!("{v:8.4}")
+        }
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Table 5 (rig, road 3, simulated bench over the in-process bus; paper in brackets)"
+    );
+    let _ = writeln!(
+        s,
+        "{:<20} {:>19} {:>19} {:>19} {:>19} {:>19} {:>19} {:>19}",
+        "",
+        "peak accel [m/s2]",
+        "RMS accel [m/s2]",
+        "peak v",
+        "RMS v",
+        "peak xi",
+        "peak psi",
+        "RMS psi"
+    );
+    let passive = rows.iter().find(|r| r.case == Case::Passive);
+    for r in rows {
+        let o = r.ours;
+        let p = r.paper;
+        let pair = |a: f64, b: f64| format!("{} ({})", f(a), f(b).trim());
+        let _ = write!(
+            s,
+            "{:<20} {:>19} {:>19} {:>19} {:>19} {:>19} {:>19} {:>19}",
+            r.case.label(),
+            pair(o.peak_accel_mps2, p.peak_accel_mps2),
+            pair(o.rms_accel_mps2, p.rms_accel_mps2),
+            pair(o.peak_v, p.peak_v),
+            pair(o.rms_v, p.rms_v),
+            pair(o.peak_rsd, p.peak_rsd),
+            pair(o.peak_rtf, p.peak_rtf),
+            pair(o.rms_rtf, p.rms_rtf),
+        );
+        if let (Some(pa), true) = (passive, r.case != Case::Passive) {
+            let _ = write!(s, "  RMS cut {:.1} %", 100.0 * rms_reduction(pa, r));
+        }
+        let _ = writeln!(s);
+    }
+    s
 }
