@@ -178,6 +178,8 @@ pub struct RunResult {
     pub ecu: Option<EcuSummary>,
     /// Plant node statistics (stack path).
     pub plant: Option<PlantSummary>,
+    /// Real-time figures (real-time stack only).
+    pub realtime: Option<RealtimeSummary>,
     /// Simulated time [s].
     pub sim_s: f64,
     /// Wall time [s].
@@ -332,6 +334,7 @@ pub fn run_stack_lockstep(
             timeout_cycles: ps.timeout_cycles,
             wire_frames: bus.wire_frames(),
         }),
+        realtime: None,
         sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
         wall_s,
         trace,
@@ -430,6 +433,7 @@ pub fn run_ideal(
         extras: m.extras(),
         ecu: None,
         plant: None,
+        realtime: None,
         sim_s: n as f64 * dt,
         wall_s,
         trace,
@@ -442,4 +446,152 @@ pub fn run(spec: &RunSpec, keep_trace: bool, progress: Option<Progress<'_>>) -> 
         PathChoice::Stack => run_stack_lockstep(spec, keep_trace, progress),
         PathChoice::Ideal => run_ideal(spec, keep_trace, progress),
     }
+}
+
+/// Where the real-time stack runs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RealtimeBus {
+    /// The in-process bus on tokio's clock.
+    Inproc,
+    /// Two sockets on one SocketCAN interface (e.g. vcan0), one per node.
+    SocketCan(String),
+}
+
+/// Stack path in real time: the plant's and the ECU's own tokio shells (the code the
+/// `plant-emulator` and `ecu` binaries run) as two tasks, on the in-process bus or on two
+/// sockets of a SocketCAN interface. The plant keeps absolute 1 ms deadlines and counts its
+/// misses; the ECU is event-driven on each sensor frame.
+pub fn run_stack_realtime(
+    spec: &RunSpec,
+    bus: &RealtimeBus,
+    keep_trace: bool,
+) -> Result<RunResult> {
+    use can_protocol::AppMessage;
+    use can_protocol::{Command as CmdMsg, SensorSample};
+    let n = cycles(spec)?;
+    let cfg = ecu_config(spec)?;
+    let sim = build_sim(spec, spec.sensors)?;
+    let mut node_cfg = spec.plant_node;
+    node_cfg.cycle_us = spec.cycle_us;
+    let mut plant = PlantNode::new(sim, node_cfg);
+    let mut ecu = EcuNode::new(&cfg);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    let wall0 = Instant::now();
+    let plant_ref = &mut plant;
+    let ecu_ref = &mut ecu;
+    let (trace, plant_rep, ecu_rep) = rt.block_on(async move {
+        let (plant, ecu) = (plant_ref, ecu_ref);
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let epoch = tokio::time::Instant::now();
+        let now_us = move || epoch.elapsed().as_micros() as u64;
+        let mut trace = keep_trace.then(Trace::default);
+        let mut on_cycle = |p: &PlantNode| {
+            if let (Some(tr), Some(o)) = (trace.as_mut(), p.last_output()) {
+                tr.push(o);
+            }
+        };
+        let mut ecu_stop = stop_rx.clone();
+        let ecu_shutdown = async move {
+            let _ = ecu_stop.wait_for(|s| *s).await;
+        };
+        macro_rules! go {
+            ($plant_io:expr, $ecu_io:expr) => {{
+                let mut plant_io = $plant_io;
+                let mut ecu_io = $ecu_io;
+                let period = cfg.period_us;
+                let ecu_task = async {
+                    ecu::shell::run_realtime(ecu, &mut ecu_io, now_us, period, ecu_shutdown)
+                        .await
+                        .map_err(|e| anyhow!("ECU shell: {e}"))
+                };
+                let plant_task = async {
+                    let r = plant_emulator::shell::run_realtime(
+                        plant,
+                        &mut plant_io,
+                        epoch,
+                        n,
+                        stop_rx,
+                        &mut on_cycle,
+                    )
+                    .await
+                    .map_err(|e| anyhow!("plant shell: {e}"));
+                    let _ = stop_tx.send(true);
+                    r
+                };
+                let (p, e) = tokio::join!(plant_task, ecu_task);
+                (p?, e?)
+            }};
+        }
+        let (p, e) = match bus {
+            RealtimeBus::Inproc => {
+                let bus = InprocBus::new(can_protocol::BusConfig::realtime());
+                go!(bus.endpoint("plant"), bus.endpoint("ecu"))
+            }
+            RealtimeBus::SocketCan(iface) => {
+                let plant_io = can_protocol::SocketCanTransport::open_with_epoch(
+                    iface,
+                    &[CmdMsg::SPEC.can_id()],
+                    epoch,
+                )
+                .map_err(|e| anyhow!("plant socket on {iface}: {e}"))?;
+                let ecu_io = can_protocol::SocketCanTransport::open_with_epoch(
+                    iface,
+                    &[SensorSample::SPEC.can_id()],
+                    epoch,
+                )
+                .map_err(|e| anyhow!("ECU socket on {iface}: {e}"))?;
+                go!(plant_io, ecu_io)
+            }
+        };
+        Ok::<_, anyhow::Error>((trace, p, e))
+    })?;
+    let wall_s = wall0.elapsed().as_secs_f64();
+    let c = ecu.counters();
+    let ps = plant.stats();
+    let metrics = plant.sim().metrics();
+    Ok(RunResult {
+        metrics: metrics.row(),
+        extras: metrics.extras(),
+        ecu: Some(EcuSummary {
+            state_transitions: ecu.supervisor().transitions(),
+            rejected_frames: c.rejected_frames,
+            good_frames: c.good_frames,
+            commands: c.commands,
+            missed_cycles: c.missed_cycles,
+            overruns: c.overruns,
+            tx_dropped: c.tx_dropped.max(ecu_rep.tx_dropped),
+            saturated: c.saturated,
+            rate_limited: c.rate_limited,
+            final_mode: mode_name(ecu.mode()),
+        }),
+        plant: Some(PlantSummary {
+            commands_accepted: ps.commands_accepted,
+            commands_rejected: ps.commands_rejected,
+            timeout_cycles: ps.timeout_cycles,
+            wire_frames: plant_rep.frames_sent + ecu_rep.frames_out,
+        }),
+        realtime: Some(RealtimeSummary {
+            plant_deadline_misses: plant_rep.deadline_misses,
+            ecu_max_latency_us: ecu_rep.max_latency_us,
+            ecu_mean_latency_us: ecu_rep.mean_latency_us,
+        }),
+        sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
+        wall_s,
+        trace,
+    })
+}
+
+/// Timing figures of a real-time run.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct RealtimeSummary {
+    /// Plant cycles that started a whole period late.
+    pub plant_deadline_misses: u64,
+    /// Largest ECU receive-to-send latency [us].
+    pub ecu_max_latency_us: u64,
+    /// Mean ECU receive-to-send latency [us].
+    pub ecu_mean_latency_us: f64,
 }

@@ -54,17 +54,25 @@ fn run_with_progress(spec: &RunSpec, keep_trace: bool) -> Result<RunResult> {
 }
 
 fn cmd_run(a: &RunArgs) -> Result<()> {
-    if a.bus != BusArg::Inproc || a.timing != TimingArg::Lockstep {
-        bail!(
-            "--bus {:?} --timing {:?}: this build runs the closed loop in lockstep on the in-process bus; \
-             over a real interface run the two binaries as separate processes (README, \"Run on vcan0\")",
-            a.bus,
-            a.timing
-        );
-    }
     let spec = spec::spec_from_args(a)?;
     let keep_trace = a.out.is_some();
-    let r = run_with_progress(&spec, keep_trace)?;
+    let r = match (&a.bus, a.timing) {
+        (BusArg::Inproc, TimingArg::Lockstep) => run_with_progress(&spec, keep_trace)?,
+        (bus, TimingArg::Realtime) if spec.path == closed_loop::PathChoice::Stack => {
+            let rb = match bus {
+                BusArg::Inproc => closed_loop::RealtimeBus::Inproc,
+                BusArg::SocketCan(i) => closed_loop::RealtimeBus::SocketCan(i.clone()),
+            };
+            eprintln!("running {} s in real time...", spec.duration_s);
+            closed_loop::run_stack_realtime(&spec, &rb, keep_trace)?
+        }
+        (bus, timing) => bail!(
+            "--bus {bus:?} --timing {timing:?} --path {:?}: supported are lockstep on the in-process bus, and \
+             real time (stack path) on the in-process bus or socketcan:IFACE; for lockstep over SocketCAN run \
+             the plant-emulator and ecu binaries as separate processes (README, \"Run on vcan0\")",
+            spec.path
+        ),
+    };
     if let Some(out) = &a.out {
         write_outputs(out, &spec, &r)?;
     }

@@ -106,6 +106,12 @@ pub fn run_text(spec: &RunSpec, r: &RunResult) -> String {
             p.commands_accepted, p.commands_rejected, p.timeout_cycles, p.wire_frames
         ));
     }
+    if let Some(rt) = &r.realtime {
+        s.push_str(&format!(
+            "real time: plant deadline misses {}, ECU receive-to-send latency mean {:.1} us, max {} us\n",
+            rt.plant_deadline_misses, rt.ecu_mean_latency_us, rt.ecu_max_latency_us
+        ));
+    }
     s.push_str(&format!(
         "max |RSD| {:.4}, min RTF {:.4}, tyre lift-offs {}; {:.3} s simulated in {:.3} s wall ({:.0}x real time)\n",
         r.extras.max_abs_rsd,
@@ -147,6 +153,7 @@ pub fn run_json(spec: &RunSpec, r: &RunResult) -> serde_json::Value {
         "extras": r.extras,
         "ecu": r.ecu,
         "plant": r.plant,
+        "realtime": r.realtime,
         "timing": {"sim_s": r.sim_s, "wall_s": r.wall_s, "speedup": r.speedup()},
     })
 }
