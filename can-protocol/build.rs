@@ -9,8 +9,9 @@
 //!    custom attributes, so the E2E parameters (data id, timeout, max delta counter) and the
 //!    raw ranges needed by the receiver-side out-of-range check are not available from it.
 //!    The extension adds, for every signal, f64 physical getters and round-to-nearest setters
-//!    that go through dbc-codegen's raw setters (so bit positions stay dbc-codegen's), raw
-//!    min/max constants, and one `MessageSpec` table per message built from the DBC
+//!    that go through dbc-codegen's raw setters, raw min/max constants, a shift-and-mask raw
+//!    getter `*_raw_i64` (dbc-codegen's bitvec loads cost about 20 ns each, too much on the
+//!    1 kHz path; a test checks it equals `*_raw_val()` for every signal on random payloads), and one `MessageSpec` table per message built from the DBC
 //!    attributes. Nothing here hard-codes a bit offset, scale or id: all of it is read from the
 //!    DBC.
 use std::{collections::BTreeMap, env, fmt::Write as _, fs, path::PathBuf};
@@ -142,6 +143,7 @@ fn generate(dbc: &Dbc) -> String {
     );
     o.push_str("use crate::spec::{MessageSpec, SignalSpec, SignalError};\n\n");
     let mut all = Vec::new();
+    let mut codegen_getters = Vec::new();
     for m in &dbc.messages {
         let ty = m.name.to_pascal_case();
         let (id_raw, extended) = match m.id {
@@ -216,6 +218,8 @@ fn generate(dbc: &Dbc) -> String {
             m.name.to_shouty_snake_case()
         )
         .unwrap();
+        writeln!(o, "    #[inline(always)]").unwrap();
+        writeln!(o, "    fn payload_u64(&self) -> u64 {{ let mut b = [0u8; 8]; b[..{n}].copy_from_slice(&self.raw); u64::from_le_bytes(b) }}", n = m.size).unwrap();
         for s in &m.signals {
             assert!(
                 s.byte_order == ByteOrder::LittleEndian,
@@ -228,6 +232,21 @@ fn generate(dbc: &Dbc) -> String {
             let rt = raw_type(s);
             let (rmin, rmax) = raw_range(s);
             let unit = &s.unit;
+            assert!(
+                s.start_bit + s.size <= m.size * 8 && s.size >= 1 && s.size <= 63,
+                "{}.{}: outside the payload",
+                m.name,
+                s.name
+            );
+            let mask = (1u64 << s.size) - 1;
+            writeln!(o, "    /// Raw value of `{}` as i64 by shift and mask of the little-endian payload (equals dbc-codegen's `{f}_raw_val()`; its bitvec load is about 20x slower).", s.name).unwrap();
+            writeln!(o, "    #[inline(always)]").unwrap();
+            if s.value_type == ValueType::Signed {
+                let sh = 64 - s.size;
+                writeln!(o, "    pub fn {f}_raw_i64(&self) -> i64 {{ ((((self.payload_u64() >> {}) & {mask:#x}) << {sh}) as i64) >> {sh} }}", s.start_bit).unwrap();
+            } else {
+                writeln!(o, "    pub fn {f}_raw_i64(&self) -> i64 {{ ((self.payload_u64() >> {}) & {mask:#x}) as i64 }}", s.start_bit).unwrap();
+            }
             writeln!(
                 o,
                 "    /// Smallest raw value of `{}` allowed by the DBC range.",
@@ -251,7 +270,7 @@ fn generate(dbc: &Dbc) -> String {
             writeln!(o, "    #[inline]").unwrap();
             writeln!(
                 o,
-                "    pub fn {f}_phys(&self) -> f64 {{ (self.{f}_raw_val() as f64) * {} + {} }}",
+                "    pub fn {f}_phys(&self) -> f64 {{ (self.{f}_raw_i64() as f64) * {} + {} }}",
                 lit_f64(s.factor),
                 lit_f64(s.offset)
             )
@@ -281,7 +300,8 @@ fn generate(dbc: &Dbc) -> String {
         for s in &m.signals {
             let f = s.name.to_snake_case();
             let rt = raw_type(s);
-            writeln!(o, "fn get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_val() as i64) }}", m.name.to_snake_case()).unwrap();
+            writeln!(o, "fn get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_i64()) }}", m.name.to_snake_case()).unwrap();
+            writeln!(o, "fn codegen_get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_val() as i64) }}", m.name.to_snake_case()).unwrap();
             writeln!(o, "fn set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ match {ty}::try_from(&*data) {{ Ok(mut m) => {{ m.set_{f}_raw_val(raw as {rt}); data.copy_from_slice(m.raw()); true }} Err(_) => false }} }}", m.name.to_snake_case()).unwrap();
         }
 
@@ -361,7 +381,32 @@ fn generate(dbc: &Dbc) -> String {
         writeln!(o, "    ],").unwrap();
         writeln!(o, "}};\n").unwrap();
         all.push(format!("&{}_SPEC", m.name.to_shouty_snake_case()));
+        let getters: Vec<String> = m
+            .signals
+            .iter()
+            .map(|s| {
+                format!(
+                    "codegen_get_{}_{}",
+                    m.name.to_snake_case(),
+                    s.name.to_snake_case()
+                )
+            })
+            .collect();
+        codegen_getters.push(format!("&[{}]", getters.join(", ")));
     }
+    writeln!(o, "/// dbc-codegen's own raw getters (bitvec), per message and signal in `ALL_SPECS` order; the").unwrap();
+    writeln!(
+        o,
+        "/// tests compare them with the shift-and-mask getters used everywhere else."
+    )
+    .unwrap();
+    writeln!(o, "#[doc(hidden)]").unwrap();
+    writeln!(
+        o,
+        "pub const CODEGEN_RAW_GETTERS: &[&[fn(&[u8]) -> Option<i64>]] = &[{}];",
+        codegen_getters.join(", ")
+    )
+    .unwrap();
     writeln!(o, "/// Every message of the DBC, in DBC order.").unwrap();
     writeln!(
         o,

@@ -16,6 +16,19 @@ fn within(s: &'static SignalSpec) -> impl Strategy<Value = f64> {
 }
 
 proptest! {
+    /// The shift-and-mask raw getters equal dbc-codegen's bitvec getters, for every signal.
+    #[test]
+    fn fast_raw_getters_equal_dbc_codegen(bytes in any::<[u8; 8]>()) {
+        for (spec, codegen) in ALL_SPECS.iter().zip(can_protocol::messages::CODEGEN_RAW_GETTERS) {
+            let data = &bytes[..usize::from(spec.dlc)];
+            prop_assert_eq!(spec.signals.len(), codegen.len());
+            for (s, g) in spec.signals.iter().zip(codegen.iter()) {
+                prop_assert_eq!((s.get_raw)(data), g(data), "{}.{}", spec.name, s.name);
+            }
+            prop_assert_eq!((spec.signals[0].get_raw)(&bytes[..0]), None);
+        }
+    }
+
     /// Generic, table-driven: every signal of every message, physical in -> frame -> physical out.
     #[test]
     fn every_message_round_trips_through_the_spec_table(idx in 0..ALL_SPECS.len(), seed in any::<u64>()) {
