@@ -130,8 +130,18 @@ fn main() {
     let mut sim = mk(sensors);
     let mut v = 0.0;
     let mut verr = 0.0;
+    // delay (s): the command computed from a sample reaches the actuator this much later
+    // (a free-running time-triggered loop: uniformly 0..T, 0.5 T on average).
+    let delay = f("delay", 0.0);
+    let mut v_cur = 0.0;
     for _ in 0..n {
-        let out = sim.step(v, dt);
+        let out = if delay > 0.0 {
+            sim.step(v_cur, delay);
+            v_cur = v;
+            sim.step(v_cur, dt - delay)
+        } else {
+            sim.step(v, dt)
+        };
         let y = if exact {
             Measurement {
                 position_m: out.state[0],

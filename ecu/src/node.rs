@@ -124,6 +124,14 @@ impl EcuNode {
         Self::from_core(cfg.build_core(), cfg)
     }
 
+    /// A node from a preset (`car`, `car-as-printed`, `rig`), validated: `car-as-printed`
+    /// (w = 315,000 1/s at 1 ms) is refused with [`crate::config::ConfigError::Unstable`].
+    pub fn from_preset(name: &str) -> Result<Self, crate::config::ConfigError> {
+        let cfg = EcuConfig::preset(name)?;
+        cfg.validate()?;
+        Ok(Self::new(&cfg))
+    }
+
     /// A node around an explicit core (studies, tests).
     pub fn from_core(core: EcuCore, cfg: &EcuConfig) -> Self {
         Self {

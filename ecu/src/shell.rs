@@ -1,12 +1,17 @@
 //! Real-time shell: runs an [`EcuNode`] on any transport (SocketCAN, in-process bus, fake).
 //!
-//! Event-driven: the command is computed and sent in the same wake-up as the sensor frame
-//! that triggered it (latency = one node cycle, about a microsecond, see the criterion
-//! bench), with a 1 ms watchdog tick between frames. A time-triggered 1 kHz loop would add a
-//! free-running phase offset of 0 to 1 ms between the sample and the command (0.5 ms on
-//! average, varying as the clocks drift): a transport delay the observer has to absorb
-//! (paper-notes: a one-sample delay makes the printed observer diverge). So the ECU follows
-//! the plant's sampling clock, and the tick only supervises.
+//! Event-driven, chosen by measured latency: the command is computed and sent in the same
+//! wake-up as the sensor frame that triggered it, with a 1 ms watchdog tick between frames.
+//! - Measured (tests/shell.rs, in-process bus in real time, debug build): receive stamp to
+//!   `try_send` 4.7 us mean, 19 us max; the node cycle itself is 0.29 us (criterion bench).
+//! - A time-triggered 1 kHz loop free-runs against the plant's sampling clock, so the command
+//!   reaches the actuator 0 to 1 ms after its sample (0.5 ms on average, drifting). Closed-loop
+//!   cost of that delay on road 1, dead-zone, default sensors (`examples/study.rs delay=`):
+//!   cut 93.2 % with no delay, 92.3 % at 0.5 ms, 91.0 % at 0.75 ms; the paper's printed
+//!   observer diverges with a one-sample delay (paper-notes).
+//!
+//! So the ECU follows the plant's sampling clock, and the tick only supervises.
+//! Mode changes are logged here (the node itself is pure).
 
 use crate::node::EcuNode;
 use can_protocol::{AppMessage, CanFrame, CanRx, CanTx, Command, RxError, TxError};
@@ -79,7 +84,12 @@ where
     let mut lat_n = 0u64;
     tokio::pin!(shutdown);
     let mut next_tick = now_us();
+    let mut mode = node.mode();
     loop {
+        if node.mode() != mode {
+            tracing::info!(from = ?mode, to = ?node.mode(), transitions = node.supervisor().transitions(), "supervisor transition");
+            mode = node.mode();
+        }
         let now = now_us();
         let wait = Duration::from_micros(next_tick.saturating_sub(now));
         let deadline = tokio::time::Instant::now() + wait;

@@ -1,0 +1,87 @@
+//! The tokio shell on the in-process bus in real time against the plant node: the ECU goes
+//! ACTIVE, answers every sensor frame, and on shutdown sends a SAFE command (v = 0) and a
+//! final EcuStatus. (SocketCAN runs are in the VM tier: the host kernel has no CAN.)
+use can_protocol::{AppMessage, BusConfig, CanFrame, Command, EcuMode, EcuStatus, InprocBus};
+use ecu::config::EcuConfig;
+use ecu::node::EcuNode;
+use embedded_can::Frame as _;
+use plant_emulator::node::{PlantNode, PlantNodeConfig};
+use plant_emulator::prelude::*;
+use std::time::Duration;
+
+#[tokio::test(flavor = "current_thread")]
+async fn realtime_shell_runs_and_goes_safe_on_shutdown() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ecu_ep = bus.endpoint("ecu");
+    let mut plant_ep = bus.endpoint("plant");
+    let mut monitor = bus.endpoint("monitor");
+    let sim = QuarterCarSim::new(
+        QuarterCarParams::car(),
+        ActuatorConfig::paper_dead_zone().build().unwrap(),
+        RoadSpec::from_name("bump-dip", 0)
+            .unwrap()
+            .build(None)
+            .unwrap(),
+        SensorConfig::default(),
+        2.5e-4,
+    )
+    .unwrap();
+    let mut plant = PlantNode::new(sim, PlantNodeConfig::default());
+    let pbus = bus.clone();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let pstop = stop.clone();
+    let plant_task = tokio::spawn(async move {
+        use can_protocol::CanTx;
+        let mut iv = tokio::time::interval(Duration::from_millis(1));
+        while !pstop.load(std::sync::atomic::Ordering::Relaxed) {
+            iv.tick().await;
+            while let Some(rx) = plant_ep.try_recv() {
+                plant.on_frame(&rx);
+            }
+            let now = pbus.now_us();
+            for f in plant.cycle(now).iter() {
+                let _ = plant_ep.try_send(f);
+            }
+        }
+        plant
+    });
+    let mut node = EcuNode::new(&EcuConfig::car());
+    let ebus = bus.clone();
+    let rep = ecu::shell::run_realtime(
+        &mut node,
+        &mut ecu_ep,
+        move || ebus.now_us(),
+        1000,
+        tokio::time::sleep(Duration::from_millis(300)),
+    )
+    .await
+    .unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _plant = plant_task.await.unwrap();
+    println!("{rep:?}");
+    assert!(node.counters().good_frames > 100, "{:?}", node.counters());
+    assert!(rep.frames_out > 100);
+    let mut frames: Vec<CanFrame> = Vec::new();
+    while let Some(rx) = monitor.try_recv() {
+        frames.push(rx.frame);
+    }
+    let cmds: Vec<Command> = frames
+        .iter()
+        .filter(|f| f.raw_id() == Command::SPEC.id)
+        .filter_map(|f| Command::decode_unchecked(f.data()))
+        .collect();
+    assert!(
+        cmds.iter().any(|c| c.mode == EcuMode::Active),
+        "went ACTIVE"
+    );
+    let last = cmds.last().unwrap();
+    assert_eq!((last.mode, last.v), (EcuMode::Safe, 0.0));
+    let st = frames
+        .iter()
+        .rev()
+        .filter(|f| f.raw_id() == EcuStatus::SPEC.id)
+        .filter_map(|f| EcuStatus::decode_unchecked(f.data()))
+        .next()
+        .unwrap();
+    assert_eq!(st.state, EcuMode::Safe);
+}
