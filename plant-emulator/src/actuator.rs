@@ -27,7 +27,7 @@ use thiserror::Error;
 
 /// The common interface of every actuator non-linearity, eq (15).
 pub trait ActuatorModel {
-    /// Force N(v) [N] for input `v` at the current internal (hysteresis) state.
+    /// Force N(v) \[N\] for input `v` at the current internal (hysteresis) state.
     fn force_n(&self, v: f64) -> f64;
     /// Advance the rate-independent internal state along an input path from `v_from` to `v_to`.
     fn advance(&mut self, v_from: f64, v_to: f64);
@@ -44,7 +44,7 @@ pub trait ActuatorModel {
 /// Ideal actuator `N = k v`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ideal {
-    /// Gain k [-] (force units per input unit).
+    /// Gain k \[-\] (force units per input unit).
     pub k: f64,
 }
 
@@ -59,14 +59,14 @@ impl ActuatorModel for Ideal {
     fn reset(&mut self) {}
 }
 
-/// Dead-zone, eqs (11)-(12): `N = m v + d_d` (0 inside [b_l, b_r], slope m outside).
+/// Dead-zone, eqs (11)-(12): `N = m v + d_d` (0 inside \[b_l, b_r\], slope m outside).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeadZone {
-    /// Pseudo slope m [-].
+    /// Pseudo slope m \[-\].
     pub m: f64,
-    /// Left bound b_l < 0 [input units].
+    /// Left bound b_l < 0 \[input units\].
     pub b_l: f64,
-    /// Right bound b_r > 0 [input units].
+    /// Right bound b_r > 0 \[input units\].
     pub b_r: f64,
 }
 
@@ -99,7 +99,7 @@ impl ActuatorModel for DeadZone {
 pub struct Hysteresis {
     /// Stiffness ratio mu1 > 0.
     pub mu1: f64,
-    /// Stiffness ratio mu2 > 0 [N per unit d_h].
+    /// Stiffness ratio mu2 > 0 \[N per unit d_h\].
     pub mu2: f64,
     /// Shape constant gamma > 0.
     pub gamma: f64,
@@ -298,10 +298,10 @@ pub enum ActuatorConfig {
         /// Gain k (Table 1: 1.8).
         #[serde(default = "default_k")]
         k: f64,
-        /// Optional first-order lag time constant [s].
+        /// Optional first-order lag time constant \[s\].
         #[serde(default)]
         lag_s: Option<f64>,
-        /// Optional force saturation |N| <= limit [N].
+        /// Optional force saturation |N| <= limit \[N\].
         #[serde(default)]
         saturation_n: Option<f64>,
     },
@@ -316,10 +316,10 @@ pub enum ActuatorConfig {
         /// Right bound b_r (Table 1: 2).
         #[serde(default = "default_b_r")]
         b_r: f64,
-        /// Optional first-order lag time constant [s].
+        /// Optional first-order lag time constant \[s\].
         #[serde(default)]
         lag_s: Option<f64>,
-        /// Optional force saturation |N| <= limit [N].
+        /// Optional force saturation |N| <= limit \[N\].
         #[serde(default)]
         saturation_n: Option<f64>,
     },
@@ -340,10 +340,10 @@ pub enum ActuatorConfig {
         /// n (Table 1: 1).
         #[serde(default = "one")]
         n: f64,
-        /// Optional first-order lag time constant [s].
+        /// Optional first-order lag time constant \[s\].
         #[serde(default)]
         lag_s: Option<f64>,
-        /// Optional force saturation |N| <= limit [N].
+        /// Optional force saturation |N| <= limit \[N\].
         #[serde(default)]
         saturation_n: Option<f64>,
     },
@@ -370,10 +370,10 @@ pub enum ActuatorConfig {
         /// n.
         #[serde(default = "one")]
         n: f64,
-        /// Optional first-order lag time constant [s].
+        /// Optional first-order lag time constant \[s\].
         #[serde(default)]
         lag_s: Option<f64>,
-        /// Optional force saturation |N| <= limit [N].
+        /// Optional force saturation |N| <= limit \[N\].
         #[serde(default)]
         saturation_n: Option<f64>,
     },
@@ -565,14 +565,14 @@ impl ActuatorConfig {
 pub struct Actuator {
     /// The non-linearity.
     pub kind: ActuatorKind,
-    /// First-order lag time constant [s]: `tau u' = v_cmd - u`, the model sees u.
+    /// First-order lag time constant \[s\]: `tau u' = v_cmd - u`, the model sees u.
     pub lag_s: Option<f64>,
-    /// Force saturation |N| <= limit [N].
+    /// Force saturation |N| <= limit \[N\].
     pub saturation_n: Option<f64>,
 }
 
 impl Actuator {
-    /// Output force [N] for model input `w` (the lag state if there is a lag, else v), and
+    /// Output force \[N\] for model input `w` (the lag state if there is a lag, else v), and
     /// whether the saturation was active.
     #[inline]
     pub fn output(&self, w: f64) -> (f64, bool) {

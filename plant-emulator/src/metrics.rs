@@ -43,12 +43,12 @@ pub struct IsoWeightingFilter {
     c: SVector<f64, 5>,
     x: SVector<f64, 5>,
     u_prev: f64,
-    /// Step [s].
+    /// Step \[s\].
     pub h_s: f64,
 }
 
 impl IsoWeightingFilter {
-    /// Filter for a fixed step `h_s` [s], at rest.
+    /// Filter for a fixed step `h_s` \[s\], at rest.
     pub fn new(h_s: f64) -> Self {
         // x' = A x + B u, y = C x; A companion of the monic denominator
         let mut a = SMatrix::<f64, 5, 5>::zeros();
@@ -109,21 +109,21 @@ impl IsoWeightingFilter {
 /// One row of Tables 2/3/5 (the paper's columns; SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct RideRow {
-    /// Peak |x2'| [m/s^2].
+    /// Peak |x2'| \[m/s^2\].
     pub peak_accel_mps2: f64,
-    /// RMS x2' [m/s^2].
+    /// RMS x2' \[m/s^2\].
     pub rms_accel_mps2: f64,
-    /// ISO 2631 weighted RMS x2' (eq 18) [m/s^2].
+    /// ISO 2631 weighted RMS x2' (eq 18) \[m/s^2\].
     pub wrms_accel_mps2: f64,
-    /// Largest signed control input v [input units, N for the car].
+    /// Largest signed control input v \[input units, N for the car\].
     pub peak_v: f64,
     /// RMS v.
     pub rms_v: f64,
-    /// Largest signed RSD xi, eq (16) [-].
+    /// Largest signed RSD xi, eq (16) \[-\].
     pub peak_rsd: f64,
-    /// Largest signed RTF psi, eq (17) [-].
+    /// Largest signed RTF psi, eq (17) \[-\].
     pub peak_rtf: f64,
-    /// RMS RTF psi [-].
+    /// RMS RTF psi \[-\].
     pub rms_rtf: f64,
 }
 
@@ -157,17 +157,17 @@ impl RideRow {
 /// Extra statistics beyond the paper's columns.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct RideExtras {
-    /// Largest |xi| [-] (1 = rattle-space limit reached).
+    /// Largest |xi| \[-\] (1 = rattle-space limit reached).
     pub max_abs_rsd: f64,
-    /// Smallest signed psi [-].
+    /// Smallest signed psi \[-\].
     pub min_rtf: f64,
     /// Number of tyre lift-off events (transitions into the lifted state).
     pub lift_off_events: u64,
-    /// Time the tyre was lifted [s].
+    /// Time the tyre was lifted \[s\].
     pub lifted_s: f64,
-    /// Peak |N| actuator force [N].
+    /// Peak |N| actuator force \[N\].
     pub peak_abs_force_n: f64,
-    /// Recorded duration [s].
+    /// Recorded duration \[s\].
     pub duration_s: f64,
 }
 
@@ -190,22 +190,22 @@ pub struct RideMetrics {
 /// One sub-step sample for the metrics.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MetricSample {
-    /// Sprung acceleration x2' [m/s^2].
+    /// Sprung acceleration x2' \[m/s^2\].
     pub accel_mps2: f64,
     /// Control input v.
     pub v: f64,
-    /// RSD xi [-].
+    /// RSD xi \[-\].
     pub rsd: f64,
-    /// RTF psi [-].
+    /// RTF psi \[-\].
     pub rtf: f64,
-    /// Actuator force N [N].
+    /// Actuator force N \[N\].
     pub force_n: f64,
     /// Tyre lifted off.
     pub lifted: bool,
 }
 
 impl RideMetrics {
-    /// Accumulator for samples `h_s` [s] apart.
+    /// Accumulator for samples `h_s` \[s\] apart.
     pub fn new(h_s: f64) -> Self {
         Self {
             iso: IsoWeightingFilter::new(h_s),
@@ -222,7 +222,7 @@ impl RideMetrics {
         }
     }
 
-    /// Sample spacing [s].
+    /// Sample spacing \[s\].
     pub fn h_s(&self) -> f64 {
         self.h_s
     }

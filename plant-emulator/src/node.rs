@@ -24,23 +24,23 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantNodeConfig {
-    /// Bus period [us] (SprungSensors cycle, DBC: 1 ms).
+    /// Bus period \[us\] (SprungSensors cycle, DBC: 1 ms).
     #[serde(default = "d_cycle")]
     pub cycle_us: u64,
-    /// Command watchdog timeout [us] (default 10 ms).
+    /// Command watchdog timeout \[us\] (default 10 ms).
     #[serde(default = "d_timeout")]
     pub cmd_timeout_us: u64,
-    /// PlantStatus period [us] (DBC: 10 ms).
+    /// PlantStatus period \[us\] (DBC: 10 ms).
     #[serde(default = "d_status")]
     pub status_period_us: u64,
-    /// UnsprungMonitor period [us] (DBC: 100 ms).
+    /// UnsprungMonitor period \[us\] (DBC: 100 ms).
     #[serde(default = "d_monitor")]
     pub monitor_period_us: u64,
     /// Counter conflicts (CRC-valid commands with a repeated or jumping counter) within
     /// `spoof_window` consecutive commands that flag a second sender.
     #[serde(default = "d_spoof_conflicts")]
     pub spoof_conflicts: u32,
-    /// Window for the spoof detector [commands].
+    /// Window for the spoof detector \[commands\].
     #[serde(default = "d_spoof_window")]
     pub spoof_window: u32,
 }

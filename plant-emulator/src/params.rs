@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Standard gravity used throughout [m/s^2].
+/// Standard gravity used throughout \[m/s^2\].
 pub const G_MPS2: f64 = 9.81;
 
 /// Form of the quadratic damper term of eq (6).
@@ -41,25 +41,25 @@ pub enum LiftOff {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct QuarterCarParams {
-    /// Sprung mass m_s [kg].
+    /// Sprung mass m_s \[kg\].
     pub m_s_kg: f64,
-    /// Unsprung mass m_us [kg].
+    /// Unsprung mass m_us \[kg\].
     pub m_us_kg: f64,
-    /// Linear spring coefficient k_sl of eq (5) [N/m].
+    /// Linear spring coefficient k_sl of eq (5) \[N/m\].
     pub k_sl_n_per_m: f64,
-    /// Cubic spring coefficient k_snl of eq (5) [N/m^3].
+    /// Cubic spring coefficient k_snl of eq (5) \[N/m^3\].
     pub k_snl_n_per_m3: f64,
-    /// Linear damper coefficient b_sl of eq (6) [N s/m].
+    /// Linear damper coefficient b_sl of eq (6) \[N s/m\].
     pub b_sl_n_s_per_m: f64,
-    /// Quadratic damper coefficient b_snl of eq (6) [N s^2/m^2].
+    /// Quadratic damper coefficient b_snl of eq (6) \[N s^2/m^2\].
     pub b_snl_n_s2_per_m2: f64,
-    /// Tyre stiffness k_t of eq (8) [N/m].
+    /// Tyre stiffness k_t of eq (8) \[N/m\].
     pub k_t_n_per_m: f64,
-    /// Tyre damping b_t of eq (9) [N s/m].
+    /// Tyre damping b_t of eq (9) \[N s/m\].
     pub b_t_n_s_per_m: f64,
-    /// Rattle-space limit x_r of eq (16) [m].
+    /// Rattle-space limit x_r of eq (16) \[m\].
     pub x_r_m: f64,
-    /// Gravity g of eqs (10), (17) [m/s^2].
+    /// Gravity g of eqs (10), (17) \[m/s^2\].
     pub g_mps2: f64,
     /// Form of the damper's quadratic term, eq (6).
     #[serde(default)]
@@ -144,7 +144,7 @@ impl QuarterCarParams {
         }
     }
 
-    /// Static tyre load (m_s + m_us) g [N], the denominator of eq (17).
+    /// Static tyre load (m_s + m_us) g \[N\], the denominator of eq (17).
     pub fn static_tyre_load_n(&self) -> f64 {
         (self.m_s_kg + self.m_us_kg) * self.g_mps2
     }

@@ -46,7 +46,7 @@ pub const TABLE5_PASSIVE: RideRow = RideRow {
     rms_rtf: 0.0437,
 };
 
-/// Duration of the paper's road-1 record (paper-notes) [s]; also used for roads 2 and 3.
+/// Duration of the paper's road-1 record (paper-notes) \[s\]; also used for roads 2 and 3.
 pub const PAPER_RECORD_S: f64 = 15.0;
 
 /// A failed passive run.

@@ -39,16 +39,16 @@ pub const PAPER_ROAD2_INTENSITY_DIVISOR: f64 = 219.0;
 /// The road under the tyre at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct RoadSample {
-    /// Road height z_r [m].
+    /// Road height z_r \[m\].
     pub z_m: f64,
-    /// Road velocity dz_r/dt [m/s].
+    /// Road velocity dz_r/dt \[m/s\].
     pub dz_mps: f64,
 }
 
 /// A road profile. `sample` may be called with times that go back by at most one integrator
 /// step (RK4 stages), otherwise with non-decreasing time.
 pub trait Road: Send {
-    /// Road height and velocity at time `t_s` [s].
+    /// Road height and velocity at time `t_s` \[s\].
     fn sample(&mut self, t_s: f64) -> RoadSample;
 }
 
@@ -116,15 +116,15 @@ pub struct IsoShapingRoad {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IsoParams {
-    /// Phi0 [m^3] (PSD at Omega0 = 1 rad/m; class C = 16e-6).
+    /// Phi0 \[m^3\] (PSD at Omega0 = 1 rad/m; class C = 16e-6).
     pub phi0_m3: f64,
-    /// delta [rad/m] (paper: 0.127).
+    /// delta \[rad/m\] (paper: 0.127).
     pub delta_per_m: f64,
-    /// Vehicle speed V [m/s] (paper: 30).
+    /// Vehicle speed V \[m/s\] (paper: 30).
     pub speed_mps: f64,
     /// White-noise intensity = pi Phi0 V / this divisor (1 = standard ISO).
     pub intensity_divisor: f64,
-    /// Knot spacing of the sampled road [s].
+    /// Knot spacing of the sampled road \[s\].
     pub knot_dt_s: f64,
     /// RNG seed.
     pub seed: u64,
@@ -150,11 +150,11 @@ impl IsoParams {
             ..Self::class('C', seed).expect("class C exists")
         }
     }
-    /// White-noise intensity q [m^2/s^3].
+    /// White-noise intensity q \[m^2/s^3\].
     pub fn intensity_m2_per_s3(&self) -> f64 {
         PI * self.phi0_m3 * self.speed_mps / self.intensity_divisor
     }
-    /// Stationary RMS road height [m]: sqrt(q / (2 delta V)).
+    /// Stationary RMS road height \[m\]: sqrt(q / (2 delta V)).
     pub fn stationary_rms_m(&self) -> f64 {
         (self.intensity_m2_per_s3() / (2.0 * self.delta_per_m * self.speed_mps)).sqrt()
     }
@@ -183,7 +183,7 @@ impl IsoShapingRoad {
             z1,
         }
     }
-    /// Filter pole delta V [1/s].
+    /// Filter pole delta V \[1/s\].
     pub fn pole_per_s(&self) -> f64 {
         self.a_per_s
     }
@@ -216,13 +216,13 @@ impl Road for IsoShapingRoad {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SineSweep {
-    /// Amplitude A [m].
+    /// Amplitude A \[m\].
     pub amplitude_m: f64,
-    /// Start frequency f0 [Hz].
+    /// Start frequency f0 \[Hz\].
     pub f0_hz: f64,
-    /// End frequency f1 [Hz], reached at `sweep_s`.
+    /// End frequency f1 \[Hz\], reached at `sweep_s`.
     pub f1_hz: f64,
-    /// Sweep duration T [s]; after T the frequency stays at f1.
+    /// Sweep duration T \[s\]; after T the frequency stays at f1.
     pub sweep_s: f64,
 }
 
@@ -260,7 +260,7 @@ impl Road for SineSweep {
     }
 }
 
-/// A road read from a CSV file of (t [s], z_r [m]), linearly interpolated; before the first
+/// A road read from a CSV file of (t \[s\], z_r \[m\]), linearly interpolated; before the first
 /// sample it holds the first height, after the last the last height (dz_r = 0 there).
 #[derive(Debug, Clone)]
 pub struct CsvRoad {

@@ -80,16 +80,16 @@ pub struct TimingSection {
     /// Shell timing mode.
     #[serde(default)]
     pub mode: TimingMode,
-    /// Bus period [us] (DBC: 1000).
+    /// Bus period \[us\] (DBC: 1000).
     #[serde(default = "d_cycle")]
     pub cycle_us: u64,
     /// RK4 sub-steps per bus period.
     #[serde(default = "d_sub")]
     pub substeps: u32,
-    /// Command watchdog [ms].
+    /// Command watchdog \[ms\].
     #[serde(default = "d_cmd_timeout")]
     pub cmd_timeout_ms: u64,
-    /// Lockstep: how long to wait for the answering command before advancing anyway [ms].
+    /// Lockstep: how long to wait for the answering command before advancing anyway \[ms\].
     #[serde(default = "d_lockstep_timeout")]
     pub lockstep_timeout_ms: u64,
 }
@@ -125,25 +125,25 @@ impl Default for TimingSection {
 pub struct ParamsSection {
     /// `car`, `car-as-printed` or `rig`.
     pub preset: String,
-    /// Override m_s [kg].
+    /// Override m_s \[kg\].
     pub m_s_kg: Option<f64>,
-    /// Override m_us [kg].
+    /// Override m_us \[kg\].
     pub m_us_kg: Option<f64>,
-    /// Override k_sl [N/m].
+    /// Override k_sl \[N/m\].
     pub k_sl_n_per_m: Option<f64>,
-    /// Override k_snl [N/m^3].
+    /// Override k_snl \[N/m^3\].
     pub k_snl_n_per_m3: Option<f64>,
-    /// Override b_sl [N s/m].
+    /// Override b_sl \[N s/m\].
     pub b_sl_n_s_per_m: Option<f64>,
-    /// Override b_snl [N s^2/m^2].
+    /// Override b_snl \[N s^2/m^2\].
     pub b_snl_n_s2_per_m2: Option<f64>,
-    /// Override k_t [N/m].
+    /// Override k_t \[N/m\].
     pub k_t_n_per_m: Option<f64>,
-    /// Override b_t [N s/m].
+    /// Override b_t \[N s/m\].
     pub b_t_n_s_per_m: Option<f64>,
-    /// Override x_r [m].
+    /// Override x_r \[m\].
     pub x_r_m: Option<f64>,
-    /// Override g [m/s^2].
+    /// Override g \[m/s^2\].
     pub g_mps2: Option<f64>,
     /// Damper form of eq (6).
     pub damper_form: Option<DamperForm>,
@@ -164,21 +164,21 @@ pub struct RoadSection {
     pub seed: Option<u64>,
     /// Random roads: intensity divisor (1 = standard ISO).
     pub intensity_divisor: Option<f64>,
-    /// Random roads: Phi0 [m^3].
+    /// Random roads: Phi0 \[m^3\].
     pub phi0_m3: Option<f64>,
-    /// Random roads: V [m/s].
+    /// Random roads: V \[m/s\].
     pub speed_mps: Option<f64>,
-    /// Random roads: delta [rad/m].
+    /// Random roads: delta \[rad/m\].
     pub delta_per_m: Option<f64>,
-    /// Random roads: knot spacing [s].
+    /// Random roads: knot spacing \[s\].
     pub knot_dt_s: Option<f64>,
-    /// Sine: amplitude [m].
+    /// Sine: amplitude \[m\].
     pub amplitude_m: Option<f64>,
-    /// Sine: start frequency [Hz].
+    /// Sine: start frequency \[Hz\].
     pub f0_hz: Option<f64>,
-    /// Sine: end frequency [Hz].
+    /// Sine: end frequency \[Hz\].
     pub f1_hz: Option<f64>,
-    /// Sine: sweep duration [s].
+    /// Sine: sweep duration \[s\].
     pub sweep_s: Option<f64>,
 }
 
@@ -189,7 +189,7 @@ pub struct ScenarioFile {
     /// Free text.
     #[serde(default)]
     pub description: String,
-    /// Run length [s].
+    /// Run length \[s\].
     pub duration_s: f64,
     /// Seed of every random part (road, sensors) unless overridden.
     #[serde(default)]
@@ -388,7 +388,7 @@ impl Scenario {
         Ok(sc)
     }
 
-    /// Bus period [s].
+    /// Bus period \[s\].
     pub fn cycle_s(&self) -> f64 {
         self.raw.timing.cycle_us as f64 * 1e-6
     }

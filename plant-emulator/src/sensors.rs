@@ -4,7 +4,7 @@
 //!   suspension sensor would measure x1 - x3 instead): optional Gaussian noise, then quantised
 //!   to 1 / `encoder_counts_per_m` (default 5e5 counts/m = 2 um, the DBC's resolution).
 //! * Accelerometer on x2' (gravity removed): white noise of one-sided density
-//!   `accel_noise_density` [(m/s^2)/sqrt(Hz)] (default 1e-3, a good MEMS part, ~100 ug/sqrt(Hz)),
+//!   `accel_noise_density` \[(m/s^2)/sqrt(Hz)\] (default 1e-3, a good MEMS part, ~100 ug/sqrt(Hz)),
 //!   then an anti-alias filter (default 2nd-order Butterworth low-pass at 500 Hz, discretised
 //!   exactly for piecewise-constant input at the integrator sub-step), then quantised to
 //!   `accel_quantum_mps2` (default 1e-4 m/s^2, the DBC's resolution).
@@ -25,19 +25,19 @@ use thiserror::Error;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SensorConfig {
-    /// Encoder resolution [counts/m] (default 5e5 = 2 um per count). 0 disables quantisation.
+    /// Encoder resolution \[counts/m\] (default 5e5 = 2 um per count). 0 disables quantisation.
     #[serde(default = "default_cpm")]
     pub encoder_counts_per_m: f64,
-    /// Encoder noise standard deviation before quantisation [m] (default 0).
+    /// Encoder noise standard deviation before quantisation \[m\] (default 0).
     #[serde(default)]
     pub encoder_noise_m: f64,
-    /// Accelerometer white-noise density, one-sided [(m/s^2)/sqrt(Hz)] (default 1e-3).
+    /// Accelerometer white-noise density, one-sided \[(m/s^2)/sqrt(Hz)\] (default 1e-3).
     #[serde(default = "default_density")]
     pub accel_noise_density: f64,
-    /// Anti-alias 2nd-order Butterworth cut-off [Hz] (default 500); `None` = no filter.
+    /// Anti-alias 2nd-order Butterworth cut-off \[Hz\] (default 500); `None` = no filter.
     #[serde(default = "default_aa")]
     pub accel_antialias_hz: Option<f64>,
-    /// Accelerometer quantum [m/s^2] (default 1e-4). 0 disables quantisation.
+    /// Accelerometer quantum \[m/s^2\] (default 1e-4). 0 disables quantisation.
     #[serde(default = "default_quantum")]
     pub accel_quantum_mps2: f64,
     /// RNG seed for the sensor noise.
@@ -129,9 +129,9 @@ pub struct SensorError {
 /// What the sensors read at the end of a bus cycle (physical units, before frame encoding).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct SensorReading {
-    /// Encoder: sprung displacement x1 [m].
+    /// Encoder: sprung displacement x1 \[m\].
     pub position_m: f64,
-    /// Accelerometer: sprung acceleration [m/s^2].
+    /// Accelerometer: sprung acceleration \[m/s^2\].
     pub accel_mps2: f64,
 }
 
@@ -195,7 +195,7 @@ impl SensorModel {
     }
 
     /// Advance the accelerometer's analog part by one integrator sub-step of `h_s` with the true
-    /// acceleration `a_true` [m/s^2] (held over the sub-step).
+    /// acceleration `a_true` \[m/s^2\] (held over the sub-step).
     #[inline]
     pub fn substep(&mut self, a_true: f64, h_s: f64) {
         let Some(fc) = self.cfg.accel_antialias_hz else {
@@ -224,7 +224,7 @@ impl SensorModel {
         }
     }
 
-    /// Read both sensors at the end of a cycle of `cycle_s`: true x1 [m] and true x2' [m/s^2].
+    /// Read both sensors at the end of a cycle of `cycle_s`: true x1 \[m\] and true x2' \[m/s^2\].
     pub fn read(&mut self, x1_m: f64, a_true_mps2: f64, cycle_s: f64) -> SensorReading {
         let mut pos = x1_m;
         if self.cfg.encoder_noise_m > 0.0 {

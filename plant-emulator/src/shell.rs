@@ -27,9 +27,9 @@ pub struct ShellReport {
     pub cycles: u64,
     /// Realtime: cycles started a whole period (or more) late.
     pub deadline_misses: u64,
-    /// Realtime: largest cycle start lateness [us].
+    /// Realtime: largest cycle start lateness \[us\].
     pub max_lateness_us: u64,
-    /// Realtime: mean cycle start lateness [us].
+    /// Realtime: mean cycle start lateness \[us\].
     pub mean_lateness_us: f64,
     /// Lockstep: cycles advanced without an answering command.
     pub lockstep_timeouts: u64,

@@ -16,12 +16,12 @@ use nalgebra::{SVector, Vector4};
 use serde::Serialize;
 use thiserror::Error;
 
-/// Plant state `x = [x1, x2, x3, x4]` of eqs (1)-(4): sprung displacement [m] and velocity
-/// [m/s], unsprung displacement [m] and velocity [m/s], deviations from static equilibrium,
+/// Plant state `x = [x1, x2, x3, x4]` of eqs (1)-(4): sprung displacement \[m\] and velocity
+/// \[m/s\], unsprung displacement \[m\] and velocity \[m/s\], deviations from static equilibrium,
 /// positive up.
 pub type State = Vector4<f64>;
 
-/// Suspension and tyre forces at one instant [N].
+/// Suspension and tyre forces at one instant \[N\].
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct Forces {
     /// Spring force f_s, eq (5).
@@ -65,7 +65,7 @@ pub fn forces(p: &QuarterCarParams, x: &State, road: RoadSample) -> Forces {
     }
 }
 
-/// dx/dt of eqs (1)-(4) for actuator force `n_force` [N]; also returns the forces.
+/// dx/dt of eqs (1)-(4) for actuator force `n_force` \[N\]; also returns the forces.
 #[inline]
 pub fn derivative(
     p: &QuarterCarParams,
@@ -131,7 +131,7 @@ impl ContinuousController<0> for Held {
 /// Everything true about the plant at the end of one bus cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StepOutput {
-    /// Time at the end of the cycle [s].
+    /// Time at the end of the cycle \[s\].
     pub t_s: f64,
     /// True state x at the end of the cycle.
     pub state: [f64; 4],
@@ -139,11 +139,11 @@ pub struct StepOutput {
     pub road: RoadSample,
     /// Control input v applied at the end of the cycle (0 while the actuator is disabled).
     pub command_v: f64,
-    /// Actuator force N(v) [N].
+    /// Actuator force N(v) \[N\].
     pub actuator_force_n: f64,
-    /// Sprung acceleration x2' [m/s^2].
+    /// Sprung acceleration x2' \[m/s^2\].
     pub sprung_accel_mps2: f64,
-    /// Tyre force f_t [N] (about the static load).
+    /// Tyre force f_t \[N\] (about the static load).
     pub tyre_force_n: f64,
     /// Tyre off the road at the end of the cycle.
     pub tyre_lifted: bool,
@@ -201,7 +201,7 @@ pub struct QuarterCarSim {
 
 impl QuarterCarSim {
     /// Build a simulation at static equilibrium (x = 0) at t = 0. `substep_s` is the RK4 step
-    /// [s] (a bus cycle should be a whole number of them, e.g. 1 ms / [`DEFAULT_SUBSTEPS`]).
+    /// \[s\] (a bus cycle should be a whole number of them, e.g. 1 ms / [`DEFAULT_SUBSTEPS`]).
     pub fn new(
         params: QuarterCarParams,
         actuator: Actuator,
@@ -253,11 +253,11 @@ impl QuarterCarSim {
             Err(SimError::Step("state must be finite".into()))
         }
     }
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub fn t_s(&self) -> f64 {
         self.n_sub as f64 * self.h_s
     }
-    /// RK4 sub-step [s].
+    /// RK4 sub-step \[s\].
     pub fn substep_s(&self) -> f64 {
         self.h_s
     }
