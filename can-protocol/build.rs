@@ -144,6 +144,7 @@ fn generate(dbc: &Dbc) -> String {
     o.push_str("use crate::spec::{MessageSpec, SignalSpec, SignalError};\n\n");
     let mut all = Vec::new();
     let mut codegen_getters = Vec::new();
+    let mut codegen_setters = Vec::new();
     for m in &dbc.messages {
         let ty = m.name.to_pascal_case();
         let (id_raw, extended) = match m.id {
@@ -302,7 +303,12 @@ fn generate(dbc: &Dbc) -> String {
             let rt = raw_type(s);
             writeln!(o, "fn get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_i64()) }}", m.name.to_snake_case()).unwrap();
             writeln!(o, "fn codegen_get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_val() as i64) }}", m.name.to_snake_case()).unwrap();
-            writeln!(o, "fn set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ match {ty}::try_from(&*data) {{ Ok(mut m) => {{ m.set_{f}_raw_val(raw as {rt}); data.copy_from_slice(m.raw()); true }} Err(_) => false }} }}", m.name.to_snake_case()).unwrap();
+            writeln!(o, "fn codegen_set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ match {ty}::try_from(&*data) {{ Ok(mut m) => {{ m.set_{f}_raw_val(raw as {rt}); data.copy_from_slice(m.raw()); true }} Err(_) => false }} }}", m.name.to_snake_case()).unwrap();
+            {
+                let n = m.size;
+                let mask = (1u64 << s.size) - 1;
+                writeln!(o, "fn set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ if data.len() != {n} {{ return false; }} let mut b = [0u8; 8]; b[..{n}].copy_from_slice(data); let v = u64::from_le_bytes(b) & !({mask:#x}u64 << {st}) | (((raw as u64) & {mask:#x}) << {st}); data.copy_from_slice(&v.to_le_bytes()[..{n}]); true }}", m.name.to_snake_case(), st = s.start_bit).unwrap();
+            }
         }
 
         // Spec table.
@@ -393,6 +399,18 @@ fn generate(dbc: &Dbc) -> String {
             })
             .collect();
         codegen_getters.push(format!("&[{}]", getters.join(", ")));
+        let setters: Vec<String> = m
+            .signals
+            .iter()
+            .map(|s| {
+                format!(
+                    "codegen_set_{}_{}",
+                    m.name.to_snake_case(),
+                    s.name.to_snake_case()
+                )
+            })
+            .collect();
+        codegen_setters.push(format!("&[{}]", setters.join(", ")));
     }
     writeln!(o, "/// dbc-codegen's own raw getters (bitvec), per message and signal in `ALL_SPECS` order; the").unwrap();
     writeln!(
@@ -405,6 +423,18 @@ fn generate(dbc: &Dbc) -> String {
         o,
         "pub const CODEGEN_RAW_GETTERS: &[&[fn(&[u8]) -> Option<i64>]] = &[{}];",
         codegen_getters.join(", ")
+    )
+    .unwrap();
+    writeln!(
+        o,
+        "/// dbc-codegen's own raw setters, like `CODEGEN_RAW_GETTERS`."
+    )
+    .unwrap();
+    writeln!(o, "#[doc(hidden)]").unwrap();
+    writeln!(
+        o,
+        "pub const CODEGEN_RAW_SETTERS: &[&[fn(&mut [u8], i64) -> bool]] = &[{}];",
+        codegen_setters.join(", ")
     )
     .unwrap();
     writeln!(o, "/// Every message of the DBC, in DBC order.").unwrap();

@@ -16,6 +16,24 @@ fn within(s: &'static SignalSpec) -> impl Strategy<Value = f64> {
 }
 
 proptest! {
+    /// The table's shift-and-mask raw setters write exactly what dbc-codegen's setters write.
+    #[test]
+    fn fast_raw_setters_equal_dbc_codegen(bytes in any::<[u8; 8]>(), raws in any::<[i64; 16]>()) {
+        for (spec, codegen) in ALL_SPECS.iter().zip(can_protocol::messages::CODEGEN_RAW_SETTERS) {
+            let n = usize::from(spec.dlc);
+            for (k, (s, set)) in spec.signals.iter().zip(codegen.iter()).enumerate() {
+                let raw = raws[k % 16] % (1i64 << s.size);
+                let raw = if s.signed { raw.clamp(-(1i64 << (s.size - 1)), (1i64 << (s.size - 1)) - 1) } else { raw.abs() };
+                let (mut a, mut b) = (bytes, bytes);
+                prop_assert!((s.set_raw)(&mut a[..n], raw));
+                prop_assert!(set(&mut b[..n], raw));
+                prop_assert_eq!(a, b, "{}.{} raw {}", spec.name, s.name, raw);
+                prop_assert_eq!((s.get_raw)(&a[..n]), Some(raw));
+            }
+            prop_assert!(!(spec.signals[0].set_raw)(&mut [0u8; 9], 0));
+        }
+    }
+
     /// The shift-and-mask raw getters equal dbc-codegen's bitvec getters, for every signal.
     #[test]
     fn fast_raw_getters_equal_dbc_codegen(bytes in any::<[u8; 8]>()) {
