@@ -188,3 +188,29 @@ fn position_only_differentiator_is_far_worse_than_the_shipped_estimator() {
         assert!(c < ours - 20.0, "{c} vs {ours}");
     }
 }
+
+/// The rig configuration (Section 6 values, `config/rig.toml`) on the rig plant and road 3.
+#[test]
+fn rig_config_on_the_rig_plant() {
+    let cfg = EcuConfig::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/rig.toml"
+    )))
+    .unwrap();
+    for act in [
+        ActuatorConfig::paper_dead_zone(),
+        ActuatorConfig::paper_hysteresis(),
+    ] {
+        let mut case = Case::road1(act).with_road(RoadSpec::from_name("rig-3", 0).unwrap(), 15.0);
+        case.params = QuarterCarParams::rig();
+        let p = run_passive(&case);
+        let s = run_stack(&cfg, &case);
+        let c = cut(&s.row, &p);
+        println!(
+            "rig {act:?}: passive {:.4} stack {:.5} cut {c:.1} % rms_v {:.2}",
+            p.rms_accel_mps2, s.row.rms_accel_mps2, s.row.rms_v
+        );
+        assert!(c > 50.0, "{c}");
+        check_safety(&s.row);
+    }
+}
