@@ -83,8 +83,7 @@ fn run(cli: Cli) -> Result<()> {
     rt.block_on(async move {
         let epoch = tokio::time::Instant::now();
         let mut bus =
-            SocketCanTransport::open_with_epoch(&iface, &[SensorSample::SPEC.can_id()], epoch)
-                .with_context(|| format!("cannot open CAN interface {iface}"))?;
+            SocketCanTransport::open_with_epoch(&iface, &[SensorSample::SPEC.can_id()], epoch)?; // OpenError names the interface and the fix
         let mut node = EcuNode::new(&cfg);
         let now_us = move || epoch.elapsed().as_micros() as u64;
         let shutdown = async {
