@@ -63,6 +63,13 @@ pub struct BumpDip {
 impl BumpDip {
     /// Pure evaluation of eq (45) and its time derivative.
     pub fn eval(&self, t: f64) -> RoadSample {
+        let (s1, c1) = (W1 * t).sin_cos();
+        let (s2, c2) = (W2 * t).sin_cos();
+        self.eval_with(t, [s1, c1, s2, c2])
+    }
+
+    /// Eq (45) with the sines and cosines of d(t) given: `[sin w1 t, cos w1 t, sin w2 t, cos w2 t]`.
+    fn eval_with(&self, t: f64, sc: [f64; 4]) -> RoadSample {
         let (a, b) = (0.0592, 0.1332);
         // (z, dz) of the cubic pieces; t_i as defined under eq (45)
         let (z, dz) = if (3.5..5.0).contains(&t) {
@@ -80,15 +87,78 @@ impl BumpDip {
         } else {
             (0.0, 0.0)
         };
-        let (w1, w2) = (2.0 * PI, 7.5 * PI);
-        let (s1, c1) = (w1 * t).sin_cos();
-        let (s2, c2) = (w2 * t).sin_cos();
+        let [s1, c1, s2, c2] = sc;
         let d = 0.002 * s1 + 0.002 * s2;
-        let dd = 0.002 * w1 * c1 + 0.002 * w2 * c2;
+        let dd = 0.002 * W1 * c1 + 0.002 * W2 * c2;
         RoadSample {
             z_m: self.scale * (z + d),
             dz_mps: self.scale * (dz + dd),
         }
+    }
+}
+
+/// d(t) angular frequencies of eq (45) [rad/s].
+const W1: f64 = 2.0 * PI;
+const W2: f64 = 7.5 * PI;
+
+/// Road 1 as a [`Road`] with a speed-up: the integrator asks for times a constant step apart,
+/// so the sines of d(t) are advanced by rotation (angle addition) instead of `sin_cos` calls,
+/// re-anchored with a direct evaluation every 256 steps (difference < 1e-13 m, tested).
+#[derive(Debug, Clone)]
+pub struct BumpDipRoad {
+    profile: BumpDip,
+    last_t: f64,
+    last_sc: [f64; 4],
+    step: f64,
+    rot: [f64; 4],
+    since_anchor: u32,
+}
+
+impl BumpDipRoad {
+    /// Road 1 scaled by `scale`.
+    pub fn new(scale: f64) -> Self {
+        Self {
+            profile: BumpDip { scale },
+            last_t: f64::NAN,
+            last_sc: [0.0; 4],
+            step: f64::NAN,
+            rot: [0.0; 4],
+            since_anchor: 0,
+        }
+    }
+}
+
+impl Road for BumpDipRoad {
+    fn sample(&mut self, t: f64) -> RoadSample {
+        let dt = t - self.last_t;
+        let sc = if dt == 0.0 {
+            self.last_sc
+        } else if (dt - self.step).abs() <= 1e-12 && self.since_anchor < 256 {
+            // rotate by the known step: sin(x + d) = sin x cos d + cos x sin d
+            let [s1, c1, s2, c2] = self.last_sc;
+            let [sd1, cd1, sd2, cd2] = self.rot;
+            self.since_anchor += 1;
+            [
+                s1 * cd1 + c1 * sd1,
+                c1 * cd1 - s1 * sd1,
+                s2 * cd2 + c2 * sd2,
+                c2 * cd2 - s2 * sd2,
+            ]
+        } else {
+            if dt.is_finite() && dt > 0.0 && (dt - self.step).abs() > 1e-12 {
+                let (sd1, cd1) = (W1 * dt).sin_cos();
+                let (sd2, cd2) = (W2 * dt).sin_cos();
+                self.step = dt;
+                self.rot = [sd1, cd1, sd2, cd2];
+            }
+            self.since_anchor = 0;
+            let (s1, c1) = (W1 * t).sin_cos();
+            let (s2, c2) = (W2 * t).sin_cos();
+            [s1, c1, s2, c2]
+        };
+        self.last_t = t;
+        self.last_sc = sc;
+        self.profile.eval_with(t, sc)
     }
 }
 
@@ -474,7 +544,7 @@ impl RoadSpec {
                         allowed: "a finite number",
                     });
                 }
-                Box::new(BumpDip { scale: *scale })
+                Box::new(BumpDipRoad::new(*scale))
             }
             Self::Iso(p) => {
                 pos("phi0_m3", p.phi0_m3)?;
@@ -568,6 +638,27 @@ mod tests {
         let mut c = IsoShapingRoad::new(&IsoParams { seed: 8, ..p });
         assert_eq!(a.sample(1.234), b.sample(1.234));
         assert_ne!(a.sample(2.0), c.sample(2.0));
+    }
+
+    #[test]
+    fn rotating_road1_equals_direct_evaluation() {
+        let direct = BumpDip { scale: 1.0 };
+        let mut fast = BumpDipRoad::new(1.0);
+        let h = 2.5e-4;
+        let mut worst: f64 = 0.0;
+        for n in 0..60_000u64 {
+            // the integrator's pattern: t0, t0 + h/2, t0 + h
+            for t in [n as f64 * h, n as f64 * h + 0.5 * h] {
+                let a = direct.eval(t);
+                let b = fast.sample(t);
+                worst = worst
+                    .max((a.z_m - b.z_m).abs())
+                    .max((a.dz_mps - b.dz_mps).abs() * 1e-2);
+            }
+        }
+        assert!(worst < 1e-13, "worst difference {worst}");
+        // arbitrary times fall back to direct evaluation
+        assert_eq!(fast.sample(3.3).z_m, direct.eval(3.3).z_m);
     }
 
     #[test]

@@ -348,7 +348,7 @@ impl QuarterCarSim {
                 self.w_last = w0;
             }
             let th = t0 + 0.5 * h;
-            let t1 = t0 + h;
+            let t1 = (self.n_sub + 1) as f64 * h; // bitwise equal to the next t0 (road cache)
             let (k1x, k1u, k1z) = self.eval(ctrl, t0, &x0, u0, &z0);
             let (k2x, k2u, k2z) = self.eval(
                 ctrl,
