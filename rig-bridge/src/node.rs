@@ -108,6 +108,8 @@ pub struct BridgeNode {
     last_drive: BenchDrive,
     rejected_total: u32,
     rejected_in_period: bool,
+    counter_errors_in_period: u32,
+    accepted_in_period: u32,
     saturated_in_period: bool,
     deadline_misses: u32,
     deadline_miss_in_period: bool,
@@ -174,6 +176,8 @@ impl BridgeNode {
             last_drive: BenchDrive::OFF,
             rejected_total: 0,
             rejected_in_period: false,
+            counter_errors_in_period: 0,
+            accepted_in_period: 0,
             saturated_in_period: false,
             deadline_misses: 0,
             deadline_miss_in_period: false,
@@ -246,10 +250,14 @@ impl BridgeNode {
             Some(cmd) => {
                 self.last_cmd = Some(cmd);
                 self.safety.on_valid_command(rx.t_us);
+                self.accepted_in_period += 1;
             }
             None => {
                 self.rejected_total = self.rejected_total.wrapping_add(1);
                 self.rejected_in_period = true;
+                if r.check.verdict.is_counter_error() {
+                    self.counter_errors_in_period += 1;
+                }
             }
         }
     }
@@ -338,6 +346,8 @@ impl BridgeNode {
                 out.push(f);
             }
             self.rejected_in_period = false;
+            self.counter_errors_in_period = 0;
+            self.accepted_in_period = 0;
             self.saturated_in_period = false;
             self.deadline_miss_in_period = false;
         }
@@ -376,7 +386,9 @@ impl BridgeNode {
             },
             flag_cmd_timeout: v.flags.cmd_timeout,
             flag_cmd_invalid: self.rejected_in_period,
-            flag_spoof_detected: false,
+            // A second sender interleaving its own counter sequence with the ECU's shows up as
+            // repeated / jumping counters while good frames keep arriving.
+            flag_spoof_detected: self.counter_errors_in_period >= 2 && self.accepted_in_period > 0,
             flag_e_stop: v.flags.estop,
             flag_actuator_saturated: self.saturated_in_period,
             flag_travel_limit: v.flags.travel_limit,
