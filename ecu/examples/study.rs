@@ -102,7 +102,8 @@ fn main() {
     let ctrl = AnyController::LdoSmc(
         ecu::controller::LdoSmc::new(params, form, dt)
             .with_observer_substeps(f("sub", 0.0) as u32)
-            .with_lead(f("lead", 0.0)),
+            .with_lead(f("lead", 0.0))
+            .with_damping(f("zeta", 1.0)),
     );
     if get("est", "") == "ideal" {
         let mut c = Cont(ecu::controller::LdoSmcContinuous::new(params), 0.0);

@@ -124,6 +124,8 @@ pub struct ControllerConfig {
     pub w: f64,
     /// Observer form.
     pub observer: ObserverKind,
+    /// Damping ratio of the type-2 observer's pole pair (natural frequency w).
+    pub observer_damping: f64,
     /// Prediction of d1 into the hold interval for eq (29), `d1_hat + lead d1_rate` [s]
     /// (type-2 observer only; T/2 compensates the zero-order hold).
     pub d1_lead_s: f64,
@@ -146,8 +148,9 @@ impl Default for ControllerConfig {
             b_s0: p.b_s0,
             k1: p.k1,
             s: p.s,
-            w: 200.0,
+            w: 230.0,
             observer: ObserverKind::MeasuredAccel2,
+            observer_damping: 0.4,
             d1_lead_s: 0.0005,
             skyhook_c: 2500.0,
             gain_ratio_min: 0.5,
@@ -334,6 +337,7 @@ impl EcuConfig {
                 k_s0: p.k_s0,
                 b_s0: p.b_s0,
                 w: p.w,
+                observer_damping: 1.0,
                 ..ControllerConfig::default()
             },
             limits: LimitsConfig {
@@ -411,6 +415,12 @@ impl EcuConfig {
         range("controller.S", c.s, 0.0, 1e4)?;
         range("controller.w", c.w, 1e-3, 1e7)?;
         range("controller.d1_lead_s", c.d1_lead_s, 0.0, self.dt())?;
+        range(
+            "controller.observer_damping",
+            c.observer_damping,
+            0.05,
+            10.0,
+        )?;
         range("controller.skyhook_c", c.skyhook_c, 0.0, 1e6)?;
         range("controller.gain_ratio_min", c.gain_ratio_min, 0.01, 1.0)?;
         range("controller.gain_ratio_max", c.gain_ratio_max, 1.0, 100.0)?;
@@ -505,7 +515,14 @@ impl EcuConfig {
             self.controller.gain_ratio_min,
             self.controller.gain_ratio_max,
         );
-        let r = crate::stability::check_lead(&p, self.form(), dt, gr, self.controller.d1_lead_s);
+        let r = crate::stability::check_lead(
+            &p,
+            self.form(),
+            dt,
+            gr,
+            self.controller.d1_lead_s,
+            self.controller.observer_damping,
+        );
         if r.spectral_radius < 1.0 {
             return Ok(());
         }
@@ -569,7 +586,9 @@ impl EcuConfig {
         };
         let controller = match self.controller.kind {
             ControllerKind::LdoSmc => AnyController::LdoSmc(
-                LdoSmc::new(p, self.form(), dt).with_lead(self.controller.d1_lead_s),
+                LdoSmc::new(p, self.form(), dt)
+                    .with_lead(self.controller.d1_lead_s)
+                    .with_damping(self.controller.observer_damping),
             ),
             ControllerKind::Passive => AnyController::Passive(Passive),
             ControllerKind::Skyhook => AnyController::Skyhook(Skyhook {

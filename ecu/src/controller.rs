@@ -214,6 +214,25 @@ impl LdoSmc {
         }
         self
     }
+    /// Damping ratio `zeta` of the type-2 observer's pole pair (natural frequency w; default
+    /// 1, the double pole).
+    pub fn with_damping(mut self, zeta: f64) -> Self {
+        if self.form == ObserverForm::MeasuredAccel2 {
+            let wt = self.params.w * self.dt;
+            let (sum, prod) = if zeta < 1.0 {
+                let r = (-zeta * wt).exp();
+                let th = wt * (1.0 - zeta * zeta).sqrt();
+                (2.0 * r * th.cos(), r * r)
+            } else {
+                let d = (zeta * zeta - 1.0).sqrt();
+                let (r1, r2) = ((-wt * (zeta - d)).exp(), (-wt * (zeta + d)).exp());
+                (r1 + r2, r1 * r2)
+            };
+            self.alpha = 1.0 - prod;
+            self.beta = 2.0 - self.alpha - sum;
+        }
+        self
+    }
     /// Uses `d1_hat + lead * d1_rate` (type-2 form) in eq (29): `lead` [s] predicts the
     /// disturbance into the hold interval.
     pub fn with_lead(mut self, lead_s: f64) -> Self {

@@ -26,17 +26,17 @@
 //!    encoder as measurement (RMS velocity error on recorded road-1 traces 6.4e-5 m/s against
 //!    4.8e-4 for the paper's 100 Hz differentiator, `tests/estimators.rs`);
 //! 2. builds d1 from the measured acceleration and the nominal model (eq 23) and filters it
-//!    with a type-2 version of eq (33) (double pole at w = 200 rad/s: it follows ramps
-//!    without lag, so a pole low enough for the accelerometer noise keeps tracking), the
-//!    estimate predicted half a period into the zero-order hold;
+//!    with a type-2 version of eq (33) (pole pair at w = 230 rad/s, damping 0.4: it follows
+//!    ramps without lag, so a pole low enough for the accelerometer noise keeps tracking),
+//!    the estimate predicted half a period into the zero-order hold;
 //! 3. feeds the applied command (after limits and safe state) to eq (23)/(32).
 //!
 //! Measured through the real frames against plant-emulator (`tests/closed_loop.rs`, one
-//! configuration for every case): road 1 RMS acceleration cut against passive 93 %
-//! (dead-zone and hysteresis); noise-free sensors 1.44x (dead-zone) and 1.38x (hysteresis)
-//! the continuous-time ideal path; paper road 2 about 73 %; sprung mass +-20 %, spring and
-//! damper +-30 %, dead-zone twice as wide: 91-94 %; calibrated ISO D at 20/30 m/s about 77 %
-//! (below the 85 % floor: the accelerometer noise sets it, see the README).
+//! configuration for every case): road 1 RMS acceleration cut against passive 94.1 %
+//! (dead-zone and hysteresis); noise-free sensors 1.36x (dead-zone) and 1.14x (hysteresis)
+//! the continuous-time ideal path; paper road 2 about 77 %; sprung mass +-20 %, spring and
+//! damper +-30 %, dead-zone twice as wide: 92.8-94.8 %; calibrated ISO D at 20/30 m/s about
+//! 81-82 % (below the 85 % floor: the accelerometer noise sets it).
 #![deny(missing_docs)]
 
 pub mod config;

@@ -7,7 +7,7 @@
 //! - A time-triggered 1 kHz loop free-runs against the plant's sampling clock, so the command
 //!   reaches the actuator 0 to 1 ms after its sample (0.5 ms on average, drifting). Closed-loop
 //!   cost of that delay on road 1, dead-zone, default sensors (`examples/study.rs delay=`):
-//!   cut 93.2 % with no delay, 92.3 % at 0.5 ms, 91.0 % at 0.75 ms; the paper's printed
+//!   cut 94.1 % with no delay, 93.5 % at 0.5 ms, 91.2 % at 0.75 ms; the paper's printed
 //!   observer diverges with a one-sample delay (paper-notes).
 //!
 //! So the ECU follows the plant's sampling clock, and the tick only supervises.

@@ -42,10 +42,10 @@ fn step(
     gamma: f64,
     plant: &([[f64; 2]; 2], [f64; 2]),
     z: &[f64],
-    lead: f64,
+    (lead, zeta): (f64, f64),
 ) -> Vec<f64> {
     let (x1, x2) = (z[0], z[1]);
-    let mut c = LdoSmc::new(*p, form, dt).with_lead(lead);
+    let mut c = LdoSmc::new(*p, form, dt).with_lead(lead).with_damping(zeta);
     let v_prev = match form {
         ObserverForm::Paper => {
             c.set_internal(z[2], 0.0, 0.0);
@@ -80,16 +80,18 @@ fn step(
 
 /// Spectral radius of the discrete closed loop at one gain ratio.
 pub fn spectral_radius(p: &LdoSmcParams, form: ObserverForm, dt: f64, gamma: f64) -> f64 {
-    spectral_radius_lead(p, form, dt, gamma, 0.0)
+    spectral_radius_lead(p, form, dt, gamma, 0.0, 1.0)
 }
 
-/// As [`spectral_radius`] with the type-2 observer's disturbance lead `lead` [s].
+/// As [`spectral_radius`] with the type-2 observer's disturbance lead `lead` [s] and pole
+/// damping `zeta`.
 pub fn spectral_radius_lead(
     p: &LdoSmcParams,
     form: ObserverForm,
     dt: f64,
     gamma: f64,
     lead: f64,
+    zeta: f64,
 ) -> f64 {
     let n = match form {
         ObserverForm::Paper => 3,
@@ -101,7 +103,7 @@ pub fn spectral_radius_lead(
     for j in 0..n {
         let mut z = vec![0.0; n];
         z[j] = 1.0;
-        let col = step(p, form, dt, gamma, &plant, &z, lead);
+        let col = step(p, form, dt, gamma, &plant, &z, (lead, zeta));
         for i in 0..n {
             a[(i, j)] = col[i];
         }
@@ -122,16 +124,17 @@ pub fn check(
     dt: f64,
     gamma_range: (f64, f64),
 ) -> StabilityReport {
-    check_lead(p, form, dt, gamma_range, 0.0)
+    check_lead(p, form, dt, gamma_range, 0.0, 1.0)
 }
 
-/// As [`check`] with the type-2 observer's disturbance lead `lead` [s].
+/// As [`check`] with the type-2 observer's disturbance lead `lead` [s] and damping `zeta`.
 pub fn check_lead(
     p: &LdoSmcParams,
     form: ObserverForm,
     dt: f64,
     gamma_range: (f64, f64),
     lead: f64,
+    zeta: f64,
 ) -> StabilityReport {
     let mut worst = StabilityReport {
         spectral_radius: 0.0,
@@ -140,7 +143,7 @@ pub fn check_lead(
     let pts = 31;
     for i in 0..pts {
         let g = gamma_range.0 + (gamma_range.1 - gamma_range.0) * i as f64 / (pts - 1) as f64;
-        let r = spectral_radius_lead(p, form, dt, g, lead);
+        let r = spectral_radius_lead(p, form, dt, g, lead, zeta);
         if r > worst.spectral_radius || !r.is_finite() {
             worst = StabilityReport {
                 spectral_radius: r,
@@ -148,7 +151,7 @@ pub fn check_lead(
             };
         }
     }
-    let r = spectral_radius_lead(p, form, dt, 1.0, lead);
+    let r = spectral_radius_lead(p, form, dt, 1.0, lead, zeta);
     if r > worst.spectral_radius {
         worst = StabilityReport {
             spectral_radius: r,
