@@ -200,6 +200,9 @@ pub struct TablesArgs {
     /// Output folder for the plots.
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
+    /// Only the rig's Table 5: the ECU against the rig bridge's simulated bench.
+    #[arg(long)]
+    pub rig: bool,
     /// Seed of the random road and the sensor noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

@@ -154,6 +154,15 @@ fn write_outputs(out: &Path, spec: &RunSpec, r: &RunResult) -> Result<()> {
 
 fn cmd_tables(a: &TablesArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
+    if a.rig {
+        let rows = rig_bridge::table5::run_default().context("Table 5 with the simulated bench")?;
+        println!("{}", rig_bridge::table5::format_rows(&rows));
+        eprintln!(
+            "tables --rig finished in {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
+        return Ok(());
+    }
     let keep = !a.no_plots;
     let t2 = tables::run_table(
         "Table 2: road 1 (bump and dip), car, 15 s",
