@@ -223,8 +223,12 @@ class Splice:
            f"canid(sff 0x{self.id:X})", "flowid", "1:1")
         t0 = time.time()
         time.sleep(cmd["for_ms"] / 1000.0)
+        # Deleting a netem qdisc drops what it holds: set the delay to 0 and let it drain first.
+        tc("qdisc", "change", "dev", dev, "parent", "1:1", "handle", "10:", "netem", "limit", "10000", "delay", "0ms")
+        t1 = time.time()
+        time.sleep((d + j) / 1000.0 + 0.02)
         subprocess.run(["tc", "qdisc", "del", "dev", dev, "root"], capture_output=True)
-        return [{"t_rx": t0, "data": None}, {"t_rx": time.time(), "data": None}]
+        return [{"t_rx": t0, "data": None}, {"t_rx": t1, "data": None}]
 
     def close(self):
         try:

@@ -83,3 +83,4 @@ def test_splice_fault(case):
     assert counts.get("counter_jump", 0) <= 2, counts
     (d / "result.json").write_text(json.dumps({"requested": cmd, "python_affected": n_aff, "missing": missing,
                                                "counts": counts, "src": len(src), "dst": len(dst)}))
+
