@@ -77,8 +77,38 @@ fn finish<T: CanTx>(
     Ok(report)
 }
 
+/// A precise cycle clock: a std thread sleeping to each absolute deadline (the kernel's
+/// hrtimers, tens of us) and announcing cycle k on a channel. tokio's own timer wheel has 1 ms
+/// granularity, which at a 1 ms period bunches cycles; std::thread::sleep does not.
+fn spawn_ticker(
+    epoch: Instant,
+    period: Duration,
+    cycles: u64,
+) -> tokio::sync::mpsc::UnboundedReceiver<u64> {
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    let epoch = epoch.into_std();
+    std::thread::Builder::new()
+        .name("plant-ticker".into())
+        .spawn(move || {
+            for k in 0..cycles {
+                let due = epoch + period * (k as u32);
+                let now = std::time::Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+                if tx.send(k).is_err() {
+                    return; // the shell has finished
+                }
+            }
+        })
+        .expect("spawning the ticker thread");
+    rx
+}
+
 /// Real-time shell. `epoch` must be the transport's time base (received `t_us` count from it).
-/// `on_cycle` is called after every cycle (trace writing).
+/// `on_cycle` is called after every cycle (trace writing). Cycle k starts at the absolute
+/// deadline `epoch + k period` (so lateness never accumulates), told by a precise ticker thread;
+/// frames are received in between.
 pub async fn run_realtime<T: CanTx + CanRx>(
     node: &mut PlantNode,
     io: &mut T,
@@ -91,12 +121,20 @@ pub async fn run_realtime<T: CanTx + CanRx>(
     let period = Duration::from_micros(cycle_us);
     let mut report = ShellReport::default();
     let mut tx = TxStats::default();
+    let mut ticks = spawn_ticker(epoch, period, cycles);
     for k in 0..cycles {
         let deadline = epoch + Duration::from_micros(k * cycle_us);
-        // receive until this cycle's deadline (absolute, so lateness never accumulates)
+        // Safety net if the ticker thread were starved: never wait more than 2 periods late.
+        let backstop = deadline + 2 * period;
         loop {
             tokio::select! {
-                r = io.recv_until(deadline) => match r? {
+                biased;
+                t = ticks.recv() => match t {
+                    Some(t) if t >= k => break,
+                    Some(_) => {}
+                    None => break,
+                },
+                r = io.recv_until(backstop) => match r? {
                     Some(rx) => { node.on_frame(&rx); }
                     None => break,
                 },
