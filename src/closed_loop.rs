@@ -310,35 +310,43 @@ pub fn run_stack_lockstep(
         }
     }
     let wall_s = t0.elapsed().as_secs_f64();
-    let c = ecu.counters();
-    let ps = plant.stats();
     let metrics = plant.sim().metrics();
     Ok(RunResult {
         metrics: metrics.row(),
         extras: metrics.extras(),
-        ecu: Some(EcuSummary {
-            state_transitions: ecu.supervisor().transitions(),
-            rejected_frames: c.rejected_frames,
-            good_frames: c.good_frames,
-            commands: c.commands,
-            missed_cycles: c.missed_cycles,
-            overruns: c.overruns,
-            tx_dropped: c.tx_dropped + ecu_tx_dropped.saturating_sub(c.tx_dropped),
-            saturated: c.saturated,
-            rate_limited: c.rate_limited,
-            final_mode: mode_name(ecu.mode()),
-        }),
-        plant: Some(PlantSummary {
-            commands_accepted: ps.commands_accepted,
-            commands_rejected: ps.commands_rejected,
-            timeout_cycles: ps.timeout_cycles,
-            wire_frames: bus.wire_frames(),
-        }),
+        ecu: Some(ecu_summary(&ecu, ecu_tx_dropped)),
+        plant: Some(plant_summary(&plant, bus.wire_frames())),
         realtime: None,
         sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
         wall_s,
         trace,
     })
+}
+
+fn ecu_summary(ecu: &EcuNode, tx_dropped_seen: u64) -> EcuSummary {
+    let c = ecu.counters();
+    EcuSummary {
+        state_transitions: ecu.supervisor().transitions(),
+        rejected_frames: c.rejected_frames,
+        good_frames: c.good_frames,
+        commands: c.commands,
+        missed_cycles: c.missed_cycles,
+        overruns: c.overruns,
+        tx_dropped: c.tx_dropped.max(tx_dropped_seen),
+        saturated: c.saturated,
+        rate_limited: c.rate_limited,
+        final_mode: mode_name(ecu.mode()),
+    }
+}
+
+fn plant_summary(plant: &PlantNode, wire_frames: u64) -> PlantSummary {
+    let ps = plant.stats();
+    PlantSummary {
+        commands_accepted: ps.commands_accepted,
+        commands_rejected: ps.commands_rejected,
+        timeout_cycles: ps.timeout_cycles,
+        wire_frames,
+    }
 }
 
 /// Name of an ECU mode as in the DBC's VAL_ table.
@@ -390,20 +398,22 @@ pub fn run_ideal(
     let mut progress = progress;
     let t0 = Instant::now();
     let c = &spec.ecu.controller;
+    let mut each = |o: StepOutput, k: u64| {
+        if let Some(tr) = trace.as_mut() {
+            tr.push(&o);
+        }
+        if let Some(p) = progress.as_mut() {
+            if k % 500 == 0 {
+                p(k, n);
+            }
+        }
+    };
     match spec.controller {
         ControllerChoice::LdoSmc => {
             let law = LdoSmcContinuous::new(spec.ideal_law);
             let mut ctrl = IdealLdoSmc { p: law.p0(), law };
             for k in 0..n {
-                let o = sim.step_with_controller(&mut ctrl, dt);
-                if let Some(tr) = trace.as_mut() {
-                    tr.push(&o);
-                }
-                if let Some(p) = progress.as_mut() {
-                    if k % 500 == 0 {
-                        p(k, n);
-                    }
-                }
+                each(sim.step_with_controller(&mut ctrl, dt), k);
             }
         }
         ControllerChoice::Passive | ControllerChoice::Skyhook => {
@@ -414,15 +424,7 @@ pub fn run_ideal(
             };
             let mut ctrl = FnController(move |_t: f64, x: &State| -gain * x[1]);
             for k in 0..n {
-                let o = sim.step_with_controller(&mut ctrl, dt);
-                if let Some(tr) = trace.as_mut() {
-                    tr.push(&o);
-                }
-                if let Some(p) = progress.as_mut() {
-                    if k % 500 == 0 {
-                        p(k, n);
-                    }
-                }
+                each(sim.step_with_controller(&mut ctrl, dt), k);
             }
         }
     }
@@ -550,30 +552,15 @@ pub fn run_stack_realtime(
         Ok::<_, anyhow::Error>((trace, p, e))
     })?;
     let wall_s = wall0.elapsed().as_secs_f64();
-    let c = ecu.counters();
-    let ps = plant.stats();
     let metrics = plant.sim().metrics();
     Ok(RunResult {
         metrics: metrics.row(),
         extras: metrics.extras(),
-        ecu: Some(EcuSummary {
-            state_transitions: ecu.supervisor().transitions(),
-            rejected_frames: c.rejected_frames,
-            good_frames: c.good_frames,
-            commands: c.commands,
-            missed_cycles: c.missed_cycles,
-            overruns: c.overruns,
-            tx_dropped: c.tx_dropped.max(ecu_rep.tx_dropped),
-            saturated: c.saturated,
-            rate_limited: c.rate_limited,
-            final_mode: mode_name(ecu.mode()),
-        }),
-        plant: Some(PlantSummary {
-            commands_accepted: ps.commands_accepted,
-            commands_rejected: ps.commands_rejected,
-            timeout_cycles: ps.timeout_cycles,
-            wire_frames: plant_rep.frames_sent + ecu_rep.frames_out,
-        }),
+        ecu: Some(ecu_summary(&ecu, ecu_rep.tx_dropped)),
+        plant: Some(plant_summary(
+            &plant,
+            plant_rep.frames_sent + ecu_rep.frames_out,
+        )),
         realtime: Some(RealtimeSummary {
             plant_deadline_misses: plant_rep.deadline_misses,
             ecu_max_latency_us: ecu_rep.max_latency_us,
