@@ -188,11 +188,9 @@ fn robustness_plant_and_actuator_variations_keep_85pct_cut_with_unchanged_parame
     robustness_cells(|c| !c.name.starts_with("ISO class D"));
 }
 
-/// Falls short: the stack reaches about 79-82 % on ISO class D (calibrated like paper road 2)
-/// at 20 and 30 m/s with the default accelerometer, against the 85 % floor (README, Results).
-/// Run with `cargo test --test closed_loop -- --ignored`.
+/// ISO class D (calibrated like paper road 2) at 20 and 30 m/s with the default accelerometer:
+/// the stack reaches 86.0-87.4 % with the ECU's internal-model observer (85 % floor).
 #[test]
-#[ignore = "falls short of the 85 % floor on ISO class D (about 80 %); see README"]
 fn robustness_iso_class_d_keeps_85pct_cut_with_unchanged_parameters() {
     robustness_cells(|c| c.name.starts_with("ISO class D"));
 }

@@ -5,7 +5,11 @@
 //! `cargo run --release -p ecu --example study -- [key=value ...]`
 //! keys: road (bump-dip|paper-road-2|iso-d...), act (dead-zone|hysteresis|ideal), est
 //! (kalman|differentiator), obs (paper|measured-accel), w, qd, noise, aa (0 = none), dur,
-//! seed, ms (sprung-mass factor), ks (spring/damper factor), dz (dead-zone width factor).
+//! seed, ms (sprung-mass factor), ks (spring/damper factor), dz (dead-zone width factor);
+//! obs=ma2 (type-2: zeta, lead) and obs=im (internal model: hop, hz, qh, qc, rf = measurement
+//! variance factor, lead; kn = density the filters assume); road iso-d-cal with speed=20|30
+//! is the sweep's calibrated class D. The shipped car design is
+//! `est=kin obs=im hop=56.7 hz=0.03 qh=200 qc=200 lead=0.00075 kn=1e-3`.
 use ecu::controller::{LdoSmcParams, ObserverForm};
 use ecu::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use ecu::estimator::{Differentiator, Kalman, KalmanModel, Measurement};
@@ -57,8 +61,7 @@ fn main() {
         QuarterCarSim::new(
             pp,
             actuator.build().unwrap(),
-            RoadSpec::from_name(&road, seed)
-                .unwrap()
+            road_spec(&road, seed, f("speed", 30.0))
                 .build(None)
                 .unwrap(),
             sensors,
@@ -81,6 +84,7 @@ fn main() {
     let form = match get("obs", "measured-accel").as_str() {
         "paper" => ObserverForm::Paper,
         "ma2" => ObserverForm::MeasuredAccel2,
+        "im" => ObserverForm::InternalModel,
         _ => ObserverForm::MeasuredAccel,
     };
     let model = KalmanModel {
@@ -103,7 +107,19 @@ fn main() {
         ecu::controller::LdoSmc::new(params, form, dt)
             .with_observer_substeps(f("sub", 0.0) as u32)
             .with_lead(f("lead", 0.0))
-            .with_damping(f("zeta", 1.0)),
+            .with_damping(f("zeta", 1.0))
+            .with_internal_model(ecu::controller::InternalModel {
+                hop_rad_s: f("hop", 56.7),
+                hop_damping: f("hz", 0.05),
+                q_hop: f("qh", 1e4),
+                q_drift: f("qc", 1e4),
+                r: f("rf", 1.0)
+                    * ecu::controller::InternalModel::accel_variance(
+                        f("kn", noise.max(1e-5)),
+                        aa,
+                        1e-4,
+                    ),
+            }),
     );
     if get("est", "") == "ideal" {
         let mut c = Cont(ecu::controller::LdoSmcContinuous::new(params), 0.0);
@@ -179,6 +195,23 @@ fn main() {
         row.peak_rtf,
         (verr / n as f64).sqrt()
     );
+}
+
+/// `iso-d-cal` (or any `iso-X-cal`): the class calibrated like paper road 2 (intensity / 219)
+/// at `speed` [m/s], as the root sweep's ISO cells; other names as `RoadSpec::from_name`.
+fn road_spec(name: &str, seed: u64, speed: f64) -> RoadSpec {
+    if let Some(c) = name
+        .strip_prefix("iso-")
+        .and_then(|r| r.strip_suffix("-cal"))
+    {
+        let mut p =
+            plant_emulator::road::IsoParams::class(c.chars().next().unwrap(), seed).unwrap();
+        p.speed_mps = speed;
+        p.intensity_divisor = plant_emulator::road::PAPER_ROAD2_INTENSITY_DIVISOR;
+        RoadSpec::Iso(p)
+    } else {
+        RoadSpec::from_name(name, seed).unwrap()
+    }
 }
 
 struct Cont(ecu::controller::LdoSmcContinuous, f64);

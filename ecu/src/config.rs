@@ -2,7 +2,7 @@
 //! the value and the allowed range; unknown keys are errors; LDO-SMC gains are checked for
 //! discrete-time stability at the configured period ([`crate::stability`]).
 
-use crate::controller::{LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
+use crate::controller::{InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
 use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
 use crate::supervisor::SupervisorConfig;
@@ -83,9 +83,12 @@ pub enum ObserverKind {
     /// Eq (33) from the measured acceleration, first order.
     MeasuredAccel,
     /// Eq (33) from the measured acceleration, type-2 (double pole at w).
-    #[default]
     #[serde(rename = "measured-accel-2")]
     MeasuredAccel2,
+    /// Eq (23)'s measured disturbance through a Kalman filter with an internal model of d1
+    /// (drift plus wheel-hop oscillator), see [`InternalModel`].
+    #[default]
+    InternalModel,
 }
 
 /// Which estimator runs.
@@ -129,6 +132,16 @@ pub struct ControllerConfig {
     /// Prediction of d1 into the hold interval for eq (29), `d1_hat + lead d1_rate` [s]
     /// (type-2 observer only; T/2 compensates the zero-order hold).
     pub d1_lead_s: f64,
+    /// Internal-model observer: oscillator frequency [rad/s], the wheel hop with the body
+    /// held, `sqrt(k_t / m_us)`.
+    pub observer_hop_rad_s: f64,
+    /// Internal-model observer: oscillator damping ratio.
+    pub observer_hop_damping: f64,
+    /// Internal-model observer: oscillator driving-noise intensity [(m/s^4)^2/Hz].
+    pub observer_q_hop: f64,
+    /// Internal-model observer: drift (integrated random walk) intensity [(m/s^4)^2/Hz].
+    /// The measurement noise comes from `[estimator]` (accelerometer density, band, step).
+    pub observer_q_drift: f64,
     /// Skyhook damping [N s/m] (skyhook only).
     pub skyhook_c: f64,
     /// Actuator-gain ratio range over which stability is required.
@@ -149,9 +162,13 @@ impl Default for ControllerConfig {
             k1: p.k1,
             s: p.s,
             w: 230.0,
-            observer: ObserverKind::MeasuredAccel2,
+            observer: ObserverKind::InternalModel,
             observer_damping: 0.4,
-            d1_lead_s: 0.0005,
+            d1_lead_s: 0.00075,
+            observer_hop_rad_s: 56.7,
+            observer_hop_damping: 0.03,
+            observer_q_hop: 200.0,
+            observer_q_drift: 200.0,
             skyhook_c: 2500.0,
             gain_ratio_min: 0.5,
             gain_ratio_max: 2.0,
@@ -337,7 +354,9 @@ impl EcuConfig {
                 k_s0: p.k_s0,
                 b_s0: p.b_s0,
                 w: p.w,
+                observer: ObserverKind::MeasuredAccel2,
                 observer_damping: 1.0,
+                d1_lead_s: 0.0005,
                 ..ControllerConfig::default()
             },
             limits: LimitsConfig {
@@ -400,7 +419,29 @@ impl EcuConfig {
             ObserverKind::Paper => ObserverForm::Paper,
             ObserverKind::MeasuredAccel => ObserverForm::MeasuredAccel,
             ObserverKind::MeasuredAccel2 => ObserverForm::MeasuredAccel2,
+            ObserverKind::InternalModel => ObserverForm::InternalModel,
         }
+    }
+
+    /// The internal model of d1, its measurement noise from the accelerometer's data.
+    pub fn internal_model(&self) -> InternalModel {
+        let (c, e) = (&self.controller, &self.estimator);
+        InternalModel {
+            hop_rad_s: c.observer_hop_rad_s,
+            hop_damping: c.observer_hop_damping,
+            q_hop: c.observer_q_hop,
+            q_drift: c.observer_q_drift,
+            r: InternalModel::accel_variance(e.accel_noise_density, e.accel_band_hz, e.accel_step)
+                .max(1e-12),
+        }
+    }
+
+    /// The LDO-SMC controller exactly as configured (observer form, lead, damping, model).
+    pub fn ldo_smc(&self) -> LdoSmc {
+        LdoSmc::new(self.ldo_params(), self.form(), self.dt())
+            .with_lead(self.controller.d1_lead_s)
+            .with_damping(self.controller.observer_damping)
+            .with_internal_model(self.internal_model())
     }
 
     /// Checks every value and the discrete-time stability of the gains.
@@ -420,6 +461,25 @@ impl EcuConfig {
             c.observer_damping,
             0.05,
             10.0,
+        )?;
+        range(
+            "controller.observer_hop_rad_s",
+            c.observer_hop_rad_s,
+            1.0,
+            0.5 * std::f64::consts::TAU / self.dt(),
+        )?;
+        range(
+            "controller.observer_hop_damping",
+            c.observer_hop_damping,
+            0.001,
+            2.0,
+        )?;
+        range("controller.observer_q_hop", c.observer_q_hop, 0.0, 1e12)?;
+        range(
+            "controller.observer_q_drift",
+            c.observer_q_drift,
+            1e-6,
+            1e12,
         )?;
         range("controller.skyhook_c", c.skyhook_c, 0.0, 1e6)?;
         range("controller.gain_ratio_min", c.gain_ratio_min, 0.01, 1.0)?;
@@ -515,14 +575,7 @@ impl EcuConfig {
             self.controller.gain_ratio_min,
             self.controller.gain_ratio_max,
         );
-        let r = crate::stability::check_lead(
-            &p,
-            self.form(),
-            dt,
-            gr,
-            self.controller.d1_lead_s,
-            self.controller.observer_damping,
-        );
+        let r = crate::stability::check_controller(&self.ldo_smc(), gr);
         if r.spectral_radius < 1.0 {
             return Ok(());
         }
@@ -585,11 +638,7 @@ impl EcuConfig {
             )),
         };
         let controller = match self.controller.kind {
-            ControllerKind::LdoSmc => AnyController::LdoSmc(
-                LdoSmc::new(p, self.form(), dt)
-                    .with_lead(self.controller.d1_lead_s)
-                    .with_damping(self.controller.observer_damping),
-            ),
+            ControllerKind::LdoSmc => AnyController::LdoSmc(self.ldo_smc()),
             ControllerKind::Passive => AnyController::Passive(Passive),
             ControllerKind::Skyhook => AnyController::Skyhook(Skyhook {
                 c_sky: self.controller.skyhook_c,
@@ -661,6 +710,44 @@ mod tests {
             m.contains("controller.k1") && m.contains("-1") && m.contains("0 ..="),
             "{m}"
         );
+    }
+
+    #[test]
+    fn internal_model_is_the_shipped_observer_and_its_keys_are_checked() {
+        let car = EcuConfig::car();
+        assert_eq!(car.controller.observer, ObserverKind::InternalModel);
+        assert_eq!(car.ldo_smc().form(), ObserverForm::InternalModel);
+        // Measurement noise from the accelerometer's data (density, band, step).
+        let r = car.internal_model().r;
+        assert!((r - InternalModel::accel_variance(1e-3, 500.0, 1e-4)).abs() < 1e-15);
+        for (key, bad) in [
+            ("observer_hop_damping", "0.0"),
+            ("observer_hop_rad_s", "5000.0"),
+            ("observer_q_drift", "-1.0"),
+            ("observer_q_hop", "nan"),
+        ] {
+            let text = format!("[controller]\n{key} = {bad}\n");
+            let e = EcuConfig::from_toml_str(&text, "t.toml").unwrap_err();
+            assert!(e.to_string().contains(&format!("controller.{key}")), "{e}");
+        }
+        // A drift model far too fast for the hold interval is refused by the stability check.
+        let e = EcuConfig::from_toml_str("[controller]\nobserver_q_drift = 1e12\n", "t.toml")
+            .unwrap_err();
+        assert!(matches!(e, ConfigError::Unstable { .. }), "{e}");
+    }
+
+    #[test]
+    fn shipped_toml_files_are_the_presets() {
+        let car = include_str!("../config/car.toml");
+        assert_eq!(
+            EcuConfig::from_toml_str(car, "car.toml").unwrap(),
+            EcuConfig::car()
+        );
+        // rig.toml adds real-time settings for the bench PC; its control design is the preset's.
+        let rig = EcuConfig::from_toml_str(include_str!("../config/rig.toml"), "rig.toml");
+        let rig = rig.unwrap();
+        assert_eq!(rig.controller, EcuConfig::rig().controller);
+        assert_eq!(rig.estimator, EcuConfig::rig().estimator);
     }
 
     #[test]

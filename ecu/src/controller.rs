@@ -18,6 +18,20 @@
 //!   input (`alpha = 1 - exp(-wT)`), the limit of ever finer Euler sub-steps
 //!   ([`LdoSmc::with_observer_substeps`] exists to show it).
 //!   In continuous time both forms give the same `d1_hat` (eq 33).
+//! - [`ObserverForm::MeasuredAccel2`]: the same measured `d1_k`, a type-2 tracking filter
+//!   (pole pair at w with damping zeta), `d1_hat + lead d1_rate` used in eq (29).
+//! - [`ObserverForm::InternalModel`] (shipped): the same measured `d1_k` (eq 23) through a
+//!   steady-state Kalman filter whose model of d1 is `c + o` ([`InternalModel`]): a drift `c`
+//!   (integrated random walk, so ramps are followed without steady error like the type-2
+//!   filter) and a lightly damped oscillator `o` at the wheel-hop frequency with the body
+//!   held, `sqrt(k_t/m_us)` = 56.7 rad/s for the car: the residual suspension force the
+//!   observer must follow on random roads is narrowband there. The model is discretised
+//!   exactly (Van Loan), the measurement variance is the accelerometer's (density through the
+//!   anti-alias band, plus quantisation), and the Riccati equation is solved once at
+//!   construction. Eq (29) uses the estimate predicted `lead` into the hold interval,
+//!   `d1(t_k + lead) = h exp(A lead) x_k`. Its error transfer function has a notch at the
+//!   oscillator, so it follows the wheel hop (about 6x smaller error than the type-2 filter
+//!   at 56.7 rad/s) with less noise bandwidth elsewhere.
 
 /// Nominal plant and control parameters of LDO-SMC, with the paper's names.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,6 +168,121 @@ pub enum ObserverForm {
     /// double pole at w: it follows a ramp in d1 without lag, so a lower w (less noise) keeps
     /// the tracking error of a higher one.
     MeasuredAccel2,
+    /// Eq (23)'s measured disturbance filtered by a steady-state Kalman filter whose d1 model
+    /// is an internal model of the road-induced force: an integrated random walk (drift)
+    /// plus a lightly damped oscillator at the wheel-hop frequency ([`InternalModel`]).
+    InternalModel,
+}
+
+/// Internal model of the disturbance d1 for [`ObserverForm::InternalModel`]:
+/// `d1 = c + o`, `c'' = w_c` (integrated random walk), `o'' + 2 zeta w_h o' + w_h^2 o = w_o`,
+/// measured as `d1_k = a_k - nominal_k` (eq 23) with white noise of variance `r`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InternalModel {
+    /// Oscillator natural frequency w_h [rad/s] (wheel hop with the body held: sqrt(k_t/m_us)).
+    pub hop_rad_s: f64,
+    /// Oscillator damping ratio [-].
+    pub hop_damping: f64,
+    /// Oscillator driving-noise intensity [(m/s^4)^2/Hz].
+    pub q_hop: f64,
+    /// Drift (integrated random walk) driving-noise intensity [(m/s^4)^2/Hz].
+    pub q_drift: f64,
+    /// Measurement-noise variance per sample [(m/s^2)^2].
+    pub r: f64,
+}
+
+impl InternalModel {
+    /// Measurement variance of a white accelerometer noise `density` [(m/s^2)/sqrt(Hz)] seen
+    /// through a 2nd-order Butterworth band `band_hz` (noise bandwidth pi/(2 sqrt 2) f_c) and
+    /// quantised in steps `step` [m/s^2].
+    pub fn accel_variance(density: f64, band_hz: f64, step: f64) -> f64 {
+        density * density * std::f64::consts::PI / (2.0 * std::f64::consts::SQRT_2) * band_hz
+            + step * step / 12.0
+    }
+}
+
+impl Default for InternalModel {
+    fn default() -> Self {
+        Self {
+            hop_rad_s: 56.7,
+            hop_damping: 0.05,
+            q_hop: 1e4,
+            q_drift: 1e4,
+            r: Self::accel_variance(1e-3, 500.0, 1e-4),
+        }
+    }
+}
+
+type M4 = nalgebra::SMatrix<f64, 4, 4>;
+type V4 = nalgebra::SVector<f64, 4>;
+
+/// Steady-state Kalman filter of the internal model (state `[c, c', o, o']`).
+#[derive(Debug, Clone, PartialEq)]
+struct ImFilter {
+    model: InternalModel,
+    f: M4,
+    k: V4,
+    /// Output row with the lead: `d1(t_k + lead) = out . x`.
+    out_lead: V4,
+    x: V4,
+    pending: V4,
+}
+
+impl ImFilter {
+    fn zero() -> Self {
+        Self {
+            model: InternalModel::default(),
+            f: M4::zeros(),
+            k: V4::zeros(),
+            out_lead: V4::zeros(),
+            x: V4::zeros(),
+            pending: V4::zeros(),
+        }
+    }
+    fn new(m: &InternalModel, dt: f64, lead: f64) -> Self {
+        let mut a = M4::zeros();
+        a[(0, 1)] = 1.0;
+        a[(2, 3)] = 1.0;
+        a[(3, 2)] = -m.hop_rad_s * m.hop_rad_s;
+        a[(3, 3)] = -2.0 * m.hop_damping * m.hop_rad_s;
+        let mut qc = M4::zeros();
+        qc[(1, 1)] = m.q_drift;
+        qc[(3, 3)] = m.q_hop;
+        // Van Loan: exp([[-A, Qc], [0, A^T]] dt) gives F and Q_d.
+        let mut vl = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+        vl.fixed_view_mut::<4, 4>(0, 0).copy_from(&(-a * dt));
+        vl.fixed_view_mut::<4, 4>(0, 4).copy_from(&(qc * dt));
+        vl.fixed_view_mut::<4, 4>(4, 4)
+            .copy_from(&(a.transpose() * dt));
+        let e = vl.exp();
+        let f: M4 = e.fixed_view::<4, 4>(4, 4).transpose();
+        let qd: M4 = f * e.fixed_view::<4, 4>(0, 4);
+        let qd = (qd + qd.transpose()) * 0.5;
+        let h = V4::new(1.0, 0.0, 1.0, 0.0);
+        let mut p = qd;
+        let mut k = V4::zeros();
+        for _ in 0..20_000 {
+            let pp = f * p * f.transpose() + qd;
+            let s = (h.transpose() * pp * h)[(0, 0)] + m.r;
+            let k_new = pp * h / s;
+            p = (M4::identity() - k_new * h.transpose()) * pp;
+            p = (p + p.transpose()) * 0.5;
+            let done = (k_new - k).amax() < 1e-14;
+            k = k_new;
+            if done {
+                break;
+            }
+        }
+        let out_lead = ((a * lead).exp().transpose()) * h;
+        Self {
+            model: *m,
+            f,
+            k,
+            out_lead,
+            x: V4::zeros(),
+            pending: V4::zeros(),
+        }
+    }
 }
 
 /// The paper's LDO-SMC, discretised at period `dt` (see the module docs).
@@ -173,6 +302,9 @@ pub struct LdoSmc {
     pending_rate: f64,
     beta: f64,
     lead: f64,
+    /// Internal-model filter ([`ObserverForm::InternalModel`] only; zero otherwise). Boxed,
+    /// allocated once at construction, so the other forms stay small.
+    im: Box<ImFilter>,
     /// Command applied during the last interval (feeds eqs (23) and (32)).
     v_prev: f64,
     last: ControlOutput,
@@ -200,10 +332,29 @@ impl LdoSmc {
                 (1.0 - z) * (1.0 - z)
             },
             lead: 0.0,
+            im: Box::new(ImFilter::zero()),
             v_prev: 0.0,
             last: ControlOutput::default(),
             last_in: ControllerInput::default(),
         }
+        .rebuild_im()
+    }
+    fn rebuild_im(mut self) -> Self {
+        if self.form == ObserverForm::InternalModel {
+            self.im = Box::new(ImFilter::new(&self.im.model, self.dt, self.lead));
+        }
+        self
+    }
+    /// Internal model of d1 ([`ObserverForm::InternalModel`] only): solves its Riccati
+    /// equation once, here.
+    pub fn with_internal_model(mut self, m: InternalModel) -> Self {
+        self.im.model = m;
+        self.rebuild_im()
+    }
+    /// Steady-state gain of the internal-model filter from the d1 innovation to
+    /// `[c, c', o, o']` (analysis and tests).
+    pub fn internal_model_gain(&self) -> [f64; 4] {
+        [self.im.k[0], self.im.k[1], self.im.k[2], self.im.k[3]]
     }
     /// Discretises eq (33) (MeasuredAccel form) with `n` forward-Euler sub-steps instead of
     /// the exact exponential (`n = 0`), to show the exact form is the fine-step limit.
@@ -237,7 +388,7 @@ impl LdoSmc {
     /// disturbance into the hold interval.
     pub fn with_lead(mut self, lead_s: f64) -> Self {
         self.lead = lead_s;
-        self
+        self.rebuild_im()
     }
     /// The parameters.
     pub fn params(&self) -> &LdoSmcParams {
@@ -254,6 +405,10 @@ impl LdoSmc {
     pub fn form(&self) -> ObserverForm {
         self.form
     }
+    /// Period [s].
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
     /// Type-2 filter rate state (stability analysis).
     pub(crate) fn set_rate(&mut self, r: f64) {
         self.d1_rate = r;
@@ -261,6 +416,14 @@ impl LdoSmc {
     /// Type-2 filter rate state [m/s^3].
     pub fn rate(&self) -> f64 {
         self.d1_rate
+    }
+    /// Internal-model filter state `[c, c', o, o']` (stability analysis).
+    pub(crate) fn set_im_state(&mut self, x: [f64; 4]) {
+        self.im.x = V4::from(x);
+    }
+    /// Internal-model filter state `[c, c', o, o']` after the last commit.
+    pub fn im_state(&self) -> [f64; 4] {
+        [self.im.x[0], self.im.x[1], self.im.x[2], self.im.x[3]]
     }
     /// Sets the internal state (stability analysis): p, d1_hat, applied command.
     pub(crate) fn set_internal(&mut self, p: f64, d1_hat: f64, v_prev: f64) {
@@ -294,12 +457,24 @@ impl Controller for LdoSmc {
                 }
                 None => self.d1_hat,
             },
+            ObserverForm::InternalModel => {
+                let f = &mut *self.im;
+                let pred = f.f * f.x;
+                f.pending = match input.accel {
+                    Some(a) => {
+                        let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev);
+                        pred + f.k * (d1 - pred[0] - pred[2])
+                    }
+                    None => pred,
+                };
+                f.pending[0] + f.pending[2]
+            }
         };
         let v_eq = pr.v_eq(input.x1, input.x2); // eq (28)
-        let d1_used = if self.form == ObserverForm::MeasuredAccel2 {
-            d1_hat + self.lead * self.pending_rate
-        } else {
-            d1_hat
+        let d1_used = match self.form {
+            ObserverForm::MeasuredAccel2 => d1_hat + self.lead * self.pending_rate,
+            ObserverForm::InternalModel => self.im.out_lead.dot(&self.im.pending),
+            _ => d1_hat,
         };
         let v_n = pr.v_n(d1_used); // eq (29)
         let out = ControlOutput {
@@ -326,6 +501,10 @@ impl Controller for LdoSmc {
                 self.d1_hat = self.last.d1_hat;
                 self.d1_rate = self.pending_rate;
             }
+            ObserverForm::InternalModel => {
+                self.d1_hat = self.last.d1_hat;
+                self.im.x = self.im.pending;
+            }
         }
         self.v_prev = v_applied;
     }
@@ -340,6 +519,8 @@ impl Controller for LdoSmc {
         self.d1_hat = d1;
         self.d1_rate = 0.0;
         self.pending_rate = 0.0;
+        self.im.x = V4::new(d1, 0.0, 0.0, 0.0);
+        self.im.pending = self.im.x;
         self.p = d1 - pr.w * sigma;
         self.v_prev = 0.0;
         self.last = ControlOutput {
@@ -574,6 +755,103 @@ mod tests {
         });
         assert!((out.d1_hat - 900.0 * sigma).abs() < 1e-12); // p = 0
         assert!((out.v - (out.v_eq + out.v_n)).abs() < 1e-12);
+    }
+
+    /// Runs `c` against the nominal plant (eq 23) with disturbance `d1(t)` and exact,
+    /// noise-free states; returns the RMS of `d1 - d1_hat` over the last `t_rms` seconds.
+    fn estimation_error(mut c: LdoSmc, d1: impl Fn(f64) -> f64, t_end: f64, t_rms: f64) -> f64 {
+        let pr = *c.params();
+        let dt = c.dt();
+        let (mut x1, mut x2, mut v_prev, mut t) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let sub = 20;
+        let h = dt / sub as f64;
+        let (mut e2, mut n) = (0.0, 0);
+        for _ in 0..(t_end / dt).round() as usize {
+            let a = pr.nominal_accel(x1, x2, v_prev) + d1(t);
+            let out = c.compute(&ControllerInput {
+                x1,
+                x2,
+                accel: Some(a),
+            });
+            if t >= t_end - t_rms {
+                e2 += (d1(t) - out.d1_hat).powi(2);
+                n += 1;
+            }
+            c.commit(out.v);
+            v_prev = out.v;
+            for _ in 0..sub {
+                let a = pr.nominal_accel(x1, x2, out.v) + d1(t);
+                x1 += h * x2;
+                x2 += h * a;
+                t += h;
+            }
+        }
+        (e2 / n as f64).sqrt()
+    }
+
+    fn internal_model(pr: LdoSmcParams) -> LdoSmc {
+        LdoSmc::new(pr, ObserverForm::InternalModel, 1e-3).with_internal_model(InternalModel {
+            hop_rad_s: 56.7,
+            hop_damping: 0.03,
+            q_hop: 200.0,
+            q_drift: 200.0,
+            r: InternalModel::accel_variance(1e-3, 500.0, 1e-4),
+        })
+    }
+
+    #[test]
+    fn accel_variance_is_density_squared_times_butterworth_noise_bandwidth() {
+        // 2nd-order Butterworth: noise bandwidth pi/(2 sqrt 2) f_c = 555.4 Hz at 500 Hz.
+        let r = InternalModel::accel_variance(1e-3, 500.0, 1e-4);
+        assert!(
+            (r - (1e-6 * 555.360_367_3 + 1e-8 / 12.0)).abs() < 1e-12,
+            "{r}"
+        );
+    }
+
+    #[test]
+    fn internal_model_tracks_constants_and_ramps_without_steady_error() {
+        let pr = LdoSmcParams::car();
+        let e = estimation_error(internal_model(pr), |_| 0.5, 3.0, 0.5);
+        assert!(e < 1e-6, "constant: {e}");
+        // The drift is an integrated random walk: a ramp is followed with no steady error.
+        let e = estimation_error(internal_model(pr), |t| 0.2 * t, 4.0, 0.5);
+        assert!(e < 1e-4, "ramp: {e}");
+    }
+
+    #[test]
+    fn internal_model_follows_the_wheel_hop_where_the_type_2_filter_lags() {
+        let pr = LdoSmcParams {
+            w: 230.0,
+            ..LdoSmcParams::car()
+        };
+        let hop = |t: f64| 0.1 * (56.7 * t).sin();
+        let type2 = LdoSmc::new(pr, ObserverForm::MeasuredAccel2, 1e-3).with_damping(0.4);
+        let e_type2 = estimation_error(type2, hop, 4.0, 1.0);
+        let e_im = estimation_error(internal_model(pr), hop, 4.0, 1.0);
+        println!("wheel-hop tracking error RMS: type-2 {e_type2:.2e}, internal model {e_im:.2e}");
+        assert!(e_im < 0.2 * e_type2, "{e_im} vs {e_type2}");
+    }
+
+    #[test]
+    fn internal_model_gain_is_the_steady_state_kalman_gain() {
+        let c = internal_model(LdoSmcParams::car());
+        let k = c.internal_model_gain();
+        assert!(k.iter().all(|g| g.is_finite()), "{k:?}");
+        // Innovation weight on d1 = c + o strictly between 0 (ignore data) and 1 (raw data).
+        let w = k[0] + k[2];
+        assert!(w > 0.0 && w < 1.0, "{k:?}");
+        // The same gain from a model twice as noisy is smaller (the filter trusts data less).
+        let noisy = LdoSmc::new(LdoSmcParams::car(), ObserverForm::InternalModel, 1e-3)
+            .with_internal_model(InternalModel {
+                r: 2.0 * InternalModel::accel_variance(1e-3, 500.0, 1e-4),
+                q_hop: 200.0,
+                q_drift: 200.0,
+                hop_damping: 0.03,
+                hop_rad_s: 56.7,
+            })
+            .internal_model_gain();
+        assert!(noisy[0] + noisy[2] < w, "{noisy:?} vs {k:?}");
     }
 
     #[test]

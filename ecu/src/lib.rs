@@ -26,17 +26,21 @@
 //!    encoder as measurement (RMS velocity error on recorded road-1 traces 6.4e-5 m/s against
 //!    4.8e-4 for the paper's 100 Hz differentiator, `tests/estimators.rs`);
 //! 2. builds d1 from the measured acceleration and the nominal model (eq 23) and filters it
-//!    with a type-2 version of eq (33) (pole pair at w = 230 rad/s, damping 0.4: it follows
-//!    ramps without lag, so a pole low enough for the accelerometer noise keeps tracking),
-//!    the estimate predicted half a period into the zero-order hold;
+//!    with a steady-state Kalman filter whose d1 model is an internal model of the road's
+//!    suspension force: a drift (integrated random walk) plus a lightly damped oscillator at
+//!    the wheel hop with the body held, sqrt(k_t/m_us) = 56.7 rad/s
+//!    ([`controller::ObserverForm::InternalModel`]), its measurement noise the
+//!    accelerometer's; the estimate is predicted 0.75 ms into the zero-order hold (eq 29);
 //! 3. feeds the applied command (after limits and safe state) to eq (23)/(32).
 //!
 //! Measured through the real frames against plant-emulator (`tests/closed_loop.rs`, one
-//! configuration for every case): road 1 RMS acceleration cut against passive 94.1 %
-//! (dead-zone and hysteresis); noise-free sensors 1.36x (dead-zone) and 1.14x (hysteresis)
-//! the continuous-time ideal path; paper road 2 about 77 %; sprung mass +-20 %, spring and
-//! damper +-30 %, dead-zone twice as wide: 92.8-94.8 %; calibrated ISO D at 20/30 m/s about
-//! 81-82 % (below the 85 % floor: the accelerometer noise sets it).
+//! configuration for every case): road 1 RMS acceleration cut against passive 94.0 %
+//! (dead-zone and hysteresis); noise-free sensors 1.45x (dead-zone) and 1.36x (hysteresis)
+//! the continuous-time ideal path; calibrated ISO D at 20/30 m/s 86-87 % (85 % floor);
+//! paper road 2 about 80-81 % (goal 85 %: the accelerometer noise sets it); sprung mass
+//! +-20 %, spring and damper +-30 %, dead-zone twice as wide: 92.8-94.7 %. The previous type-2
+//! observer (`observer = "measured-accel-2"`, w = 230, damping 0.4) gave 94.1 %, 1.36x/1.14x,
+//! 81-82 % and 77 %: `docs/random-roads.md`.
 #![deny(missing_docs)]
 
 pub mod config;

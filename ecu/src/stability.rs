@@ -35,17 +35,11 @@ fn zoh(p: &LdoSmcParams, gamma: f64, dt: f64) -> ([[f64; 2]; 2], [f64; 2]) {
 }
 
 /// One closed-loop step on the state vector (form-dependent layout, see `dim`).
-fn step(
-    p: &LdoSmcParams,
-    form: ObserverForm,
-    dt: f64,
-    gamma: f64,
-    plant: &([[f64; 2]; 2], [f64; 2]),
-    z: &[f64],
-    (lead, zeta): (f64, f64),
-) -> Vec<f64> {
+fn step(proto: &LdoSmc, gamma: f64, plant: &([[f64; 2]; 2], [f64; 2]), z: &[f64]) -> Vec<f64> {
     let (x1, x2) = (z[0], z[1]);
-    let mut c = LdoSmc::new(*p, form, dt).with_lead(lead).with_damping(zeta);
+    let p = proto.params();
+    let form = proto.form();
+    let mut c = proto.clone();
     let v_prev = match form {
         ObserverForm::Paper => {
             c.set_internal(z[2], 0.0, 0.0);
@@ -59,6 +53,11 @@ fn step(
             c.set_internal(0.0, z[2], z[3]);
             c.set_rate(z[4]);
             z[3]
+        }
+        ObserverForm::InternalModel => {
+            c.set_internal(0.0, 0.0, z[6]);
+            c.set_im_state([z[2], z[3], z[4], z[5]]);
+            z[6]
         }
     };
     let a = (-p.k_s0 * x1 - p.b_s0 * x2 + gamma * p.k0 * v_prev) / p.m_s0;
@@ -75,6 +74,10 @@ fn step(
         ObserverForm::Paper => vec![nx1, nx2, c.p()],
         ObserverForm::MeasuredAccel => vec![nx1, nx2, out.d1_hat, out.v],
         ObserverForm::MeasuredAccel2 => vec![nx1, nx2, out.d1_hat, out.v, c.rate()],
+        ObserverForm::InternalModel => {
+            let x = c.im_state();
+            vec![nx1, nx2, x[0], x[1], x[2], x[3], out.v]
+        }
     }
 }
 
@@ -93,17 +96,28 @@ pub fn spectral_radius_lead(
     lead: f64,
     zeta: f64,
 ) -> f64 {
-    let n = match form {
+    spectral_radius_of(
+        &LdoSmc::new(*p, form, dt).with_lead(lead).with_damping(zeta),
+        gamma,
+    )
+}
+
+/// Spectral radius of the discrete closed loop of the controller `proto` (as configured:
+/// form, lead, damping, internal model) at actuator-gain ratio `gamma`.
+pub fn spectral_radius_of(proto: &LdoSmc, gamma: f64) -> f64 {
+    let (p, dt) = (proto.params(), proto.dt());
+    let n = match proto.form() {
         ObserverForm::Paper => 3,
         ObserverForm::MeasuredAccel => 4,
         ObserverForm::MeasuredAccel2 => 5,
+        ObserverForm::InternalModel => 7,
     };
     let plant = zoh(p, gamma, dt);
     let mut a = DMatrix::<f64>::zeros(n, n);
     for j in 0..n {
         let mut z = vec![0.0; n];
         z[j] = 1.0;
-        let col = step(p, form, dt, gamma, &plant, &z, (lead, zeta));
+        let col = step(proto, gamma, &plant, &z);
         for i in 0..n {
             a[(i, j)] = col[i];
         }
@@ -136,6 +150,15 @@ pub fn check_lead(
     lead: f64,
     zeta: f64,
 ) -> StabilityReport {
+    check_controller(
+        &LdoSmc::new(*p, form, dt).with_lead(lead).with_damping(zeta),
+        gamma_range,
+    )
+}
+
+/// As [`check`] for the controller `proto` exactly as configured (the only way to check
+/// [`ObserverForm::InternalModel`] with a non-default [`crate::controller::InternalModel`]).
+pub fn check_controller(proto: &LdoSmc, gamma_range: (f64, f64)) -> StabilityReport {
     let mut worst = StabilityReport {
         spectral_radius: 0.0,
         worst_gamma: 1.0,
@@ -143,7 +166,7 @@ pub fn check_lead(
     let pts = 31;
     for i in 0..pts {
         let g = gamma_range.0 + (gamma_range.1 - gamma_range.0) * i as f64 / (pts - 1) as f64;
-        let r = spectral_radius_lead(p, form, dt, g, lead, zeta);
+        let r = spectral_radius_of(proto, g);
         if r > worst.spectral_radius || !r.is_finite() {
             worst = StabilityReport {
                 spectral_radius: r,
@@ -151,7 +174,7 @@ pub fn check_lead(
             };
         }
     }
-    let r = spectral_radius_lead(p, form, dt, 1.0, lead, zeta);
+    let r = spectral_radius_of(proto, 1.0);
     if r > worst.spectral_radius {
         worst = StabilityReport {
             spectral_radius: r,

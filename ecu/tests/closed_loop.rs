@@ -83,10 +83,12 @@ fn paper_road_2_cut_and_safety() {
     }
 }
 
-/// Known shortfall (measured 76.5 %): the accelerometer noise injected through the observer
-/// (~0.011 m/s^2 RMS) is 15 % of paper road 2's passive RMS (0.075 m/s^2) by itself.
+/// Known shortfall (measured 79.8 % with the internal-model observer, 76.5 % with the earlier
+/// type-2 one): the accelerometer noise injected through the observer (~0.013 m/s^2 RMS;
+/// noise-free the same configuration reaches about 90 %) is most of the residual on paper
+/// road 2, whose passive RMS is only 0.075 m/s^2.
 #[test]
-#[ignore = "known shortfall: ~77 % cut on paper road 2, goal 85 %"]
+#[ignore = "known shortfall: ~80 % cut on paper road 2, goal 85 %"]
 fn paper_road_2_goal_85_percent() {
     use plant_emulator::road::IsoParams;
     let case = Case::road1(ActuatorConfig::paper_dead_zone())
@@ -98,10 +100,9 @@ fn paper_road_2_goal_85_percent() {
     assert!(c >= 85.0, "cut {c:.2} %");
 }
 
-/// Known shortfall (measured 81.2 % at 20 m/s, 81.9 % at 30 m/s): the broadband road needs a
-/// faster observer than the accelerometer noise allows with this design.
+/// Calibrated ISO D at 20 and 30 m/s (measured 86.2 % and 87.2 %; 81.2 % and 81.9 % with the
+/// earlier type-2 observer): the internal-model observer follows the wheel hop.
 #[test]
-#[ignore = "known shortfall: ~81 % cut on calibrated ISO D, floor 85 %"]
 fn robustness_iso_d_cut_at_least_85_percent() {
     robustness(true);
 }
