@@ -208,6 +208,10 @@ impl EcuNode {
         if rx.frame.raw_id() != SensorSample::SPEC.id || rx.frame.is_extended() {
             return out; // not ours: status frames of other nodes are ignored
         }
+        // The E2E checker sees every frame, stale or not, so that its counter sequence stays
+        // in step: a stale frame skipped before the check would make the next, fresh frame
+        // look like a counter jump and be rejected too.
+        let r = self.rx.receive(rx.frame.data(), rx.t_us);
         if now_us.saturating_sub(rx.t_us) > self.max_age_us {
             self.counters.stale_frames += 1;
             self.counters.rejected_frames += 1;
@@ -215,7 +219,6 @@ impl EcuNode {
             self.sup.on_bad_frame(now_us);
             return out;
         }
-        let r = self.rx.receive(rx.frame.data(), rx.t_us);
         let Some(sample) = r.value else {
             self.counters.rejected_frames += 1;
             self.flags.invalid = true;

@@ -139,6 +139,29 @@ fn stale_frame_is_rejected() {
 }
 
 #[test]
+fn a_stale_frame_does_not_make_the_next_fresh_frame_a_counter_jump() {
+    let mut r = active_rig();
+    r.t += 1000;
+    let f = r.frame(0.001);
+    let stale = r.node.on_frame_at(
+        &RxFrame {
+            frame: f,
+            t_us: r.t,
+        },
+        r.t + 2000,
+    );
+    assert!(commands(&stale).is_empty());
+    let rejected = r.node.counters().rejected_frames;
+    let (c, _) = r.good();
+    assert_eq!(c.len(), 1, "the fresh frame after a stale one is answered");
+    assert_eq!(
+        r.node.counters().rejected_frames,
+        rejected,
+        "and not rejected"
+    );
+}
+
+#[test]
 fn missed_frames_hold_k_cycles_then_zero_then_safe_after_t_safe() {
     let mut r = active_rig();
     let (last, _) = r.good();
