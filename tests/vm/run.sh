@@ -100,7 +100,7 @@ mkdir -p "$ART/$RUN"
 
 QEMU=(qemu-system-x86_64 -accel tcg,thread=multi -cpu max -smp 2 -m 2048 -nographic -no-reboot -nic none
       -kernel "$VMLINUZ" -initrd "$INITRD"
-      -append "console=ttyS0 quiet loglevel=3 panic=-1 vmtest.results=$ART vmtest.run=$RUN"
+      -append "console=ttyS0 quiet loglevel=3 panic=-1 vmtest.results=$ART vmtest.run=$RUN vmtest.root=$ROOT"
       -virtfs "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap"
       -virtfs "local,path=$ART,mount_tag=results,security_model=none,multidevs=remap")
 
