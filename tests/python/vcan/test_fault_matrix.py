@@ -3,22 +3,29 @@
 Each test starts both nodes (plant on vcan1, ECU on vcan0, can-gw between them), waits for
 ACTIVE / RUNNING, applies one fault, and judges the candump capture (kept in
 tests/artifacts/vcan/<test>/candump.log). Pass criteria, for every test:
-  - no command in ACTIVE/DEGRADED is computed from an invalid or stale sensor frame
-    (its SensorCounterEcho matches a valid frame received within T_safe before it);
-  - if valid sensor data stopped for longer than T_safe + one cycle, the ECU shows SAFE within
-    T_safe + one cycle of the last valid frame (+ one EcuStatus period when only the status
-    frame shows it);
-  - the ECU is ACTIVE again within RECOVER_S after clean data returns;
+  - no command is computed from an invalid or stale sensor frame: a command with v != 0 (ACTIVE,
+    or DEGRADED holding the last good command for at most K cycles, issue 4) echoes a valid
+    frame received at most T_safe + one cycle before it; v != 0 in any other mode is a
+    violation (Analysis.commands_from_bad_frames states the rule in full);
+  - if valid sensor data stopped for longer than T_safe + one cycle while an ECU was running,
+    the ECU shows SAFE within T_safe + one cycle of the last valid frame (+ one EcuStatus
+    period when only the status frame shows it);
+  - the ECU is ACTIVE again within RECOVER_S after clean data returns (after a restart: after
+    the new process's first frame on the bus);
   - the plant shows CMD_TIMEOUT (zero force) within its command timeout (+ one PlantStatus
-    period) whenever commands stop;
+    period) whenever commands stop (in lockstep timing, counted in the plant's cycles);
   - no process crashes (exit status 0 on the final SIGTERM, or the intended signal).
 T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs / GenMsgCycleTime.
+
+Timing in the emulated VM (see scenarios/vcan-faults.toml and canlib/rig.py): the plant runs in
+lockstep (issue 6 allows it when real time cannot hold 1 kHz in the VM: measured, it cannot),
+and the ECU runs car.toml with only supervisor.max_frame_age_us raised from 500 to 2,000 us.
 """
 
 from __future__ import annotations
 
-import random
 import signal
+import subprocess
 import time
 
 import pytest
@@ -75,8 +82,11 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
     if bad_cmds:
         problems.append(f"{len(bad_cmds)} commands from invalid/stale frames, first {bad_cmds[:2]}")
     # 2. SAFE when valid data stopped for longer than T_safe + 1 cycle
+    # (only gaps during which an ECU process was running: a killed ECU cannot show SAFE)
     valid = [t for t in an.valid_sensor_times() if t_fault0 - 0.2 <= t <= t_fault1 + 0.5]
-    gaps = [(b - a, a) for a, b in zip(valid, valid[1:])]
+    alive = an.ecu_alive()
+    gaps = [(b - a, a) for a, b in zip(valid, valid[1:])
+            if any(s <= a and a + T_SAFE + CYCLE <= e for s, e in alive)]
     gap, t_last = max(gaps) if gaps else (None, None)
     safe_ms = None
     if gap is not None and gap > T_SAFE + CYCLE:
@@ -103,16 +113,29 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
     # 4. plant zero force when commands stop
     plant_ms = None
     if expect_plant_timeout:
-        cmds = [f.t for f, _s in an.commands if t_fault0 - 0.2 <= f.t] 
-        t_last_cmd = max([t for t in cmds if t <= t_fault0 + 0.05] or [t_fault0])
-        t_to = an.plant_first(lambda s: s["PlantState"] == PLANT_STATE["CMD_TIMEOUT"] or s["FlagCmdTimeout"],
-                              t_last_cmd)
+        # the last command that reached the plant (vcan1) before its first CMD_TIMEOUT status
+        timed_out = lambda s: s["PlantState"] == PLANT_STATE["CMD_TIMEOUT"] or s["FlagCmdTimeout"]  # noqa: E731
+        t_first_to = an.plant_first(timed_out, t_fault0)
+        cmds = [f.t for f in rig.on(PLANT_IF, COMMAND) if t_fault0 - 0.2 <= f.t <= (t_first_to or t_fault0)]
+        t_last_cmd = max(cmds or [t_fault0])
+        t_to = an.plant_first(timed_out, t_last_cmd)
         if t_to is None:
             problems.append("plant never showed CMD_TIMEOUT")
         else:
-            plant_ms = (t_to - t_last_cmd) * 1e3
-            if t_to - t_last_cmd > T_CMD + PLANT_STATUS_PERIOD:
-                problems.append(f"plant CMD_TIMEOUT after {plant_ms:.1f} ms > {(T_CMD + PLANT_STATUS_PERIOD) * 1e3:.0f}")
+            # In lockstep the plant's clock is its cycle count: the command timeout is judged
+            # in virtual time, the plant's sensor frames (one per cycle) between the last
+            # command and the first CMD_TIMEOUT status; in real time, on capture timestamps.
+            wall_ms = (t_to - t_last_cmd) * 1e3
+            if rig.timing == "lockstep":
+                cycles = sum(1 for f in rig.on(PLANT_IF, SENSOR) if t_last_cmd < f.t <= t_to)
+                plant_ms = cycles * CYCLE * 1e3
+                what = f"{plant_ms:.0f} ms virtual ({cycles} cycles; {wall_ms:.1f} ms wall)"
+            else:
+                plant_ms = wall_ms
+                what = f"{plant_ms:.1f} ms"
+            note = f"{note}; plant CMD_TIMEOUT after {what}" if note else f"plant CMD_TIMEOUT after {what}"
+            if plant_ms / 1e3 > T_CMD + PLANT_STATUS_PERIOD + 1e-9:
+                problems.append(f"plant CMD_TIMEOUT after {what} > {(T_CMD + PLANT_STATUS_PERIOD) * 1e3:.0f}")
     # 5. no crash
     allow_exit = allow_exit or {}
     for name, codes in rig.exits.items():
@@ -120,6 +143,13 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
             if rc != 0 and rc not in allow_exit.get(name, ()):
                 problems.append(f"{name} exit status {rc}")
     rejected = an.rejected_between(t_fault0 - 0.05, t_fault1 + 0.3)
+    # the ECU's own count of cycles that overran a period (EcuStats, 100 ms): in the VM these
+    # are the ECU process descheduled, the cause of frames it rejects as stale
+    stats_id = message("EcuStats").frame_id
+    overruns = [f.decode()["OverrunsTotal"] for f in rig.frames if f.channel == ECU_IF and f.id == stats_id]
+    if overruns:
+        note = f"{note}; ECU overruns in the test {max(overruns) - min(overruns)}" if note else \
+            f"ECU overruns in the test {max(overruns) - min(overruns)}"
     row = {"fault": fault, "detected": detected, "detection_ms": det_ms, "recovery_ms": rec_ms,
            "rejected": rejected, "safe_ms": safe_ms, "max_valid_gap_ms": gap * 1e3 if gap else None,
            "plant_timeout_ms": plant_ms, "passed": not problems,
@@ -192,28 +222,39 @@ def test_out_of_range_value(artifact_dir):
 
 def test_unknown_id_flood(artifact_dir):
     """Unknown-id frames on the ECU's bus at >= 90 % of a 500 kbit/s bus for 1 s: the ECU
-    keeps ACTIVE and answers (>= 95 % of valid sensor frames answered)."""
+    keeps ACTIVE and answers (>= 95 % of valid sensor frames answered).
+
+    vcan has no bitrate, so the load is computed: frames seen in the capture times the DBC bit
+    length of a worst-case stuffed 8-byte standard frame, over the flood's span. Python cannot
+    pace 3,300+ frames/s in the emulated VM (it reached 76 %), so can-utils' cangen sends bursts
+    of 10 frames every 2 ms (nominal 135 % of the bus: measured, sleeps overshoot by ~0.9 ms in
+    the VM, and 4 frames per 1 ms reached only 58 %); -p polls on a full queue instead of
+    dropping."""
     bits = 8 * 8 + 47 + (34 + 8 * 8 - 1) // 4  # worst-case stuffed 8-byte standard frame
-    rate = 0.9 * 500_000 / bits
-    n = int(rate * 1.0)
+    burst, gap_ms = 10, 2.0
+    n = int(burst / (gap_ms / 1000.0) * 1.0)  # 1 s
     unknown = 0x7FE
     assert unknown not in [m.frame_id for m in DB.messages]
     with Rig(artifact_dir) as rig:
         _started(rig)
-        rng = random.Random(1)
         t0 = time.time()
-        sent, secs = rig.inject(ECU_IF, [(unknown, rng.randbytes(8)) for _ in range(n)], rate)
+        rig.event("flood start")
+        subprocess.run(["cangen", ECU_IF, "-I", f"{unknown:03X}", "-L", "8", "-D", "r", "-g", str(gap_ms),
+                        "-c", str(burst), "-n", str(n), "-p", "10"], check=True, timeout=60)
         t1 = time.time()
+        rig.event("flood end")
         rig.sleep(RECOVER_S / 2)
     an = Analysis(rig)
     flood = [f for f in rig.frames if f.channel == ECU_IF and f.id == unknown]
-    span = (flood[-1].t - flood[0].t) if len(flood) > 1 else secs
+    span = (flood[-1].t - flood[0].t) if len(flood) > 1 else 0.0
     load = len(flood) * bits / span / 500_000 if span > 0 else 0.0
+    t0, t1 = (flood[0].t, flood[-1].t) if flood else (t0, t1)
     valid = [f for f, v in an.sensors if v == "ok" and t0 <= f.t <= t1]
     answered = [f for f, s in an.commands if t0 <= f.t <= t1 + 0.01]
     ratio = len(answered) / max(1, len(valid))
     row = _judge(rig, "unknown-id flood", t0, t1, expect_detect=False,
-                 note=f"flood {len(flood)} frames, {load * 100:.0f} % of 500 kbit/s; {ratio * 100:.0f} % answered")
+                 note=f"flood {len(flood)} frames in {span * 1e3:.0f} ms, {load * 100:.0f} % of 500 kbit/s; "
+                      f"{ratio * 100:.0f} % answered")
     assert load >= 0.9, f"flood reached only {load * 100:.0f} % of the bus in this VM (goal >= 90 %)"
     assert ratio >= 0.95, f"only {ratio * 100:.0f} % of sensor frames answered during the flood"
     assert row["passed"], row["note"]
@@ -255,6 +296,15 @@ def test_command_loss_toward_plant(artifact_dir):
     assert row["passed"], row["note"]
 
 
+def _restarted_on_bus(rig: Rig, t_stop: float) -> float:
+    """End of an ECU-stop fault: the restarted ECU's first frame on the bus. Starting a 30 MB
+    binary over the VM's 9p share takes seconds; the ECU's recovery is judged from the moment
+    the new process is on the bus (recovery_ms then includes its INIT -> ACTIVE)."""
+    starts = [s for s, _e in Analysis(rig).ecu_alive() if s > t_stop]
+    assert starts, "the restarted ECU never appeared on the bus"
+    return starts[0]
+
+
 def test_ecu_killed(artifact_dir):
     with Rig(artifact_dir) as rig:
         _started(rig)
@@ -263,8 +313,8 @@ def test_ecu_killed(artifact_dir):
         rig.sleep(0.5)
         rig.start_ecu()  # so the recovery criterion is judged too
         rig.wait_ecu("ACTIVE", START_S)
-        t1 = t0 + 0.5
         rig.sleep(0.5)
+    t1 = _restarted_on_bus(rig, t0)
     row = _judge(rig, "ECU killed (SIGKILL), restarted", t0, t1, expect_detect=False, expect_plant_timeout=True,
                  allow_exit={"ecu": (-signal.SIGKILL,)})
     assert row["passed"], row["note"]
@@ -277,8 +327,8 @@ def test_ecu_restarted(artifact_dir):
         rc = rig.stop_node("ecu", signal.SIGTERM)
         rig.start_ecu()
         rig.wait_ecu("ACTIVE", START_S)
-        t1 = time.time()
         rig.sleep(0.5)
+    t1 = _restarted_on_bus(rig, t0)
     row = _judge(rig, "ECU restarted (SIGTERM + start)", t0, t1, expect_detect=False, expect_plant_timeout=True,
                  note=f"ECU exit {rc}")
     assert row["passed"], row["note"]
@@ -305,12 +355,13 @@ def test_ecu_sigterm(artifact_dir):
         t0 = time.time()
         rc = rig.stop_node("ecu", signal.SIGTERM)
         rig.sleep(0.3)
-        t1 = time.time()
+        t_stopped = time.time()
         rig.start_ecu()
         rig.wait_ecu("ACTIVE", START_S)
         rig.sleep(0.3)
     an = Analysis(rig)
-    last_cmds = [s for f, s in an.commands if t0 - 0.05 <= f.t <= t1]
+    last_cmds = [s for f, s in an.commands if t0 - 0.05 <= f.t <= t_stopped]
+    t1 = _restarted_on_bus(rig, t0)
     row = _judge(rig, "ECU stopped with SIGTERM", t0, t1, expect_detect=False, expect_plant_timeout=True,
                  note=f"exit {rc}; last command mode {last_cmds[-1]['EcuMode'] if last_cmds else '-'}")
     assert rc == 0, f"ECU exit status {rc} on SIGTERM"
