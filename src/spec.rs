@@ -134,6 +134,7 @@ pub fn spec_from_args(a: &RunArgs) -> Result<RunSpec> {
     };
     let mut duration_s = a.duration.unwrap_or(PAPER_RECORD_S);
     let mut plant_node = PlantNodeConfig::default();
+    let mut scenario_substeps = None;
     if let Some(file) = &a.scenario {
         let sc = Scenario::load(file).map_err(|e| anyhow!("{e}"))?;
         params = sc.params;
@@ -142,6 +143,7 @@ pub fn spec_from_args(a: &RunArgs) -> Result<RunSpec> {
         actuator = sc.raw.actuator;
         sensors = sc.sensors;
         plant_node = sc.node;
+        scenario_substeps = Some(sc.raw.timing.substeps);
         if a.duration.is_none() {
             duration_s = sc.raw.duration_s;
         }
@@ -152,7 +154,7 @@ pub fn spec_from_args(a: &RunArgs) -> Result<RunSpec> {
         .map_err(|e| anyhow!("road {road_label}: {e}"))?;
     sensors.validate().map_err(|e| anyhow!("sensors: {e}"))?;
     params.validate().map_err(|e| anyhow!("params: {e}"))?;
-    let substeps = substeps_for(path, &ideal_law);
+    let substeps = substeps_for(path, &ideal_law).max(scenario_substeps.unwrap_or(0));
     Ok::<_, anyhow::Error>(RunSpec {
         road_name: road_label,
         road,
