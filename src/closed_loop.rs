@@ -304,7 +304,7 @@ pub fn run_stack_lockstep(
             plant.on_frame(&rx);
         }
         if let Some(p) = progress.as_mut() {
-            if k % 500 == 0 {
+            if k.is_multiple_of(500) {
                 p(k, n);
             }
         }
@@ -403,7 +403,7 @@ pub fn run_ideal(
             tr.push(&o);
         }
         if let Some(p) = progress.as_mut() {
-            if k % 500 == 0 {
+            if k.is_multiple_of(500) {
                 p(k, n);
             }
         }
