@@ -116,7 +116,7 @@ fn grid(full: bool) -> Vec<CellDef> {
         for v in [10.0, 20.0, 30.0] {
             for class in ['A', 'B', 'C'] {
                 cells.push(def(
-                    &format!("ISO class {class}, {v} m/s"),
+                    &format!("ISO {class} (cal. as road 2), {v} m/s"),
                     false,
                     &both,
                     Box::new(move |s| {
@@ -159,7 +159,12 @@ fn grid(full: bool) -> Vec<CellDef> {
                 &format!("ECU and bus period {period} us"),
                 false,
                 &both,
-                Box::new(move |s| s.cycle_us = period),
+                // The d1 prediction horizon is 0.75 of a period (it compensates the
+                // zero-order hold), so it follows the period; the gains do not change.
+                Box::new(move |s| {
+                    s.ecu.controller.d1_lead_s *= period as f64 / s.cycle_us as f64;
+                    s.cycle_us = period;
+                }),
             ));
         }
     }
