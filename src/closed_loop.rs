@@ -239,6 +239,18 @@ fn ecu_config(spec: &RunSpec) -> Result<EcuConfig> {
     Ok(cfg)
 }
 
+/// The two nodes of a stack run, configured for the spec's period.
+fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode)> {
+    let n = cycles(spec)?;
+    let cfg = ecu_config(spec)?;
+    let sim = build_sim(spec, spec.sensors)?;
+    let mut node_cfg = spec.plant_node;
+    node_cfg.cycle_us = spec.cycle_us;
+    let plant = PlantNode::new(sim, node_cfg);
+    let ecu = EcuNode::new(&cfg);
+    Ok((n, cfg, plant, ecu))
+}
+
 fn send_all(ep: &mut impl CanTx, frames: &[CanFrame], dropped: &mut u64) {
     for f in frames {
         if ep.try_send(f).is_err() {
@@ -258,13 +270,7 @@ pub fn run_stack_lockstep(
     keep_trace: bool,
     progress: Option<Progress<'_>>,
 ) -> Result<RunResult> {
-    let n = cycles(spec)?;
-    let cfg = ecu_config(spec)?;
-    let sim = build_sim(spec, spec.sensors)?;
-    let mut node_cfg = spec.plant_node;
-    node_cfg.cycle_us = spec.cycle_us;
-    let mut plant = PlantNode::new(sim, node_cfg);
-    let mut ecu = EcuNode::new(&cfg);
+    let (n, _, mut plant, mut ecu) = build_nodes(spec)?;
     let bus = InprocBus::new(can_protocol::BusConfig::lockstep());
     let mut plant_ep = bus.endpoint("plant");
     let mut ecu_ep = bus.endpoint("ecu");
@@ -470,13 +476,7 @@ pub fn run_stack_realtime(
 ) -> Result<RunResult> {
     use can_protocol::AppMessage;
     use can_protocol::{Command as CmdMsg, SensorSample};
-    let n = cycles(spec)?;
-    let cfg = ecu_config(spec)?;
-    let sim = build_sim(spec, spec.sensors)?;
-    let mut node_cfg = spec.plant_node;
-    node_cfg.cycle_us = spec.cycle_us;
-    let mut plant = PlantNode::new(sim, node_cfg);
-    let mut ecu = EcuNode::new(&cfg);
+    let (n, cfg, mut plant, mut ecu) = build_nodes(spec)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
