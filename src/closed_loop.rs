@@ -13,7 +13,6 @@ use can_protocol::{CanFrame, CanTx, InprocBus};
 use ecu::config::{ControllerKind, EcuConfig};
 use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
 use ecu::node::EcuNode;
-use nalgebra::SVector;
 use plant_emulator::node::{PlantNode, PlantNodeConfig};
 use plant_emulator::prelude::*;
 use serde::Serialize;
@@ -367,29 +366,6 @@ pub fn mode_name(m: can_protocol::EcuMode) -> &'static str {
     }
 }
 
-/// The continuous-time LDO-SMC as a plant-side controller with one state (p of eq 32).
-struct IdealLdoSmc {
-    law: LdoSmcContinuous,
-    p: f64,
-}
-
-impl ContinuousController<1> for IdealLdoSmc {
-    fn output(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>) -> f64 {
-        self.law.eval(t_s, x[0], x[1], z[0]).v
-    }
-    fn derivative(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>, _v: f64) -> SVector<f64, 1> {
-        SVector::<f64, 1>::new(self.law.eval(t_s, x[0], x[1], z[0]).p_dot)
-    }
-    fn state(&self) -> SVector<f64, 1> {
-        SVector::<f64, 1>::new(self.p)
-    }
-    fn set_state(&mut self, z: SVector<f64, 1>) {
-        if z[0].is_finite() {
-            self.p = z[0];
-        }
-    }
-}
-
 /// Ideal path: the controller in continuous time on exact states, evaluated at every RK4
 /// stage; no bus, no sampling, no quantisation (the paper's setting).
 pub fn run_ideal(
@@ -417,7 +393,10 @@ pub fn run_ideal(
     match spec.controller {
         ControllerChoice::LdoSmc => {
             let law = LdoSmcContinuous::new(spec.ideal_law);
-            let mut ctrl = IdealLdoSmc { p: law.p0(), law };
+            let mut ctrl = OneStateController {
+                z: law.p0(),
+                law: |t: f64, x: &State, p: f64| law.v_and_p_dot(t, x[0], x[1], p),
+            };
             for k in 0..n {
                 each(sim.step_with_controller(&mut ctrl, dt), k);
             }

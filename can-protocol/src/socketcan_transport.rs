@@ -257,7 +257,6 @@ impl CanRx for SocketCanTransport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use embedded_can::StandardId;
 
     #[tokio::test]
     async fn open_failure_is_clear() {
@@ -287,12 +286,15 @@ mod tests {
             eprintln!("SKIPPED vcan_round_trip_with_filters: CAN_TEST_IFACE is not set (host kernel has no CAN; runs in the VM tier)");
             return;
         };
-        let id = |r| Id::Standard(StandardId::new(r).unwrap());
+        use crate::views::{AppMessage, Command, SensorSample};
+        let std_id = |id: u32| u16::try_from(id).expect("11-bit id");
+        let (wanted, other) = (std_id(SensorSample::SPEC.id), std_id(Command::SPEC.id));
         let mut tx = SocketCanTransport::open(&ifname, &[]).expect("open tx");
-        let mut rx = SocketCanTransport::open(&ifname, &[id(0x110)]).expect("open rx");
-        tx.try_send(&CanFrame::new_standard(0x120, &[1]).unwrap())
+        let mut rx =
+            SocketCanTransport::open(&ifname, &[SensorSample::SPEC.can_id()]).expect("open rx");
+        tx.try_send(&CanFrame::new_standard(other, &[1]).unwrap())
             .unwrap();
-        tx.try_send(&CanFrame::new_standard(0x110, &[2, 3]).unwrap())
+        tx.try_send(&CanFrame::new_standard(wanted, &[2, 3]).unwrap())
             .unwrap();
         let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
         let got = rx
@@ -300,7 +302,11 @@ mod tests {
             .await
             .unwrap()
             .expect("frame before deadline");
-        assert_eq!(got.frame.raw_id(), 0x110, "filter drops 0x120");
+        assert_eq!(
+            got.frame.raw_id(),
+            u32::from(wanted),
+            "the kernel filter drops the other id"
+        );
         assert_eq!(got.frame.data(), &[2, 3]);
         let none = rx
             .recv_until(tokio::time::Instant::now() + Duration::from_millis(50))

@@ -122,7 +122,11 @@ fn main() {
             }),
     );
     if get("est", "") == "ideal" {
-        let mut c = Cont(ecu::controller::LdoSmcContinuous::new(params), 0.0);
+        let law = ecu::controller::LdoSmcContinuous::new(params);
+        let mut c = OneStateController {
+            law: |t: f64, x: &State, p: f64| law.v_and_p_dot(t, x[0], x[1], p),
+            z: law.p0(),
+        };
         let mut sim = mk(SensorConfig::ideal());
         for _ in 0..n {
             sim.step_with_controller(&mut c, dt);
@@ -211,27 +215,5 @@ fn road_spec(name: &str, seed: u64, speed: f64) -> RoadSpec {
         RoadSpec::Iso(p)
     } else {
         RoadSpec::from_name(name, seed).unwrap()
-    }
-}
-
-struct Cont(ecu::controller::LdoSmcContinuous, f64);
-impl ContinuousController<1> for Cont {
-    fn output(&mut self, t: f64, x: &State, z: &nalgebra::SVector<f64, 1>) -> f64 {
-        self.0.eval(t, x[0], x[1], z[0]).v
-    }
-    fn derivative(
-        &mut self,
-        t: f64,
-        x: &State,
-        z: &nalgebra::SVector<f64, 1>,
-        _v: f64,
-    ) -> nalgebra::SVector<f64, 1> {
-        nalgebra::SVector::<f64, 1>::new(self.0.eval(t, x[0], x[1], z[0]).p_dot)
-    }
-    fn state(&self) -> nalgebra::SVector<f64, 1> {
-        nalgebra::SVector::<f64, 1>::new(self.1)
-    }
-    fn set_state(&mut self, z: nalgebra::SVector<f64, 1>) {
-        self.1 = z[0];
     }
 }

@@ -608,6 +608,12 @@ impl LdoSmcContinuous {
     pub fn p0(&self) -> f64 {
         0.0
     }
+    /// `(v, p')` of [`LdoSmcContinuous::eval`]: the pair a plant-side integrator needs
+    /// (e.g. `plant_emulator::sim::OneStateController`).
+    pub fn v_and_p_dot(&self, t: f64, x1: f64, x2: f64, p: f64) -> (f64, f64) {
+        let e = self.eval(t, x1, x2, p);
+        (e.v, e.p_dot)
+    }
     /// Control and observer derivative at time `t` [s] for exact states `x1`, `x2` and
     /// observer state `p`. The law is time-invariant; `t` is accepted for the RK4 interface.
     pub fn eval(&self, _t: f64, x1: f64, x2: f64, p: f64) -> ContinuousEval {

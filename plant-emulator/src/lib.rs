@@ -43,6 +43,7 @@ pub mod prelude {
     pub use crate::road::{Road, RoadSample, RoadSpec};
     pub use crate::sensors::{SensorConfig, SensorReading};
     pub use crate::sim::{
-        ContinuousController, FnController, QuarterCarSim, State, StepOutput, DEFAULT_SUBSTEPS,
+        ContinuousController, FnController, OneStateController, QuarterCarSim, State, StepOutput,
+        DEFAULT_SUBSTEPS,
     };
 }

@@ -110,6 +110,33 @@ impl<F: FnMut(f64, &State) -> f64> ContinuousController<0> for FnController<F> {
     fn set_state(&mut self, _z: SVector<f64, 0>) {}
 }
 
+/// A controller with one state of its own, from a closure `(t_s, &x, z) -> (v, dz/dt)`: e.g.
+/// LDO-SMC on the ideal path, whose observer state p of eq (32) is integrated with the plant.
+/// A non-finite integrated state is not stored (NaN never enters state).
+pub struct OneStateController<F> {
+    /// The law: control input and state derivative.
+    pub law: F,
+    /// The controller's state.
+    pub z: f64,
+}
+
+impl<F: FnMut(f64, &State, f64) -> (f64, f64)> ContinuousController<1> for OneStateController<F> {
+    fn output(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>) -> f64 {
+        (self.law)(t_s, x, z[0]).0
+    }
+    fn derivative(&mut self, t_s: f64, x: &State, z: &SVector<f64, 1>, _v: f64) -> SVector<f64, 1> {
+        SVector::<f64, 1>::new((self.law)(t_s, x, z[0]).1)
+    }
+    fn state(&self) -> SVector<f64, 1> {
+        SVector::<f64, 1>::new(self.z)
+    }
+    fn set_state(&mut self, z: SVector<f64, 1>) {
+        if z[0].is_finite() {
+            self.z = z[0];
+        }
+    }
+}
+
 /// The zero-order-held command of the sampled path.
 struct Held(f64);
 

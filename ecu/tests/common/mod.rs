@@ -101,33 +101,14 @@ pub fn run_passive(case: &Case) -> RideRow {
     sim.metrics().row()
 }
 
-struct Cont(LdoSmcContinuous, f64);
-
-impl ContinuousController<1> for Cont {
-    fn output(&mut self, t: f64, x: &State, z: &nalgebra::SVector<f64, 1>) -> f64 {
-        self.0.eval(t, x[0], x[1], z[0]).v
-    }
-    fn derivative(
-        &mut self,
-        t: f64,
-        x: &State,
-        z: &nalgebra::SVector<f64, 1>,
-        _v: f64,
-    ) -> nalgebra::SVector<f64, 1> {
-        nalgebra::SVector::<f64, 1>::new(self.0.eval(t, x[0], x[1], z[0]).p_dot)
-    }
-    fn state(&self) -> nalgebra::SVector<f64, 1> {
-        nalgebra::SVector::<f64, 1>::new(self.1)
-    }
-    fn set_state(&mut self, z: nalgebra::SVector<f64, 1>) {
-        self.1 = z[0];
-    }
-}
-
 /// The ideal path: continuous-time LDO-SMC (paper-fit, w = 900) on exact states.
 pub fn run_ideal(case: &Case) -> RideRow {
     let mut sim = case.sim(SensorConfig::ideal());
-    let mut c = Cont(LdoSmcContinuous::new(LdoSmcParams::car()), 0.0);
+    let law = LdoSmcContinuous::new(LdoSmcParams::car());
+    let mut c = OneStateController {
+        law: |t: f64, x: &State, p: f64| law.v_and_p_dot(t, x[0], x[1], p),
+        z: law.p0(),
+    };
     for _ in 0..(case.duration_s * 1000.0).round() as u64 {
         sim.step_with_controller(&mut c, 1e-3);
     }

@@ -9,7 +9,12 @@ import time
 from pathlib import Path
 
 from .capture import ARTIFACTS, Candump
+from .dbc import message
 from .stats import summary_us
+
+# The two 1 kHz streams use the DBC's sensor and command ids, never literals.
+SENSOR_ID = message("SprungSensors").frame_id
+COMMAND_ID = message("ActuatorCommand").frame_id
 
 MEASUREMENTS = ARTIFACTS / "vcan-measurements.json"
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
@@ -23,13 +28,13 @@ def record(key: str, value):
 
 
 def paced_senders(rate_hz: int, n: int):
-    """The two 1 kHz streams: vcan1 id 0x110 (like the sensors) and vcan0 id 0x120 (commands)."""
-    return [subprocess.Popen([sys.executable, str(TOOLS / "paced_send.py"), src, fid, str(rate_hz), str(n)])
-            for src, fid in (("vcan1", "110"), ("vcan0", "120"))]
+    """The two 1 kHz streams: vcan1 with the sensor id and vcan0 with the command id."""
+    return [subprocess.Popen([sys.executable, str(TOOLS / "paced_send.py"), src, f"{fid:X}", str(rate_hz), str(n)])
+            for src, fid in (("vcan1", SENSOR_ID), ("vcan0", COMMAND_ID))]
 
 
 def forwarder_throughput(impl: str, rate_hz: int = 1000, seconds: float = 2.0) -> dict:
-    """Two 1 kHz streams (vcan1 -> vcan0 id 0x110, vcan0 -> vcan1 id 0x120) through a forwarder:
+    """Two 1 kHz streams (vcan1 -> vcan0 sensor id, vcan0 -> vcan1 command id) through a forwarder:
     2,000 frames/s in all, as the sensor and command streams. Returns forwarded fraction and
     forwarding latency (candump kernel timestamps, matched by payload)."""
     cap = Candump(ARTIFACTS / f"forwarder-{impl}.log", ["vcan0", "vcan1"])
@@ -51,7 +56,7 @@ def forwarder_throughput(impl: str, rate_hz: int = 1000, seconds: float = 2.0) -
     out_stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     frames = cap.stop()
     out = {"impl": impl, "offered_per_stream": n, "generator_seconds": round(gen_s, 3), "forwarder": out_stats}
-    for src, dst, fid in (("vcan1", "vcan0", 0x110), ("vcan0", "vcan1", 0x120)):
+    for src, dst, fid in (("vcan1", "vcan0", SENSOR_ID), ("vcan0", "vcan1", COMMAND_ID)):
         sent = {f.data: f.t for f in frames if f.id == fid and f.channel == src}
         got = {f.data: f.t for f in frames if f.id == fid and f.channel == dst}
         lat = [got[d] - t for d, t in sent.items() if d in got]
@@ -68,11 +73,11 @@ def forwarder_capacity(impl: str, n: int = 4000) -> dict:
                             "--impl", impl, "--duration", "60"],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert fwd.stdout.readline().strip() == "ready"
-    subprocess.run([sys.executable, str(TOOLS / "paced_send.py"), "vcan1", "110", "1000000", str(n)], check=True)
+    subprocess.run([sys.executable, str(TOOLS / "paced_send.py"), "vcan1", f"{SENSOR_ID:X}", "1000000", str(n)], check=True)
     time.sleep(1.0)
     fwd.terminate()
     fwd.wait(20)
-    frames = [f for f in cap.stop() if f.id == 0x110]
+    frames = [f for f in cap.stop() if f.id == SENSOR_ID]
     span = frames[-1].t - frames[0].t if len(frames) > 1 else 0.0
     return {"impl": impl, "offered": n, "forwarded": len(frames),
             "forwarded_fps": round(len(frames) / span, 1) if span > 0 else None}

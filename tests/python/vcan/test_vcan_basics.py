@@ -16,7 +16,7 @@ from canlib.dbc import e2e_spec, message
 from canlib import rawcan
 from canlib.capture import ARTIFACTS, Candump
 from canlib.gateway import Gateway
-from canlib.measure import forwarder_capacity, forwarder_throughput, paced_senders, record
+from canlib.measure import COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, paced_senders, record
 from canlib.stats import summary_us
 
 
@@ -79,17 +79,17 @@ def test_cangw_forwards_and_modifies(artifact_dir):
     """can-gw forwards vcan1 -> vcan0 and applies an XOR modification (the corrupt fault)."""
     cap = Candump(artifact_dir / "candump.log", ["vcan0", "vcan1"])
     with Gateway() as gw:
-        gw.route("vcan1", "vcan0", 0x110)
-        subprocess.run(["cansend", "vcan1", "110#0102030405"], check=True)
+        gw.route("vcan1", "vcan0", SENSOR_ID)
+        subprocess.run(["cansend", "vcan1", f"{SENSOR_ID:X}#0102030405"], check=True)
         time.sleep(0.2)
-        gw.set_corrupt("vcan1", "vcan0", 0x110, byte=2, xor=0xFF)
-        subprocess.run(["cansend", "vcan1", "110#0102030405"], check=True)
+        gw.set_corrupt("vcan1", "vcan0", SENSOR_ID, byte=2, xor=0xFF)
+        subprocess.run(["cansend", "vcan1", f"{SENSOR_ID:X}#0102030405"], check=True)
         time.sleep(0.2)
-        gw.set_drop("vcan1", "vcan0", 0x110)
-        subprocess.run(["cansend", "vcan1", "110#0102030405"], check=True)
+        gw.set_drop("vcan1", "vcan0", SENSOR_ID)
+        subprocess.run(["cansend", "vcan1", f"{SENSOR_ID:X}#0102030405"], check=True)
         time.sleep(0.2)
     frames = cap.stop()
-    on0 = [f.data.hex() for f in frames if f.channel == "vcan0" and f.id == 0x110]
+    on0 = [f.data.hex() for f in frames if f.channel == "vcan0" and f.id == SENSOR_ID]
     assert on0 == ["0102030405", "0102fc0405"], on0
 
 
@@ -114,8 +114,8 @@ def test_cangw_throughput_2000fps(artifact_dir):
     """The same load through can-gw (kernel) for comparison."""
     cap = Candump(artifact_dir / "candump.log", ["vcan0", "vcan1"])
     with Gateway() as gw:
-        gw.route("vcan1", "vcan0", 0x110)
-        gw.route("vcan0", "vcan1", 0x120)
+        gw.route("vcan1", "vcan0", SENSOR_ID)
+        gw.route("vcan0", "vcan1", COMMAND_ID)
         gens = paced_senders(1000, 2000)
         t0 = time.monotonic()
         for g in gens:
@@ -124,7 +124,7 @@ def test_cangw_throughput_2000fps(artifact_dir):
         time.sleep(0.3)
     frames = cap.stop()
     out = {"generator_seconds": round(gen_s, 3)}
-    for src, dst, fid in (("vcan1", "vcan0", 0x110), ("vcan0", "vcan1", 0x120)):
+    for src, dst, fid in (("vcan1", "vcan0", SENSOR_ID), ("vcan0", "vcan1", COMMAND_ID)):
         sent = {f.data: f.t for f in frames if f.id == fid and f.channel == src}
         got = {f.data: f.t for f in frames if f.id == fid and f.channel == dst}
         lat = [got[d] - t for d, t in sent.items() if d in got]
