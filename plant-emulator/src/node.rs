@@ -378,20 +378,9 @@ impl PlantNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prelude::*;
 
     fn node() -> PlantNode {
-        let sim = QuarterCarSim::new(
-            QuarterCarParams::car(),
-            ActuatorConfig::ideal(1.0).build().unwrap(),
-            RoadSpec::from_name("bump-dip", 0)
-                .unwrap()
-                .build(None)
-                .unwrap(),
-            SensorConfig::default(),
-            2.5e-4,
-        )
-        .unwrap();
+        let sim = crate::sim::test_car_sim();
         PlantNode::new(sim, PlantNodeConfig::default())
     }
 

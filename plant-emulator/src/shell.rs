@@ -205,7 +205,6 @@ pub async fn run_lockstep<T: CanTx + CanRx>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prelude::*;
     use can_protocol::{
         AppMessage, BusConfig, Command, EcuMode, InprocBus, PlantState, PlantStatus, Sender,
         SensorSample,
@@ -213,17 +212,7 @@ mod tests {
     use embedded_can::Frame as _;
 
     fn node(cycles_timeout_ms: u64) -> PlantNode {
-        let sim = QuarterCarSim::new(
-            QuarterCarParams::car(),
-            ActuatorConfig::ideal(1.0).build().unwrap(),
-            RoadSpec::from_name("bump-dip", 0)
-                .unwrap()
-                .build(None)
-                .unwrap(),
-            SensorConfig::default(),
-            2.5e-4,
-        )
-        .unwrap();
+        let sim = crate::sim::test_car_sim();
         PlantNode::new(
             sim,
             crate::node::PlantNodeConfig {

@@ -460,3 +460,21 @@ fn sanitize(v: f64) -> f64 {
         0.0
     }
 }
+
+/// Test fixture shared by the crate's unit tests: the car (paper-fit) with an ideal actuator
+/// (k = 1) on road 1, default sensors, 250 us sub-steps.
+#[cfg(test)]
+pub(crate) fn test_car_sim() -> QuarterCarSim {
+    use crate::prelude::*;
+    QuarterCarSim::new(
+        QuarterCarParams::car(),
+        ActuatorConfig::ideal(1.0).build().unwrap(),
+        RoadSpec::from_name("bump-dip", 0)
+            .unwrap()
+            .build(None)
+            .unwrap(),
+        SensorConfig::default(),
+        2.5e-4,
+    )
+    .unwrap()
+}

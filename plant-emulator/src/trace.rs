@@ -77,21 +77,10 @@ impl RunSummary {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prelude::*;
 
     #[test]
     fn trace_has_header_and_matching_columns() {
-        let mut sim = QuarterCarSim::new(
-            QuarterCarParams::car(),
-            ActuatorConfig::ideal(1.0).build().unwrap(),
-            RoadSpec::from_name("bump-dip", 0)
-                .unwrap()
-                .build(None)
-                .unwrap(),
-            SensorConfig::default(),
-            2.5e-4,
-        )
-        .unwrap();
+        let mut sim = crate::sim::test_car_sim();
         let mut w = TraceWriter::new(Vec::new()).unwrap();
         for _ in 0..3 {
             let o = sim.step(1.0, 1e-3);
