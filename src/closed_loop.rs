@@ -164,6 +164,8 @@ pub struct PlantSummary {
     pub timeout_cycles: u64,
     /// Frames over the wire.
     pub wire_frames: u64,
+    /// Plant frames dropped on a full transmit queue.
+    pub tx_dropped: u64,
 }
 
 /// The result of one run.
@@ -250,10 +252,11 @@ fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode)> {
     Ok((n, cfg, plant, ecu))
 }
 
-fn send_all(ep: &mut impl CanTx, frames: &[CanFrame], dropped: &mut u64) {
+/// Sends an ECU node's frames; a full queue is recorded on the node (its own counter).
+fn send_ecu(ep: &mut impl CanTx, ecu: &mut EcuNode, frames: &[CanFrame]) {
     for f in frames {
         if ep.try_send(f).is_err() {
-            *dropped += 1;
+            ecu.record_tx_dropped();
         }
     }
 }
@@ -275,14 +278,16 @@ pub fn run_stack_lockstep(
     let mut ecu_ep = bus.endpoint("ecu");
     let mut trace = keep_trace.then(Trace::default);
     let mut plant_tx_dropped = 0u64;
-    let mut ecu_tx_dropped = 0u64;
     let mut progress = progress;
     let t0 = Instant::now();
     for k in 0..n {
         let now = k * spec.cycle_us;
         let out = plant.cycle(now);
-        let frames: Vec<CanFrame> = out.iter().copied().collect();
-        send_all(&mut plant_ep, &frames, &mut plant_tx_dropped);
+        for f in out.iter() {
+            if plant_ep.try_send(f).is_err() {
+                plant_tx_dropped += 1;
+            }
+        }
         if let (Some(tr), Some(o)) = (trace.as_mut(), plant.last_output()) {
             tr.push(o);
         }
@@ -290,20 +295,10 @@ pub fn run_stack_lockstep(
         bus.advance_to(t_frame);
         while let Some(rx) = ecu_ep.try_recv() {
             let o = ecu.on_frame(&rx);
-            for f in o.as_slice() {
-                if ecu_ep.try_send(f).is_err() {
-                    ecu_tx_dropped += 1;
-                    ecu.record_tx_dropped();
-                }
-            }
+            send_ecu(&mut ecu_ep, &mut ecu, o.as_slice());
         }
         let o = ecu.on_tick(t_frame);
-        for f in o.as_slice() {
-            if ecu_ep.try_send(f).is_err() {
-                ecu_tx_dropped += 1;
-                ecu.record_tx_dropped();
-            }
-        }
+        send_ecu(&mut ecu_ep, &mut ecu, o.as_slice());
         bus.flush();
         while let Some(rx) = plant_ep.try_recv() {
             plant.on_frame(&rx);
@@ -319,8 +314,8 @@ pub fn run_stack_lockstep(
     Ok(RunResult {
         metrics: metrics.row(),
         extras: metrics.extras(),
-        ecu: Some(ecu_summary(&ecu, ecu_tx_dropped)),
-        plant: Some(plant_summary(&plant, bus.wire_frames())),
+        ecu: Some(ecu_summary(&ecu)),
+        plant: Some(plant_summary(&plant, bus.wire_frames(), plant_tx_dropped)),
         realtime: None,
         sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
         wall_s,
@@ -328,7 +323,7 @@ pub fn run_stack_lockstep(
     })
 }
 
-fn ecu_summary(ecu: &EcuNode, tx_dropped_seen: u64) -> EcuSummary {
+fn ecu_summary(ecu: &EcuNode) -> EcuSummary {
     let c = ecu.counters();
     EcuSummary {
         state_transitions: ecu.supervisor().transitions(),
@@ -337,20 +332,21 @@ fn ecu_summary(ecu: &EcuNode, tx_dropped_seen: u64) -> EcuSummary {
         commands: c.commands,
         missed_cycles: c.missed_cycles,
         overruns: c.overruns,
-        tx_dropped: c.tx_dropped.max(tx_dropped_seen),
+        tx_dropped: c.tx_dropped,
         saturated: c.saturated,
         rate_limited: c.rate_limited,
         final_mode: mode_name(ecu.mode()),
     }
 }
 
-fn plant_summary(plant: &PlantNode, wire_frames: u64) -> PlantSummary {
+fn plant_summary(plant: &PlantNode, wire_frames: u64, tx_dropped: u64) -> PlantSummary {
     let ps = plant.stats();
     PlantSummary {
         commands_accepted: ps.commands_accepted,
         commands_rejected: ps.commands_rejected,
         timeout_cycles: ps.timeout_cycles,
         wire_frames,
+        tx_dropped,
     }
 }
 
@@ -535,10 +531,11 @@ pub fn run_stack_realtime(
     Ok(RunResult {
         metrics: metrics.row(),
         extras: metrics.extras(),
-        ecu: Some(ecu_summary(&ecu, ecu_rep.tx_dropped)),
+        ecu: Some(ecu_summary(&ecu)),
         plant: Some(plant_summary(
             &plant,
             plant_rep.frames_sent + ecu_rep.frames_out,
+            plant_rep.tx_queue_full,
         )),
         realtime: Some(RealtimeSummary {
             plant_deadline_misses: plant_rep.deadline_misses,
