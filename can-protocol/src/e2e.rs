@@ -430,16 +430,19 @@ mod tests {
             ch.check(&sensor_payload(1), 5000).verdict,
             Verdict::Repeated
         );
+        // Up to E2EMaxDeltaCounter = 5 (4 frames lost) is in sequence; 6 is a jump.
+        assert_eq!(SprungSensors::SPEC.max_delta_counter, 5);
+        assert_eq!(ch.check(&sensor_payload(6), 5500).verdict, Verdict::Ok);
         assert_eq!(
-            ch.check(&sensor_payload(4), 6000).verdict,
-            Verdict::CounterJump { by: 3 }
+            ch.check(&sensor_payload(12), 6000).verdict,
+            Verdict::CounterJump { by: 6 }
         );
         assert_eq!(
-            ch.check(&sensor_payload(5), 7000).verdict,
+            ch.check(&sensor_payload(13), 7000).verdict,
             Verdict::Ok,
             "resynchronised after a jump"
         );
-        let mut bad = sensor_payload(6);
+        let mut bad = sensor_payload(14);
         bad[3] ^= 0x10;
         assert_eq!(ch.check(&bad, 8000).verdict, Verdict::CrcError);
         assert_eq!(
@@ -456,7 +459,7 @@ mod tests {
                 got: 255
             }
         );
-        assert_eq!(ch.check(&sensor_payload(6), 9000).verdict, Verdict::Ok);
+        assert_eq!(ch.check(&sensor_payload(14), 9000).verdict, Verdict::Ok);
         assert_eq!(ch.since_last_good_us(9500), Some(500));
         assert_eq!(ch.status(9000 + 5000), MessageStatus::Valid);
         assert_eq!(ch.status(9000 + 5001), MessageStatus::TimedOut);

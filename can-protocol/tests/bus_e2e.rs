@@ -30,7 +30,10 @@ fn lockstep_with_faults_every_fault_is_classified() {
         ..base.clone()
     });
     assert!(st.fault_dropped > 50);
-    assert!(jump > 0 && jump <= st.fault_dropped);
+    assert_eq!(
+        jump, 0,
+        "isolated losses are in sequence (E2EMaxDeltaCounter 5: up to 4 lost in a row)"
+    );
     run(FaultConfig {
         drop: 0.05,
         corrupt: 0.05,

@@ -113,12 +113,11 @@ fn corrupted_frame_yields_no_command_and_degrades() {
     let held = commands(&r.node.on_tick(r.t + 600));
     assert_eq!(held.len(), 1);
     assert_eq!(held[0].mode, EcuMode::Degraded);
-    // E2E (max delta counter 1): the frame after a lost one is a counter jump, rejected too
+    // E2E (E2EMaxDeltaCounter 5): the frame after a lost one is in sequence and answered
     let (c, _) = r.good();
-    assert!(c.is_empty());
-    assert_eq!(r.node.counters().rejected_frames, 2);
-    let (c, _) = r.good();
+    assert_eq!(c.len(), 1);
     assert_eq!(c[0].mode, EcuMode::Active);
+    assert_eq!(r.node.counters().rejected_frames, 1);
 }
 
 #[test]

@@ -19,29 +19,36 @@ def raw_in_range(msg, data: bytes) -> str | None:
 
 class Checker:
     """Classifies each frame of one message in order: ok, wrong_length, crc, repeated,
-    counter_jump, out_of_range. The counter reference is the last frame with a good length and
-    CRC (as a receiver resynchronises after a sequence error)."""
+    counter_jump, out_of_range, as can-protocol's E2eChecker does. The counter reference is the
+    last frame with a good length and CRC (as a receiver resynchronises after a sequence
+    error); with receive times `t` [s], the first frame after E2ETimeoutMs without a good frame
+    resynchronises too."""
 
     def __init__(self, name_or_id):
         self.spec = e2e_spec(name_or_id)
         self.msg = message(name_or_id)
         self.last_counter = None
+        self.last_good_t = None
 
-    def check(self, data: bytes) -> str:
+    def check(self, data: bytes, t: float | None = None) -> str:
         if len(data) != self.spec.dlc:
             return "wrong_length"
         if self.spec.protected and not self.spec.crc_ok(data):
             return "crc"
+        if raw_in_range(self.msg, data) is not None:
+            return "out_of_range"  # rejected whole, before the counter state changes
         verdict = "ok"
+        timed_out = (t is not None and self.last_good_t is not None and self.spec.timeout_ms > 0
+                     and t - self.last_good_t > self.spec.timeout_ms / 1000.0)
         if self.spec.has_counter:
             c = self.spec.counter(data)
-            if self.last_counter is not None:
+            if self.last_counter is not None and not timed_out:
                 delta = (c - self.last_counter) & 0x0F
                 if delta == 0:
                     verdict = "repeated"
                 elif delta > self.spec.max_delta_counter:
                     verdict = "counter_jump"
             self.last_counter = c
-        if verdict == "ok" and raw_in_range(self.msg, data) is not None:
-            verdict = "out_of_range"
+        if verdict == "ok" and t is not None:
+            self.last_good_t = t
         return verdict

@@ -306,7 +306,7 @@ class Analysis:
         self.t_safe = sens_spec.timeout_ms / 1000.0
         self.cycle = sens_spec.cycle_ms / 1000.0
         chk = Checker(SENSOR)
-        self.sensors = [(f, chk.check(f.data)) for f in rig.on(ECU_IF, SENSOR)]
+        self.sensors = [(f, chk.check(f.data, f.t)) for f in rig.on(ECU_IF, SENSOR)]
         self.commands = [(f, f.decode()) for f in rig.on(ECU_IF, COMMAND) if len(f.data) == e2e_spec(COMMAND).dlc]
         self.ecu_status = [(f, f.decode()) for f in rig.on(ECU_IF, ECU_STATUS) if f.decode()]
         self.plant_status = [(f, f.decode()) for f in rig.on(PLANT_IF, PLANT_STATUS) if f.decode()]

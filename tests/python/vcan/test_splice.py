@@ -18,9 +18,11 @@ from canlib.e2echeck import Checker
 TOOLS = ARTIFACTS.parents[1] / "tests" / "python" / "tools"
 SENS = e2e_spec("SprungSensors")
 
-# fault -> exact verdict counts a DBC-based receiver sees on the ECU side. A frame after a
-# rejected (wrong length / CRC) frame or a loss is a counter jump for a receiver with
-# E2EMaxDeltaCounter 1; `None` means "as many as the injector reports affected".
+# fault -> verdict kinds a DBC-based receiver sees on the ECU side. The frame after rejected
+# (wrong length / CRC / out of range) or lost frames is a counter jump only when its counter
+# steps by more than E2EMaxDeltaCounter (5), as after a stuck or injected counter; the kind is
+# allowed wherever the fault may hit that many frames. `None` means "as many as the injector
+# reports affected".
 CASES = {
     "drop3": ({"op": "drop", "count": 3}, {"missing": 3, "counter_jump": 1}),
     "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc": 2, "counter_jump": 1}),
@@ -79,7 +81,7 @@ def test_splice_fault(case):
     assert set(counts) <= kinds | {"ok"}, (counts, expect)
     for k in kinds - {"counter_jump"}:
         assert counts.get(k, 0) >= 1, (counts, expect)
-    # the frame after the damaged ones is a counter jump, unless a multiple of 16 were hit
+    # at most the frame after the damaged ones (and after an injected frame) is a counter jump
     assert counts.get("counter_jump", 0) <= 2, counts
     (d / "result.json").write_text(json.dumps({"requested": cmd, "python_affected": n_aff, "missing": missing,
                                                "counts": counts, "src": len(src), "dst": len(dst)}))
