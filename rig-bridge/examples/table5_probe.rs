@@ -30,6 +30,17 @@ fn main() {
     if let Some(w) = env("W") {
         cfg.controller.w = w;
     }
+    // Dead-zone inverse in the ECU (DZC=1), its assumed m, b_l, b_r scaled by DZM, DZL, DZR,
+    // BLEND its band; HYSTC=1 keeps it on for the hysteresis row too.
+    let mut comp = ecu::config::ActuatorCompensationConfig::rig_dead_zone();
+    comp.m *= env("DZM").unwrap_or(1.0);
+    comp.b_l *= env("DZL").unwrap_or(1.0);
+    comp.b_r *= env("DZR").unwrap_or(1.0);
+    if let Some(b) = env("BLEND") {
+        comp.blend = b;
+    }
+    let dzc = env("DZC").is_some();
+    let hystc = env("HYSTC").is_some();
     if env("TABLE").is_some() {
         print!("{}", format_rows(&run(&opts, &cfg).unwrap()));
         return;
@@ -41,6 +52,11 @@ fn main() {
         (Case::DeadZone, ActuatorModel::DeadZone),
         (Case::Hysteresis, ActuatorModel::Hysteresis),
     ] {
+        let mut cfg = cfg;
+        if (dzc && am == ActuatorModel::DeadZone) || (hystc && am == ActuatorModel::Hysteresis) {
+            cfg.actuator_compensation = Some(comp);
+        }
+        cfg.validate().unwrap();
         let mut ecu = ecu::node::EcuNode::new(&cfg);
         let r = run_with_actuator(case, am, &opts, Some(&mut ecu)).unwrap();
         println!(

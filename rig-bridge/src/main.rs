@@ -1,18 +1,21 @@
 //! `rig-bridge`: the PLANT node of `dbc/suspension.dbc` for the paper's DC-motor test bench.
 //!
 //! `rig-bridge --can <iface> --calibration <file.toml> [--bench linux|sim] [--road rig-3]
-//! [--actuator ideal|dead-zone|hysteresis]`
+//! [--actuator ideal|dead-zone|hysteresis] [--timing realtime|lockstep]
+//! [--lockstep-timeout-ms 100] [--duration-s S] [--metrics FILE.json]`
 //!
 //! SIGTERM / SIGINT: motor off, final PlantStatus (STOPPED), exit 0. SIGUSR1: reset a latched
-//! e-stop (only if the e-stop input is released).
+//! e-stop (only if the e-stop input is released). `--duration-s` stops after that much bus time.
+//! With the simulated bench, `--metrics` writes the bench's ground-truth ride metrics (Table 5's
+//! columns, plant-emulator's `RideRow`) and the shell's counters as JSON at the end.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, ValueEnum};
 use rig_bridge::bench::Bench;
 use rig_bridge::calibration::{ActuatorModel, Calibration};
 use rig_bridge::linux::LinuxBench;
 use rig_bridge::node::{BridgeNode, RoadPlay};
-use rig_bridge::shell::{run_realtime, ShellOptions};
+use rig_bridge::shell::{run_lockstep, run_realtime, LockstepOptions, RunSummary, ShellOptions};
 use rig_bridge::sim::SimBench;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,6 +27,16 @@ enum BenchKind {
     Linux,
     /// Simulated bench (Table 4 plant, DC motor, road servo) in real time.
     Sim,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Timing {
+    /// Absolute 1 ms deadlines on the wall clock.
+    Realtime,
+    /// Virtual time (simulated bench only): the next sensor frame goes out once the command
+    /// answering the last one arrived, or after --lockstep-timeout-ms. For machines too slow
+    /// for 1 kHz (the emulated VM of the vcan tier).
+    Lockstep,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -56,7 +69,24 @@ struct Args {
     /// Seed of the random roads.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Timing of the bus cycle.
+    #[arg(long, value_enum, default_value = "realtime")]
+    timing: Timing,
+    /// Lockstep: wall time to wait for the answering command before advancing anyway [ms]
+    /// (0: never wait, for a run without an ECU such as the passive row).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=60_000))]
+    lockstep_timeout_ms: u64,
+    /// Stop after this much bus time [s] (default: run until SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Simulated bench: write the ride metrics and the shell's counters to this JSON file at
+    /// the end.
+    #[arg(long)]
+    metrics: Option<PathBuf>,
 }
+
+/// Bus period [us] (DBC: SprungSensors every 1 ms).
+const CYCLE_US: u64 = 1000;
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
@@ -67,6 +97,23 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
+    let max_cycles = match args.duration_s {
+        None => None,
+        Some(d) if d.is_finite() && d > 0.0 && d <= 86_400.0 => {
+            Some((d * 1e6 / CYCLE_US as f64).round() as u64)
+        }
+        Some(d) => bail!("--duration-s {d}: allowed 0 < S <= 86400"),
+    };
+    if matches!(args.bench, BenchKind::Linux) {
+        if args.timing == Timing::Lockstep {
+            bail!("--timing lockstep needs --bench sim (a physical bench runs in real time)");
+        }
+        if args.metrics.is_some() {
+            bail!(
+                "--metrics needs --bench sim (the metrics are the simulated bench's ground truth)"
+            );
+        }
+    }
     let mut cal = Calibration::load(&args.calibration)
         .with_context(|| format!("loading calibration {}", args.calibration.display()))?;
     if let Some(a) = args.actuator {
@@ -90,24 +137,96 @@ fn main() -> Result<()> {
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
+    let opts = RunOptions {
+        timing: args.timing,
+        lockstep_timeout: std::time::Duration::from_millis(args.lockstep_timeout_ms),
+        max_cycles,
+    };
     match args.bench {
         BenchKind::Linux => {
-            let bench = LinuxBench::open(&cal).context("opening the Linux bench")?;
-            rt.block_on(run(bench, cal, road, &args.can))
+            let mut bench = LinuxBench::open(&cal).context("opening the Linux bench")?;
+            rt.block_on(run(&mut bench, cal, road, &args.can, opts, &mut |_, _| {}))?;
+            Ok(())
         }
         BenchKind::Sim => {
-            let bench = SimBench::new(plant_emulator::params::QuarterCarParams::rig(), &cal, 1e-3)
-                .context("building the simulated bench")?;
-            rt.block_on(run(bench, cal, road, &args.can))
+            let mut bench = SimBench::new(
+                plant_emulator::params::QuarterCarParams::rig(),
+                &cal,
+                CYCLE_US as f64 * 1e-6,
+            )
+            .context("building the simulated bench")?;
+            let actuator = cal.actuator_model;
+            // The metrics' v column is the input the bridge applied (as in Table 5).
+            let (summary, rejected) = rt.block_on(run(
+                &mut bench,
+                cal,
+                road,
+                &args.can,
+                opts,
+                &mut |b: &mut SimBench, act| b.note_command(act.v_applied),
+            ))?;
+            if let Some(path) = &args.metrics {
+                let json = metrics_json(&bench, &summary, rejected, &args, actuator)?;
+                std::fs::write(path, json)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            Ok(())
         }
     }
 }
 
-async fn run<B: Bench>(mut bench: B, cal: Calibration, road: RoadPlay, iface: &str) -> Result<()> {
+#[derive(Debug, Clone, Copy)]
+struct RunOptions {
+    timing: Timing,
+    lockstep_timeout: std::time::Duration,
+    max_cycles: Option<u64>,
+}
+
+/// The metrics file: `{"summary": {"row", "extras", "bridge", ...}, "shell": {...}}`, the same
+/// layout and `RideRow` / `RideExtras` fields as plant-emulator's `--metrics`.
+fn metrics_json(
+    bench: &SimBench,
+    s: &RunSummary,
+    rejected_commands: u32,
+    args: &Args,
+    actuator: ActuatorModel,
+) -> Result<String> {
+    let m = bench.metrics();
+    let v = serde_json::json!({
+        "summary": {
+            "road": args.road,
+            "actuator": format!("{actuator:?}"),
+            "timing": format!("{:?}", args.timing),
+            "row": m.row(),
+            "extras": m.extras(),
+            "bridge": { "rejected_commands": rejected_commands },
+        },
+        "shell": {
+            "stopped_by": format!("{:?}", s.reason),
+            "cycles": s.cycles,
+            "deadline_misses": s.deadline_misses,
+            "lockstep_timeouts": s.lockstep_timeouts,
+            "bench_errors": s.bench_errors,
+            "frames_sent": s.tx.sent,
+            "tx_queue_full": s.tx.queue_full,
+            "final_status_sent": s.final_status_sent,
+        },
+    });
+    Ok(serde_json::to_string_pretty(&v)?)
+}
+
+async fn run<B: Bench>(
+    bench: &mut B,
+    cal: Calibration,
+    road: RoadPlay,
+    iface: &str,
+    opts: RunOptions,
+    on_cycle: &mut dyn FnMut(&mut B, &rig_bridge::node::Actuation),
+) -> Result<(RunSummary, u32)> {
     let cmd_id = can_protocol::messages::ActuatorCommand::SPEC.can_id();
     let mut transport = can_protocol::SocketCanTransport::open(iface, &[cmd_id])
         .with_context(|| format!("opening CAN interface {iface}"))?;
-    let mut node = BridgeNode::new(cal, 1000, road);
+    let mut node = BridgeNode::new(cal, CYCLE_US, road);
     let reset = Arc::new(AtomicBool::new(false));
     let reset_flag = reset.clone();
     let mut usr1 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined1())
@@ -125,25 +244,51 @@ async fn run<B: Bench>(mut bench: B, cal: Calibration, road: RoadPlay, iface: &s
             _ = tokio::signal::ctrl_c() => {}
         }
     };
-    tracing::info!("rig-bridge running on {iface}");
-    let summary = run_realtime(
-        &mut node,
-        &mut bench,
-        &mut transport,
-        shutdown,
-        || reset.swap(false, Ordering::SeqCst),
-        ShellOptions::default(),
-    )
-    .await;
+    tracing::info!("rig-bridge running on {iface} ({:?})", opts.timing);
+    let reset_estop = || reset.swap(false, Ordering::SeqCst);
+    let summary = match opts.timing {
+        Timing::Realtime => {
+            run_realtime(
+                &mut node,
+                bench,
+                &mut transport,
+                shutdown,
+                reset_estop,
+                ShellOptions {
+                    max_cycles: opts.max_cycles,
+                    ..ShellOptions::default()
+                },
+                on_cycle,
+            )
+            .await
+        }
+        Timing::Lockstep => {
+            run_lockstep(
+                &mut node,
+                bench,
+                &mut transport,
+                shutdown,
+                reset_estop,
+                LockstepOptions {
+                    cycle_us: CYCLE_US,
+                    timeout: opts.lockstep_timeout,
+                    max_cycles: opts.max_cycles,
+                },
+                on_cycle,
+            )
+            .await
+        }
+    };
     tracing::info!(
-        "stopped ({:?}) after {} cycles: {} deadline misses, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
+        "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
         summary.reason,
         summary.cycles,
         summary.deadline_misses,
+        summary.lockstep_timeouts,
         summary.bench_errors,
         summary.tx.sent,
         summary.tx.queue_full,
         summary.final_status_sent
     );
-    Ok(())
+    Ok((summary, node.rejected_commands()))
 }

@@ -116,6 +116,8 @@ pub struct BridgeNode {
     next_status_us: u64,
     next_monitor_us: u64,
     last_verdict: Option<SafetyVerdict>,
+    last_sensor_counter: Option<u8>,
+    answered: bool,
 }
 
 /// Cut-off of the relative-velocity filter used for back-EMF compensation and the current
@@ -184,6 +186,8 @@ impl BridgeNode {
             next_status_us: 0,
             next_monitor_us: 0,
             last_verdict: None,
+            last_sensor_counter: None,
+            answered: false,
             cycle_s: cycle_us as f64 * 1e-6,
             cal,
         }
@@ -230,13 +234,28 @@ impl BridgeNode {
         let a = &self.cal.accelerometer;
         let accel = a.polarity.sign() * s.accel_mps2 - a.gravity_mps2;
         let mut out = Frames::default();
+        self.answered = false;
+        let counter = self.sensor_tx.next_counter();
         if let Ok(f) = self.sensor_tx.encode(&SensorSample {
             position_m: x1,
             accel_mps2: accel,
         }) {
             out.push(f);
+            self.last_sensor_counter = Some(counter);
         }
         out
+    }
+
+    /// A valid `ActuatorCommand` answering the last `SprungSensors` frame (its
+    /// SensorCounterEcho equals that frame's alive counter) arrived since [`BridgeNode::sense`].
+    /// The lockstep shell waits for this before the next cycle.
+    pub fn answered(&self) -> bool {
+        self.answered
+    }
+
+    /// Alive counter of the last `SprungSensors` frame sent (None before the first).
+    pub fn last_sensor_counter(&self) -> Option<u8> {
+        self.last_sensor_counter
     }
 
     /// Step 2: a received frame. Only `ActuatorCommand` is used; it is E2E-checked and a
@@ -248,6 +267,7 @@ impl BridgeNode {
         let r = self.cmd_rx.receive_frame(&rx.frame, rx.t_us);
         match r.value {
             Some(cmd) => {
+                self.answered |= Some(cmd.sensor_counter_echo) == self.last_sensor_counter;
                 self.last_cmd = Some(cmd);
                 self.safety.on_valid_command(rx.t_us);
                 self.accepted_in_period += 1;
@@ -424,5 +444,70 @@ impl BridgeNode {
     /// The last safety verdict.
     pub fn last_verdict(&self) -> Option<SafetyVerdict> {
         self.last_verdict
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use can_protocol::RxFrame;
+    use embedded_can::Frame as _;
+
+    fn node() -> BridgeNode {
+        BridgeNode::new(Calibration::sim_default(), 1000, RoadPlay::Hold)
+    }
+
+    /// The alive counter of the one SprungSensors frame of a cycle, as the node recorded it.
+    fn sensor_counter(n: &BridgeNode, frames: &Frames) -> u8 {
+        let f = frames.iter().next().expect("a SprungSensors frame");
+        assert_eq!(f.raw_id(), SensorSample::SPEC.id);
+        n.last_sensor_counter().expect("recorded")
+    }
+
+    fn command(tx: &mut Sender<Command>, echo: u8, t_us: u64) -> RxFrame {
+        RxFrame {
+            frame: tx
+                .encode(&Command {
+                    mode: EcuMode::Active,
+                    sensor_counter_echo: echo,
+                    v: 1.0,
+                })
+                .unwrap(),
+            t_us,
+        }
+    }
+
+    #[test]
+    fn answered_only_by_a_valid_command_echoing_the_last_sensor_counter() {
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        assert!(!n.answered());
+        let f = n.sense(0, &BenchSample::default());
+        let c0 = sensor_counter(&n, &f);
+        assert!(!n.answered());
+        // An answer to another sensor frame does not count (but is applied as a command).
+        n.on_frame(&command(&mut tx, c0.wrapping_add(1) & 0x0F, 0));
+        assert!(!n.answered());
+        n.on_frame(&command(&mut tx, c0, 0));
+        assert!(n.answered());
+        n.actuate(0);
+        assert!(n.answered(), "stays answered until the next sensor frame");
+        let f = n.sense(1000, &BenchSample::default());
+        let c1 = sensor_counter(&n, &f);
+        assert_ne!(c0, c1);
+        assert!(!n.answered(), "a new sensor frame needs a new answer");
+        // A corrupted frame with the right echo is rejected whole: not an answer. (Encoded on
+        // a copy of the sender so the good frame after it carries the same, in-sequence counter.)
+        let mut bad = command(&mut tx.clone(), c1, 1000);
+        let mut data = [0u8; 8];
+        let len = bad.frame.data().len();
+        data[..len].copy_from_slice(bad.frame.data());
+        data[len - 1] ^= 0x40;
+        bad.frame = CanFrame::new(bad.frame.id(), &data[..len]).unwrap();
+        n.on_frame(&bad);
+        assert!(!n.answered());
+        assert_eq!(n.rejected_commands(), 1);
+        n.on_frame(&command(&mut tx, c1, 1000));
+        assert!(n.answered());
     }
 }

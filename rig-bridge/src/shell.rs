@@ -1,9 +1,18 @@
-//! Real-time shell: runs a [`BridgeNode`] on a bench and a CAN transport (SocketCAN or the
-//! in-process bus) with absolute 1 ms deadlines on tokio's clock. Owns time, I/O and signals;
-//! the node stays pure.
+//! Shells that run a [`BridgeNode`] on a bench and a CAN transport (SocketCAN or the in-process
+//! bus). They own time, I/O and signals; the node stays pure.
+//!
+//! * [`run_realtime`]: absolute 1 ms deadlines on tokio's clock (a physical bench, or the
+//!   simulated bench on a machine fast enough to hold 1 kHz).
+//! * [`run_lockstep`] (simulated bench only; plant-emulator's lockstep timing): deterministic
+//!   virtual time `k T`. After sending sensor frame k it waits for the valid command whose
+//!   SensorCounterEcho answers it ([`BridgeNode::answered`]), at most `timeout` of wall time,
+//!   then advances anyway (counted), so it never hangs. Received frames are stamped with the
+//!   cycle's virtual time, as the in-process lockstep bus of [`crate::table5`] stamps them, so
+//!   a run over SocketCAN in lockstep matches the in-process Table 5 run. For a slow machine
+//!   (the emulated VM of the vcan tier), where real time cannot hold 1 kHz.
 
 use crate::bench::{Bench, BenchDrive};
-use crate::node::BridgeNode;
+use crate::node::{Actuation, BridgeNode};
 use can_protocol::AppMessage as _;
 use can_protocol::{CanFrame, CanRx, CanTx, Command, TxStats};
 use std::future::Future;
@@ -36,7 +45,27 @@ pub struct RunSummary {
     pub tx: TxStats,
     /// The final status frame was sent.
     pub final_status_sent: bool,
+    /// Lockstep: cycles advanced without an answering command.
+    pub lockstep_timeouts: u64,
 }
+
+impl RunSummary {
+    fn new() -> RunSummary {
+        RunSummary {
+            reason: StopReason::Cycles,
+            cycles: 0,
+            deadline_misses: 0,
+            bench_errors: 0,
+            tx: TxStats::default(),
+            final_status_sent: false,
+            lockstep_timeouts: 0,
+        }
+    }
+}
+
+/// Called once per cycle after the drive is written and before the bench's
+/// [`Bench::end_cycle`] (e.g. to tell the simulated bench which v was applied, for its metrics).
+pub type OnCycle<'a, B> = &'a mut dyn FnMut(&mut B, &Actuation);
 
 /// Options of [`run_realtime`].
 #[derive(Debug, Clone, Copy)]
@@ -69,6 +98,70 @@ fn send<T: CanTx>(t: &mut T, stats: &mut TxStats, f: &CanFrame) -> bool {
     }
 }
 
+/// Step 1 of a cycle: sample the bench and send the sensor frame (a read error latches FAULT).
+fn sense_and_send<B: Bench, T: CanTx>(
+    node: &mut BridgeNode,
+    bench: &mut B,
+    transport: &mut T,
+    s: &mut RunSummary,
+    now_us: u64,
+) {
+    match bench.sample() {
+        Ok(sample) => {
+            for f in node.sense(now_us, &sample).iter() {
+                send(transport, &mut s.tx, f);
+            }
+        }
+        Err(e) => {
+            tracing::error!("bench read failed, motor off (FAULT latched): {e}");
+            s.bench_errors += 1;
+            node.fault();
+        }
+    }
+}
+
+/// Step 3: actuate, write the drive, the hook, send the status frames, end the bench cycle.
+fn actuate_and_apply<B: Bench, T: CanTx>(
+    node: &mut BridgeNode,
+    bench: &mut B,
+    transport: &mut T,
+    s: &mut RunSummary,
+    now_us: u64,
+    on_cycle: &mut dyn FnMut(&mut B, &Actuation),
+) {
+    let (act, frames) = node.actuate(now_us);
+    if let Err(e) = bench.apply(&act.drive) {
+        tracing::error!("bench write failed, motor off (FAULT latched): {e}");
+        s.bench_errors += 1;
+        node.fault();
+        let _ = bench.motor_off();
+    }
+    on_cycle(bench, &act);
+    for f in frames.iter() {
+        send(transport, &mut s.tx, f);
+    }
+    bench.end_cycle();
+    s.cycles += 1;
+}
+
+/// Motor off and the final PlantStatus (state STOPPED).
+fn stop<B: Bench, T: CanTx>(
+    node: &mut BridgeNode,
+    bench: &mut B,
+    transport: &mut T,
+    s: &mut RunSummary,
+    now_us: u64,
+) {
+    let (drive, frame) = node.shutdown(now_us);
+    debug_assert_eq!(drive, BenchDrive::OFF);
+    if let Err(e) = bench.apply(&drive).and_then(|_| bench.motor_off()) {
+        tracing::error!("motor off at shutdown failed: {e}");
+    }
+    if let Some(f) = frame {
+        s.final_status_sent = send(transport, &mut s.tx, &f);
+    }
+}
+
 /// Runs the node until `shutdown` completes (or `max_cycles`), then turns the motor off and
 /// sends the final PlantStatus (state STOPPED). `reset_estop` is polled each cycle: when it
 /// returns true the node's e-stop latch is reset (if the input is released).
@@ -79,6 +172,7 @@ pub async fn run_realtime<B, T, S>(
     shutdown: S,
     mut reset_estop: impl FnMut() -> bool,
     opts: ShellOptions,
+    on_cycle: OnCycle<'_, B>,
 ) -> RunSummary
 where
     B: Bench,
@@ -88,14 +182,7 @@ where
     tokio::pin!(shutdown);
     let epoch = Instant::now();
     let mut next = epoch;
-    let mut s = RunSummary {
-        reason: StopReason::Cycles,
-        cycles: 0,
-        deadline_misses: 0,
-        bench_errors: 0,
-        tx: TxStats::default(),
-        final_status_sent: false,
-    };
+    let mut s = RunSummary::new();
     let now_us = |t: Instant| t.saturating_duration_since(epoch).as_micros() as u64;
     'run: loop {
         if opts.max_cycles.is_some_and(|m| s.cycles >= m) {
@@ -110,18 +197,7 @@ where
         if reset_estop() {
             node.reset_estop();
         }
-        match bench.sample() {
-            Ok(sample) => {
-                for f in node.sense(t, &sample).iter() {
-                    send(transport, &mut s.tx, f);
-                }
-            }
-            Err(e) => {
-                tracing::error!("bench read failed, motor off (FAULT latched): {e}");
-                s.bench_errors += 1;
-                node.fault();
-            }
-        }
+        sense_and_send(node, bench, transport, &mut s, t);
         let deadline = next + opts.command_wait;
         loop {
             match transport.recv_until(deadline).await {
@@ -140,18 +216,14 @@ where
                 }
             }
         }
-        let (act, frames) = node.actuate(now_us(Instant::now()));
-        if let Err(e) = bench.apply(&act.drive) {
-            tracing::error!("bench write failed, motor off (FAULT latched): {e}");
-            s.bench_errors += 1;
-            node.fault();
-            let _ = bench.motor_off();
-        }
-        for f in frames.iter() {
-            send(transport, &mut s.tx, f);
-        }
-        bench.end_cycle();
-        s.cycles += 1;
+        actuate_and_apply(
+            node,
+            bench,
+            transport,
+            &mut s,
+            now_us(Instant::now()),
+            on_cycle,
+        );
         next += opts.period;
         let late = Instant::now();
         if late > next {
@@ -163,13 +235,89 @@ where
             }
         }
     }
-    let (drive, frame) = node.shutdown(now_us(Instant::now()));
-    debug_assert_eq!(drive, BenchDrive::OFF);
-    if let Err(e) = bench.apply(&drive).and_then(|_| bench.motor_off()) {
-        tracing::error!("motor off at shutdown failed: {e}");
+    stop(node, bench, transport, &mut s, now_us(Instant::now()));
+    s
+}
+
+/// Options of [`run_lockstep`].
+#[derive(Debug, Clone, Copy)]
+pub struct LockstepOptions {
+    /// Virtual bus period [us].
+    pub cycle_us: u64,
+    /// Wall time to wait for the command answering a sensor frame before advancing anyway.
+    pub timeout: Duration,
+    /// Stop after this many cycles (None: until the shutdown future completes).
+    pub max_cycles: Option<u64>,
+}
+
+impl Default for LockstepOptions {
+    fn default() -> Self {
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(20),
+            max_cycles: None,
+        }
     }
-    if let Some(f) = frame {
-        s.final_status_sent = send(transport, &mut s.tx, &f);
+}
+
+/// Lockstep shell (virtual time; see the module docs). Stops after `max_cycles`, when
+/// `shutdown` completes or when the transport fails, then turns the motor off and sends the
+/// final PlantStatus (state STOPPED).
+pub async fn run_lockstep<B, T, S>(
+    node: &mut BridgeNode,
+    bench: &mut B,
+    transport: &mut T,
+    shutdown: S,
+    mut reset_estop: impl FnMut() -> bool,
+    opts: LockstepOptions,
+    on_cycle: OnCycle<'_, B>,
+) -> RunSummary
+where
+    B: Bench,
+    T: CanTx + CanRx,
+    S: Future<Output = ()>,
+{
+    tokio::pin!(shutdown);
+    let mut s = RunSummary::new();
+    'run: loop {
+        if opts.max_cycles.is_some_and(|m| s.cycles >= m) {
+            break;
+        }
+        let now_us = s.cycles * opts.cycle_us;
+        if reset_estop() {
+            node.reset_estop();
+        }
+        sense_and_send(node, bench, transport, &mut s, now_us);
+        let wall_deadline = Instant::now() + opts.timeout;
+        loop {
+            let r = tokio::select! {
+                biased;
+                _ = &mut shutdown => { s.reason = StopReason::Signal; break 'run; }
+                r = transport.recv_until(wall_deadline) => r,
+            };
+            match r {
+                Ok(Some(mut rx)) => {
+                    // Virtual receive time: the cycle the command is applied in.
+                    rx.t_us = now_us;
+                    node.on_frame(&rx);
+                    if node.answered() {
+                        break;
+                    }
+                }
+                Ok(None) => {
+                    s.lockstep_timeouts += 1;
+                    break;
+                }
+                Err(e) => {
+                    tracing::error!("CAN receive failed: {e}");
+                    s.reason = StopReason::TransportClosed;
+                    break 'run;
+                }
+            }
+        }
+        actuate_and_apply(node, bench, transport, &mut s, now_us, on_cycle);
     }
+    let end_us = s.cycles * opts.cycle_us;
+    stop(node, bench, transport, &mut s, end_us);
     s
 }

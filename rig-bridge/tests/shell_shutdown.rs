@@ -27,6 +27,7 @@ async fn shutdown_turns_the_motor_off_and_reports_stopped() {
         shutdown,
         || false,
         ShellOptions::default(),
+        &mut |_, _| {},
     )
     .await;
     assert_eq!(summary.reason, StopReason::Signal);

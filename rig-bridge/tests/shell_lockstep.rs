@@ -1,0 +1,159 @@
+//! The lockstep shell on the in-process bus (real-time clock) with the simulated bench: it
+//! waits for the command answering each sensor frame, applies it in the same cycle, never hangs
+//! without an ECU, and stops with the motor off and a final PlantStatus STOPPED.
+
+use can_protocol::{
+    AppMessage, BusConfig, CanRx, CanTx, Command, EcuMode, InprocBus, PlantState, PlantStatus,
+    Receiver, Sender, SensorSample,
+};
+use embedded_can::Frame as _;
+use rig_bridge::bench::Bench as _;
+use rig_bridge::calibration::Calibration;
+use rig_bridge::node::{BridgeNode, RoadPlay};
+use rig_bridge::shell::{run_lockstep, LockstepOptions, StopReason};
+use rig_bridge::sim::SimBench;
+use std::time::Duration;
+use tokio::time::Instant;
+
+fn bench(cal: &Calibration) -> SimBench {
+    SimBench::new(plant_emulator::params::QuarterCarParams::rig(), cal, 1e-3).unwrap()
+}
+
+/// A stand-in ECU task: answers every sensor frame with v = k (the k-th answer), echoing its
+/// counter; returns the number of answers and the last PlantStatus it saw.
+fn echo_ecu(mut ep: can_protocol::Endpoint) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
+    tokio::spawn(async move {
+        let mut tx = Sender::<Command>::new();
+        let mut rx_sensor = Receiver::<SensorSample>::new();
+        let mut answered = 0u32;
+        let mut last_status = None;
+        loop {
+            let deadline = Instant::now() + Duration::from_millis(500);
+            match ep.recv_until(deadline).await.unwrap() {
+                None => break,
+                Some(rx) if rx.frame.raw_id() == SensorSample::SPEC.id => {
+                    let r = rx_sensor.receive_frame(&rx.frame, rx.t_us);
+                    assert!(r.value.is_some(), "{r:?}");
+                    let counter = r.check.counter.unwrap();
+                    let f = tx
+                        .encode(&Command {
+                            mode: EcuMode::Active,
+                            sensor_counter_echo: counter,
+                            v: f64::from(answered % 4),
+                        })
+                        .unwrap();
+                    ep.try_send(&f).unwrap();
+                    answered += 1;
+                }
+                Some(rx) if rx.frame.raw_id() == PlantStatus::SPEC.id => {
+                    last_status = PlantStatus::decode_unchecked(rx.frame.data());
+                }
+                Some(_) => {}
+            }
+        }
+        (answered, last_status)
+    })
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_applies_each_answer_in_its_own_cycle() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ep = bus.endpoint("rig-bridge");
+    let ecu = echo_ecu(bus.endpoint("ecu"));
+    let cal = Calibration::sim_default();
+    let mut b = bench(&cal);
+    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let mut applied = Vec::new();
+    let summary = run_lockstep(
+        &mut node,
+        &mut b,
+        &mut ep,
+        std::future::pending::<()>(),
+        || false,
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(200),
+            max_cycles: Some(40),
+        },
+        &mut |_, act| applied.push(act.v_applied),
+    )
+    .await;
+    drop(ep);
+    assert_eq!(summary.reason, StopReason::Cycles);
+    assert_eq!(summary.cycles, 40);
+    assert_eq!(summary.lockstep_timeouts, 0, "{summary:?}");
+    assert!(summary.final_status_sent);
+    // Cycle k applies the answer to sensor frame k: v = k mod 4, from the first cycle on.
+    let expect: Vec<f64> = (0..40).map(|k| f64::from(k % 4)).collect();
+    assert_eq!(applied, expect);
+    let (answered, last) = ecu.await.unwrap();
+    assert_eq!(answered, 40);
+    assert_eq!(last.unwrap().state, PlantState::Stopped);
+    // The stop wrote both drives off: the bench's driver is disabled (no current).
+    assert_eq!(b.sample().unwrap().motor_current_a, Some(0.0));
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_never_hangs_without_an_ecu() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ep = bus.endpoint("rig-bridge");
+    let _silent = bus.endpoint("silent");
+    let cal = Calibration::sim_default();
+    let mut b = bench(&cal);
+    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let t0 = std::time::Instant::now();
+    let summary = run_lockstep(
+        &mut node,
+        &mut b,
+        &mut ep,
+        std::future::pending::<()>(),
+        || false,
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(2),
+            max_cycles: Some(20),
+        },
+        &mut |_, _| {},
+    )
+    .await;
+    assert_eq!(summary.cycles, 20);
+    assert_eq!(summary.lockstep_timeouts, 20);
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    // 20 virtual ms without a command: the 10 ms command timeout has the motor off.
+    let v = node.last_verdict().unwrap();
+    assert!(!v.motor_enabled);
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_stops_on_the_shutdown_future() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ep = bus.endpoint("rig-bridge");
+    let mut tester = bus.endpoint("tester");
+    let cal = Calibration::sim_default();
+    let mut b = bench(&cal);
+    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let summary = run_lockstep(
+        &mut node,
+        &mut b,
+        &mut ep,
+        tokio::time::sleep(Duration::from_millis(30)),
+        || false,
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(1),
+            max_cycles: None,
+        },
+        &mut |_, _| {},
+    )
+    .await;
+    assert_eq!(summary.reason, StopReason::Signal);
+    assert!(summary.cycles >= 1 && summary.cycles < 1000, "{summary:?}");
+    assert!(summary.final_status_sent);
+    let mut last = None;
+    while let Some(rx) = tester.try_recv() {
+        if rx.frame.raw_id() == PlantStatus::SPEC.id {
+            last = PlantStatus::decode_unchecked(rx.frame.data());
+        }
+    }
+    assert_eq!(last.unwrap().state, PlantState::Stopped);
+}
