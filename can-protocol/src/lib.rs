@@ -87,6 +87,7 @@ pub mod candump;
 pub mod e2e;
 pub mod frame;
 pub mod inproc;
+pub mod precise_timer;
 pub mod socketcan_transport;
 pub mod spec;
 pub mod tools;

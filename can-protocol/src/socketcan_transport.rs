@@ -4,7 +4,9 @@
 //! - `try_send` writes straight to the non-blocking socket: `EWOULDBLOCK` / `ENOBUFS` (the
 //!   interface's transmit queue is full) is `TxError::QueueFull`, counted in [`SocketStats`],
 //!   never retried.
-//! - `recv_until` awaits one frame until a tokio deadline.
+//! - `recv_until` awaits one frame until a tokio deadline, kept to the microsecond by a
+//!   timerfd ([`PreciseTimer`]; tokio's own timer rounds up to 1-2 ms). Without a timerfd it
+//!   falls back to tokio's timer, counted in `SocketStats::coarse_deadlines`.
 //! - Receive timestamps: the kernel's `SO_TIMESTAMPNS` arrival time (socketcan's
 //!   `read_frame_with_timestamp`). That is a wall-clock time, so it is converted to the
 //!   transport's monotonic time base by its age (`SystemTime::now() - stamp`, read together with
@@ -17,6 +19,7 @@
 //! [`OpenError::NoCanSupport`] (errno 97) or [`OpenError::NoSuchInterface`] (errno 19).
 
 use crate::frame::{id_parts, CanFrame, RxFrame};
+use crate::precise_timer::PreciseTimer;
 use crate::transport::{CanRx, CanTx, RxError, TxError};
 use embedded_can::{Frame as _, Id};
 use socketcan::{CanFilter, SocketOptions as _};
@@ -67,6 +70,8 @@ pub struct SocketStats {
     pub error_frames: u64,
     /// Receive timestamps taken from the monotonic clock instead of SO_TIMESTAMPNS.
     pub timestamp_fallbacks: u64,
+    /// Receive deadlines kept by tokio's 1 ms timer because no timerfd could be created.
+    pub coarse_deadlines: u64,
 }
 
 /// A SocketCAN socket implementing [`CanTx`] and [`CanRx`].
@@ -76,6 +81,7 @@ pub struct SocketCanTransport {
     ifname: String,
     epoch: tokio::time::Instant,
     kernel_timestamps: bool,
+    timer: Option<PreciseTimer>,
     stats: SocketStats,
 }
 
@@ -143,6 +149,7 @@ impl SocketCanTransport {
             ifname: ifname.into(),
             epoch,
             kernel_timestamps,
+            timer: PreciseTimer::new().ok(),
             stats: SocketStats::default(),
         })
     }
@@ -222,25 +229,53 @@ impl CanTx for SocketCanTransport {
     }
 }
 
+impl SocketCanTransport {
+    async fn read(&mut self) -> std::io::Result<(socketcan::CanFrame, Option<SystemTime>)> {
+        if self.kernel_timestamps {
+            self.sock
+                .read_frame_with_timestamp()
+                .await
+                .map(|(f, t)| (f, Some(t)))
+        } else {
+            self.sock.read_frame().await.map(|f| (f, None))
+        }
+    }
+
+    /// One frame, or `None` at `deadline` (a frame already queued wins over a passed deadline).
+    async fn read_until(
+        &mut self,
+        deadline: tokio::time::Instant,
+    ) -> std::io::Result<Option<(socketcan::CanFrame, Option<SystemTime>)>> {
+        let Some(timer) = self.timer.take() else {
+            self.stats.coarse_deadlines += 1;
+            return match tokio::time::timeout_at(deadline, self.read()).await {
+                Err(_elapsed) => Ok(None),
+                Ok(r) => r.map(Some),
+            };
+        };
+        let r = match timer.arm(deadline.saturating_duration_since(tokio::time::Instant::now())) {
+            Ok(()) => {
+                tokio::select! {
+                    biased;
+                    r = self.read() => r.map(Some),
+                    r = timer.expired() => r.map(|()| None),
+                }
+            }
+            Err(e) => Err(e),
+        };
+        self.timer = Some(timer);
+        r
+    }
+}
+
 impl CanRx for SocketCanTransport {
     async fn recv_until(
         &mut self,
         deadline: tokio::time::Instant,
     ) -> Result<Option<RxFrame>, RxError> {
         loop {
-            let read = if self.kernel_timestamps {
-                tokio::time::timeout_at(deadline, self.sock.read_frame_with_timestamp())
-                    .await
-                    .map(|r| r.map(|(f, t)| (f, Some(t))))
-            } else {
-                tokio::time::timeout_at(deadline, self.sock.read_frame())
-                    .await
-                    .map(|r| r.map(|f| (f, None)))
-            };
-            let (f, wall) = match read {
-                Err(_elapsed) => return Ok(None),
-                Ok(Err(e)) => return Err(RxError::Io(e)),
-                Ok(Ok(x)) => x,
+            let Some((f, wall)) = self.read_until(deadline).await? else {
+                return Ok(None);
             };
             match from_socketcan(&f) {
                 Some(frame) => {

@@ -314,6 +314,21 @@ impl EcuNode {
         out
     }
 
+    /// The earliest instant [us] at which [`EcuNode::on_tick`] has something to do: a missed
+    /// cycle's deadline, the supervisor's SAFE deadline, or a status frame. `None` before the
+    /// first tick. The shell sleeps until then (or a frame), so no deadline waits for a tick.
+    pub fn next_due_us(&self) -> Option<u64> {
+        [
+            self.next_deadline_us,
+            self.sup.safe_deadline_us(),
+            self.next_status_us,
+            self.next_stats_us,
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+    }
+
     /// The shell reports a cycle that missed its deadline.
     pub fn record_overrun(&mut self) {
         self.counters.overruns += 1;

@@ -10,7 +10,11 @@
 //!   cut 94.1 % with no delay, 93.5 % at 0.5 ms, 91.2 % at 0.75 ms; the paper's printed
 //!   observer diverges with a one-sample delay (paper-notes).
 //!
-//! So the ECU follows the plant's sampling clock, and the tick only supervises.
+//! So the ECU follows the plant's sampling clock, and the tick only supervises. The shell
+//! wakes at [`EcuNode::next_due_us`] (a missed cycle, the SAFE deadline, a status frame) or at
+//! the next 1 ms tick, whichever is first: on SocketCAN that wait is a timerfd
+//! (`can_protocol::precise_timer`), so SAFE comes at T_safe after the last good frame, not up
+//! to two tokio timer ticks later.
 //! Mode changes are logged here (the node itself is pure).
 
 use crate::node::EcuNode;
@@ -91,7 +95,8 @@ where
             mode = node.mode();
         }
         let now = now_us();
-        let wait = Duration::from_micros(next_tick.saturating_sub(now));
+        let wake = node.next_due_us().map_or(next_tick, |d| d.min(next_tick));
+        let wait = Duration::from_micros(wake.saturating_sub(now));
         let deadline = tokio::time::Instant::now() + wait;
         let rx = tokio::select! {
             biased;
@@ -120,9 +125,11 @@ where
             }
         }
         let now = now_us();
-        if now >= next_tick {
+        if now >= next_tick || node.next_due_us().is_some_and(|d| now >= d) {
             let out = node.on_tick(now);
             send(transport, node, out.as_slice(), &mut rep)?;
+        }
+        if now >= next_tick {
             next_tick += period_us;
             if next_tick <= now {
                 next_tick = now + period_us; // fell behind: do not burst

@@ -182,6 +182,18 @@ impl Supervisor {
         }
     }
 
+    /// The instant [us] at which [`Supervisor::check_timeout`] enters SAFE if no good frame
+    /// comes first (`None` when SAFE, FAULT or before any time was seen). The shell wakes at
+    /// it, so SAFE is not left to the next periodic tick.
+    pub fn safe_deadline_us(&self) -> Option<u64> {
+        let live = matches!(
+            self.state,
+            EcuMode::Active | EcuMode::Degraded | EcuMode::Init
+        );
+        let since = self.last_good_us.or(self.started_us)?;
+        live.then(|| since + self.cfg.t_safe_us + 1)
+    }
+
     /// Timeout check at `now_us`; `Some(Zero(SAFE))` when SAFE is entered now.
     pub fn check_timeout(&mut self, now_us: u64) -> Option<MissAction> {
         let since = match self.last_good_us.or(self.started_us) {
@@ -303,9 +315,19 @@ mod tests {
         assert_eq!(s.on_missed_cycle(5000), MissAction::Zero(EcuMode::Degraded));
         assert_eq!(s.on_missed_cycle(6000), MissAction::Zero(EcuMode::Degraded));
         assert_eq!(s.on_missed_cycle(7000), MissAction::Zero(EcuMode::Degraded)); // 5000 us: not yet
+        assert_eq!(
+            s.safe_deadline_us(),
+            Some(7001),
+            "the first instant that times out"
+        );
         assert_eq!(s.on_missed_cycle(7001), MissAction::Zero(EcuMode::Safe));
         assert_eq!(s.state(), EcuMode::Safe);
         assert!(s.timed_out());
+        assert_eq!(
+            s.safe_deadline_us(),
+            None,
+            "nothing left to time out in SAFE"
+        );
         assert_eq!(s.on_missed_cycle(8000), MissAction::None);
     }
 

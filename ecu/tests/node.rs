@@ -284,3 +284,25 @@ fn shutdown_sends_safe_command_and_final_status() {
         .unwrap();
     assert_eq!(st.state, EcuMode::Safe);
 }
+
+#[test]
+fn waking_only_when_due_reaches_safe_exactly_at_t_safe_after_the_last_good_frame() {
+    // The shell sleeps until next_due_us (or a frame): after the last good frame, following
+    // only those wake-ups must put SAFE on the bus at last_good + T_safe (+1 us), not later.
+    let c = cfg();
+    let mut r = active_rig();
+    let (_, _) = r.good();
+    let last_good = r.t;
+    let mut safe_at = None;
+    for _ in 0..50 {
+        let due = r.node.next_due_us().expect("a deadline is pending");
+        assert!(due > last_good, "due {due} not after the last good frame");
+        let out = commands(&r.node.on_tick(due));
+        if out.iter().any(|c| c.mode == EcuMode::Safe) {
+            safe_at = Some(due);
+            break;
+        }
+    }
+    assert_eq!(safe_at, Some(last_good + c.supervisor.t_safe_us + 1));
+    assert_eq!(r.node.mode(), EcuMode::Safe);
+}
