@@ -2,6 +2,7 @@
 //! the value and the allowed range; unknown keys are errors; LDO-SMC gains are checked for
 //! discrete-time stability at the configured period ([`crate::stability`]).
 
+use crate::compensation::DeadZoneInverse;
 use crate::controller::{InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
 use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
@@ -272,6 +273,77 @@ pub struct RealtimeConfig {
     pub mlockall: bool,
 }
 
+/// Which actuator pre-compensation runs after the law (`[actuator_compensation] kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CompensationKind {
+    /// None: the limited law command is sent as it is.
+    #[default]
+    None,
+    /// Dead-zone inverse ([`DeadZoneInverse`]) with the table's m, b_l, b_r, blend.
+    DeadZoneInverse,
+}
+
+fn default_blend() -> f64 {
+    0.05
+}
+
+/// `[actuator_compensation]` (optional; absent = none). Assumes the actuator's dead-zone,
+/// eqs (11)-(12), is known: slope `m`, bounds `b_l <= 0 <= b_r` in command units, and a blend
+/// half-width `blend` around a zero law command (see [`crate::compensation`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorCompensationConfig {
+    /// `"none"` or `"dead-zone-inverse"`.
+    pub kind: CompensationKind,
+    /// Dead-zone slope m (> 0).
+    pub m: f64,
+    /// Left bound b_l (<= 0).
+    pub b_l: f64,
+    /// Right bound b_r (>= 0).
+    pub b_r: f64,
+    /// Blend half-width around v = 0 in law units (> 0, default 0.05).
+    #[serde(default = "default_blend")]
+    pub blend: f64,
+}
+
+impl ActuatorCompensationConfig {
+    /// Section 6's emulated dead-zone (m = 1.8, b_l = -3, b_r = 2), blend 0.05.
+    pub const fn rig_dead_zone() -> Self {
+        Self {
+            kind: CompensationKind::DeadZoneInverse,
+            m: 1.8,
+            b_l: -3.0,
+            b_r: 2.0,
+            blend: 0.05,
+        }
+    }
+
+    /// Validates and builds the compensator (`None` for kind = none).
+    pub fn build(&self) -> Result<Option<DeadZoneInverse>, ConfigError> {
+        let inv = DeadZoneInverse::new(self.m, self.b_l, self.b_r, self.blend).map_err(|e| {
+            ConfigError::Invalid {
+                key: match e.param {
+                    "m" => "actuator_compensation.m",
+                    "b_l" => "actuator_compensation.b_l",
+                    "b_r" => "actuator_compensation.b_r",
+                    _ => "actuator_compensation.blend",
+                },
+                value: e.value.to_string(),
+                allowed: e.allowed.to_string(),
+            }
+        })?;
+        range("actuator_compensation.m", self.m, 1e-3, 1e3)?;
+        range("actuator_compensation.b_l", self.b_l, -1e3, 0.0)?;
+        range("actuator_compensation.b_r", self.b_r, 0.0, 1e3)?;
+        range("actuator_compensation.blend", self.blend, 1e-6, 1e3)?;
+        Ok(match self.kind {
+            CompensationKind::None => None,
+            CompensationKind::DeadZoneInverse => Some(inv),
+        })
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -288,6 +360,9 @@ pub struct EcuConfig {
     pub supervisor: SupervisorToml,
     /// Real-time options.
     pub realtime: RealtimeConfig,
+    /// Actuator pre-compensation after the law (optional table; absent = none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actuator_compensation: Option<ActuatorCompensationConfig>,
 }
 
 impl Default for EcuConfig {
@@ -299,6 +374,7 @@ impl Default for EcuConfig {
             limits: LimitsConfig::default(),
             supervisor: SupervisorToml::default(),
             realtime: RealtimeConfig::default(),
+            actuator_compensation: None,
         }
     }
 }
@@ -363,8 +439,29 @@ impl EcuConfig {
                 v_max: 50.0,
                 rate_max_per_s: 1.0e5,
             },
+            // The bench's emulated dead-zone, known but off (the paper's law alone);
+            // [`Self::with_compensation_kind`] switches the inverse on.
+            actuator_compensation: Some(ActuatorCompensationConfig {
+                kind: CompensationKind::None,
+                ..ActuatorCompensationConfig::rig_dead_zone()
+            }),
             ..Self::default()
         }
+    }
+
+    /// The same configuration with `[actuator_compensation] kind` set to `kind`. The table's
+    /// parameters are kept; without a table, switching on uses Section 6's dead-zone
+    /// ([`ActuatorCompensationConfig::rig_dead_zone`]).
+    pub fn with_compensation_kind(mut self, kind: CompensationKind) -> Self {
+        self.actuator_compensation = match (self.actuator_compensation, kind) {
+            (None, CompensationKind::None) => None,
+            (None, k) => Some(ActuatorCompensationConfig {
+                kind: k,
+                ..ActuatorCompensationConfig::rig_dead_zone()
+            }),
+            (Some(a), k) => Some(ActuatorCompensationConfig { kind: k, ..a }),
+        };
+        self
     }
     /// A preset by name: `car`, `car-as-printed`, `rig` (not validated).
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
@@ -562,10 +659,20 @@ impl EcuConfig {
             0,
             99,
         )?;
+        if let Some(a) = &self.actuator_compensation {
+            a.build()?;
+        }
         if c.kind == ControllerKind::LdoSmc {
             self.check_stability()?;
         }
         Ok(())
+    }
+
+    /// The configured compensator (None when absent, `kind = "none"` or invalid; call
+    /// [`Self::validate`] first).
+    pub fn compensation(&self) -> Option<DeadZoneInverse> {
+        self.actuator_compensation
+            .and_then(|a| a.build().ok().flatten())
     }
 
     fn check_stability(&self) -> Result<(), ConfigError> {
@@ -649,7 +756,7 @@ impl EcuConfig {
             v_max: self.limits.v_max,
             rate_max: self.limits.rate_max_per_s,
         };
-        EcuCore::new(estimator, controller, limits, dt)
+        EcuCore::new(estimator, controller, limits, dt).with_compensation(self.compensation())
     }
 
     /// The supervisor configuration.
@@ -748,6 +855,85 @@ mod tests {
         let rig = rig.unwrap();
         assert_eq!(rig.controller, EcuConfig::rig().controller);
         assert_eq!(rig.estimator, EcuConfig::rig().estimator);
+        assert_eq!(
+            rig.actuator_compensation,
+            EcuConfig::rig().actuator_compensation
+        );
+        // Shipped off: the paper's law alone; the car has no table.
+        assert!(rig.compensation().is_none());
+        assert!(EcuConfig::car().actuator_compensation.is_none());
+    }
+
+    #[test]
+    fn actuator_compensation_is_validated_and_built() {
+        let on = EcuConfig::rig().with_compensation_kind(CompensationKind::DeadZoneInverse);
+        on.validate().unwrap();
+        let inv = on.compensation().unwrap();
+        assert_eq!(
+            (inv.m(), inv.b_l(), inv.b_r(), inv.blend()),
+            (1.8, -3.0, 2.0, 0.05)
+        );
+        assert_eq!(on.build_core().compensation, Some(inv));
+        assert_eq!(EcuConfig::rig().build_core().compensation, None);
+        let text = "[actuator_compensation]\nkind = \"dead-zone-inverse\"\nm = 1.5\nb_l = -1.0\nb_r = 0.5\n";
+        let c = EcuConfig::from_toml_str(text, "t.toml").unwrap();
+        assert_eq!(
+            c.compensation().unwrap().blend(),
+            0.05,
+            "blend defaults to 0.05"
+        );
+        for (key, bad) in [
+            ("m", "0.0"),
+            ("m", "nan"),
+            ("b_l", "1.0"),
+            ("b_r", "-0.5"),
+            ("b_r", "inf"),
+            ("blend", "0.0"),
+            ("blend", "-1.0"),
+        ] {
+            let mut t = String::from("[actuator_compensation]\nkind = \"dead-zone-inverse\"\n");
+            for (k, v) in [
+                ("m", "1.8"),
+                ("b_l", "-3.0"),
+                ("b_r", "2.0"),
+                ("blend", "0.05"),
+            ] {
+                let v = if k == key { bad } else { v };
+                t.push_str(&format!("{k} = {v}\n"));
+            }
+            let e = EcuConfig::from_toml_str(&t, "t.toml").unwrap_err();
+            let msg = e.to_string();
+            assert!(
+                msg.contains(&format!("actuator_compensation.{key}")),
+                "{msg}"
+            );
+        }
+        // Bad values are refused even while the compensation is off.
+        let e = EcuConfig::from_toml_str(
+            "[actuator_compensation]\nkind = \"none\"\nm = -1.0\nb_l = -3.0\nb_r = 2.0\n",
+            "t.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("actuator_compensation.m"), "{e}");
+        // Unknown keys and kinds are named; the bounds are required.
+        let e = EcuConfig::from_toml_str(
+            "[actuator_compensation]\nkind = \"dead-zone-inverse\"\nm = 1.8\nb_l = -3.0\nb_r = 2.0\nwidth = 1.0\n",
+            "t.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("width"), "{e}");
+        let e = EcuConfig::from_toml_str(
+            "[actuator_compensation]\nkind = \"inverse\"\nm = 1.8\nb_l = -3.0\nb_r = 2.0\n",
+            "t.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("inverse"), "{e}");
+        let e = EcuConfig::from_toml_str(
+            "[actuator_compensation]\nkind = \"dead-zone-inverse\"\nm = 1.8\nb_l = -3.0\n",
+            "t.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("b_r"), "{e}");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! limit), then feed the applied command back to the controller (eq 32) and the estimator.
 //! Static dispatch over enums: no heap, no virtual call per cycle.
 
+use crate::compensation::DeadZoneInverse;
 use crate::controller::{
     ControlOutput, Controller, ControllerInput, LdoSmc, LdoSmcParams, ObserverForm, Passive,
     Skyhook,
@@ -97,11 +98,16 @@ pub struct Limits {
     pub rate_max: f64,
 }
 
-/// What protection did to a command.
+/// What protection (and the optional actuator compensation) did to a command.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Protected {
-    /// The command to apply.
+    /// The command to apply (sent in the command frame): after the actuator compensation
+    /// when one is configured.
     pub v: f64,
+    /// The applied command as eq (23)/(32) and the estimator see it, in the law's units: the
+    /// limited law command, or with a compensation the force its model says `v` gives
+    /// ([`DeadZoneInverse::modelled_force`]). Equal to `v` without compensation.
+    pub v_effective: f64,
     /// Saturation was active.
     pub saturated: bool,
     /// Rate limit was active.
@@ -117,6 +123,7 @@ impl Limits {
         let s = r.clamp(-self.v_max, self.v_max);
         Protected {
             v: s,
+            v_effective: s,
             saturated: s != r,
             rate_limited: r != v,
         }
@@ -145,7 +152,10 @@ pub struct EcuCore {
     pub limits: Limits,
     /// ECU period [s].
     pub dt: f64,
-    v_applied: f64,
+    /// Actuator pre-compensation after the limits (None: the command goes out as computed).
+    pub compensation: Option<DeadZoneInverse>,
+    v_eff: f64,
+    v_sent: f64,
 }
 
 impl EcuCore {
@@ -161,13 +171,45 @@ impl EcuCore {
             controller,
             limits,
             dt,
-            v_applied: 0.0,
+            compensation: None,
+            v_eff: 0.0,
+            v_sent: 0.0,
         }
     }
 
-    /// The command applied during the last period.
+    /// The same core with a dead-zone inverse applied after the limits (see
+    /// [`crate::compensation`]).
+    pub fn with_compensation(mut self, c: Option<DeadZoneInverse>) -> Self {
+        self.compensation = c;
+        self
+    }
+
+    /// The command sent for the last period (after the compensation, if any).
     pub fn v_applied(&self) -> f64 {
-        self.v_applied
+        self.v_sent
+    }
+
+    /// The last applied command as eq (32) and the estimator see it (law units).
+    pub fn v_effective(&self) -> f64 {
+        self.v_eff
+    }
+
+    /// Compensation of a limited law command: (sent command, its modelled effect).
+    #[inline]
+    fn compensate(&self, p: Protected) -> Protected {
+        match self.compensation {
+            None => p,
+            Some(c) => {
+                let u_raw = c.invert(p.v);
+                let u = u_raw.clamp(-self.limits.v_max, self.limits.v_max);
+                Protected {
+                    v: u,
+                    v_effective: c.modelled_force(u),
+                    saturated: p.saturated || u != u_raw,
+                    rate_limited: p.rate_limited,
+                }
+            }
+        }
     }
 
     /// One sample: estimate, compute, protect, commit. With `active == false` (INIT, SAFE)
@@ -175,10 +217,10 @@ impl EcuCore {
     /// is bumpless. Returns `None` if anything computed is non-finite (nothing is committed).
     #[inline]
     pub fn step(&mut self, y: &Measurement, active: bool) -> Option<CoreOutput> {
-        let estimate = self.estimator.update(y, self.v_applied);
+        let estimate = self.estimator.update(y, self.v_eff);
         let control = self.controller.compute(&estimate);
         let applied = if active {
-            self.limits.apply(control.v, self.v_applied, self.dt)
+            self.compensate(self.limits.apply(control.v, self.v_eff, self.dt))
         } else {
             Protected::default()
         };
@@ -188,12 +230,14 @@ impl EcuCore {
             && control.v.is_finite()
             && control.d1_hat.is_finite()
             && control.sigma.is_finite()
-            && applied.v.is_finite();
+            && applied.v.is_finite()
+            && applied.v_effective.is_finite();
         if !finite {
             return None;
         }
-        self.controller.commit(applied.v);
-        self.v_applied = applied.v;
+        self.controller.commit(applied.v_effective);
+        self.v_eff = applied.v_effective;
+        self.v_sent = applied.v;
         Some(CoreOutput {
             estimate,
             control,
@@ -204,20 +248,26 @@ impl EcuCore {
     /// A missed sample (DEGRADED): the last applied command is held for another period and
     /// the estimator extrapolates its state with it (time update only).
     pub fn hold(&mut self) -> f64 {
-        self.estimator.predict(self.v_applied);
-        self.v_applied
+        self.estimator.predict(self.v_eff);
+        self.v_sent
     }
 
-    /// Forces the applied command (SAFE: 0) so eq (32) and the estimator see what happened.
+    /// Forces the sent command (SAFE: 0) so eq (32) and the estimator see what happened
+    /// (through the compensation's model when one is configured).
     pub fn set_applied(&mut self, v: f64) {
-        self.v_applied = v;
+        self.v_sent = v;
+        self.v_eff = match self.compensation {
+            Some(c) => c.modelled_force(v),
+            None => v,
+        };
     }
 
     /// Bumpless re-initialisation on a fresh sample, command 0 applied.
     pub fn reinit(&mut self, y: &Measurement) {
         let est = self.estimator.reinit(y);
         self.controller.reinit(&est);
-        self.v_applied = 0.0;
+        self.v_eff = 0.0;
+        self.v_sent = 0.0;
     }
 }
 
@@ -235,4 +285,81 @@ pub fn ldo_smc_kalman(
         limits,
         dt,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{CompensationKind, EcuConfig};
+
+    fn cores() -> (EcuCore, EcuCore) {
+        let cfg = EcuConfig::rig();
+        let on = cfg.with_compensation_kind(CompensationKind::DeadZoneInverse);
+        (cfg.build_core(), on.build_core())
+    }
+
+    #[test]
+    fn the_inverse_goes_out_and_its_modelled_force_goes_to_eq_32() {
+        let (mut off, mut on) = cores();
+        let inv = on.compensation.unwrap();
+        for k in 0..200 {
+            let t = f64::from(k) * 1e-3;
+            let y = Measurement {
+                position_m: 0.01 * (20.0 * t).sin(),
+                accel_mps2: -4.0 * (20.0 * t).sin(),
+            };
+            let a = off.step(&y, true).unwrap();
+            let b = on.step(&y, true).unwrap();
+            assert_eq!(
+                a.applied.v, a.applied.v_effective,
+                "no compensation: unchanged"
+            );
+            assert_eq!(b.applied.v, inv.invert(b.control.v.clamp(-50.0, 50.0)));
+            assert_eq!(b.applied.v_effective, inv.modelled_force(b.applied.v));
+            assert_eq!(on.v_applied(), b.applied.v);
+            assert_eq!(on.v_effective(), b.applied.v_effective);
+        }
+        // A held cycle repeats the sent command; SAFE sends 0, which the model says is 0 N.
+        let u = on.v_applied();
+        assert_eq!(on.hold(), u);
+        on.set_applied(0.0);
+        assert_eq!((on.v_applied(), on.v_effective()), (0.0, 0.0));
+        on.set_applied(4.0);
+        assert!((on.v_effective() - 3.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nan_never_enters_the_compensated_core() {
+        let (_, mut on) = cores();
+        let y = Measurement {
+            position_m: 0.0,
+            accel_mps2: 0.0,
+        };
+        for _ in 0..10 {
+            on.step(&y, true).unwrap();
+        }
+        let (u, e) = (on.v_applied(), on.v_effective());
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let yb = Measurement {
+                position_m: bad,
+                accel_mps2: bad,
+            };
+            assert!(on.step(&yb, true).is_none());
+            assert_eq!(
+                (on.v_applied(), on.v_effective()),
+                (u, e),
+                "nothing committed"
+            );
+        }
+        // Huge but finite states: the command stays finite and inside the limit.
+        let yh = Measurement {
+            position_m: 1e300,
+            accel_mps2: -1e300,
+        };
+        if let Some(o) = on.step(&yh, true) {
+            assert!(o.applied.v.is_finite() && o.applied.v.abs() <= 50.0);
+            assert!(o.applied.v_effective.is_finite());
+        }
+        assert!(on.v_applied().is_finite() && on.v_effective().is_finite());
+    }
 }

@@ -13,6 +13,9 @@
 //!   for w <= 991 1/s at this period, or a period <= 3.2 us for this w").
 //! - [`core`]: estimate -> control -> protect (saturation, rate limit) -> commit the applied
 //!   command to eq (32) and the estimator. [`supervisor`]: INIT/ACTIVE/DEGRADED/SAFE/FAULT.
+//! - [`compensation`]: optional dead-zone inverse after the limits (`[actuator_compensation]`,
+//!   off unless configured; it assumes the dead-zone is known). The core sends the inverse
+//!   and feeds eq (32) the force its model gives for what was sent.
 //! - [`node`]: [`node::EcuNode`] (`on_frame`, `on_tick`, fixed-capacity output, no heap per
 //!   cycle), [`config`]: TOML, [`shell`]: tokio loop on any transport.
 //!
@@ -43,6 +46,7 @@
 //! 81-82 % and 77 %: `docs/random-roads.md`.
 #![deny(missing_docs)]
 
+pub mod compensation;
 pub mod config;
 pub mod controller;
 pub mod core;

@@ -24,28 +24,47 @@ pub const CYCLE_US: u64 = 1000;
 pub enum Case {
     /// Passive suspension: no ECU, motor off.
     Passive,
-    /// LDO-SMC with the emulated dead-zone.
+    /// LDO-SMC with the emulated dead-zone (the paper's law alone).
     DeadZone,
+    /// LDO-SMC with the emulated dead-zone and the ECU's dead-zone inverse after the law
+    /// (`[actuator_compensation] kind = "dead-zone-inverse"`: assumes the dead-zone is known;
+    /// not in the paper, which claims no such knowledge is needed).
+    DeadZoneInverse,
     /// LDO-SMC with the emulated hysteresis.
     Hysteresis,
 }
 
 impl Case {
-    /// All three rows in the paper's order.
-    pub const ALL: [Case; 3] = [Case::Passive, Case::DeadZone, Case::Hysteresis];
+    /// The paper's three rows and the compensated dead-zone row.
+    pub const ALL: [Case; 4] = [
+        Case::Passive,
+        Case::DeadZone,
+        Case::DeadZoneInverse,
+        Case::Hysteresis,
+    ];
     /// Row label as in the paper.
     pub fn label(self) -> &'static str {
         match self {
             Case::Passive => "Passive",
             Case::DeadZone => "Dead-zone LDO-SMC",
+            Case::DeadZoneInverse => "Dead-zone + inverse",
             Case::Hysteresis => "Hysteresis LDO-SMC",
         }
     }
-    /// The paper's Table 5 row (WRMS is not in Table 5: NaN; v is NaN for passive).
+    /// The ECU's actuator compensation for this row: the dead-zone inverse for
+    /// [`Case::DeadZoneInverse`] only.
+    pub fn compensation(self) -> ecu::config::CompensationKind {
+        match self {
+            Case::DeadZoneInverse => ecu::config::CompensationKind::DeadZoneInverse,
+            _ => ecu::config::CompensationKind::None,
+        }
+    }
+    /// The paper's Table 5 row (WRMS is not in Table 5: NaN; v is NaN for passive). The
+    /// compensated row is shown against the paper's dead-zone row.
     pub fn paper(self) -> RideRow {
         match self {
             Case::Passive => plant_emulator::passive::TABLE5_PASSIVE,
-            Case::DeadZone => RideRow {
+            Case::DeadZone | Case::DeadZoneInverse => RideRow {
                 peak_accel_mps2: 0.0025,
                 rms_accel_mps2: 0.0014,
                 wrms_accel_mps2: f64::NAN,
@@ -70,7 +89,7 @@ impl Case {
     fn actuator(self) -> ActuatorModel {
         match self {
             Case::Passive => ActuatorModel::Ideal,
-            Case::DeadZone => ActuatorModel::DeadZone,
+            Case::DeadZone | Case::DeadZoneInverse => ActuatorModel::DeadZone,
             Case::Hysteresis => ActuatorModel::Hysteresis,
         }
     }
@@ -249,18 +268,21 @@ pub fn rig_ecu_config(cal: &Calibration) -> ecu::config::EcuConfig {
     cfg
 }
 
-/// Table 5: passive, dead-zone and hysteresis rows with the `ecu` crate's node configured by
-/// `ecu_cfg` (normally [`rig_ecu_config`]), one fresh ECU per row.
+/// Table 5: passive, dead-zone (law alone and with the dead-zone inverse) and hysteresis rows
+/// with the `ecu` crate's node configured by `ecu_cfg` (normally [`rig_ecu_config`]), one
+/// fresh ECU per row. Each row's `[actuator_compensation] kind` is the case's
+/// ([`Case::compensation`]); its parameters are `ecu_cfg`'s (Section 6's dead-zone when it
+/// has no table).
 pub fn run(opts: &Options, ecu_cfg: &ecu::config::EcuConfig) -> Result<Vec<Row>, Table5Error> {
-    ecu_cfg
-        .validate()
-        .map_err(|e| Table5Error::Ecu(e.to_string()))?;
-    let mut rows = Vec::with_capacity(3);
+    let mut rows = Vec::with_capacity(Case::ALL.len());
     for case in Case::ALL {
+        let cfg = ecu_cfg.with_compensation_kind(case.compensation());
+        cfg.validate()
+            .map_err(|e| Table5Error::Ecu(e.to_string()))?;
         let row = if case == Case::Passive {
             run_case(case, opts, None)?
         } else {
-            let mut node = ecu::node::EcuNode::new(ecu_cfg);
+            let mut node = ecu::node::EcuNode::new(&cfg);
             run_case(case, opts, Some(&mut node))?
         };
         rows.push(row);

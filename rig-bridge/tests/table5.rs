@@ -29,13 +29,51 @@ fn hysteresis_cuts_rms_acceleration_by_at_least_90_percent() {
     assert!(c >= 0.90, "hysteresis RMS cut {:.1} % < 90 %", 100.0 * c);
 }
 
+/// The dead-zone row with the ECU's dead-zone inverse after the unchanged law (Section 6's
+/// gains; `[actuator_compensation] kind = "dead-zone-inverse"` with the emulated dead-zone's
+/// m = 1.8, [-3, 2]). It assumes the dead-zone is known.
 #[test]
-#[ignore = "fails today: the ECU's rig preset reaches 56 % with the dead-zone (71 % with \
-            w = 200); the rig's dead-zone [-3, 2] is as wide as its RMS command (about 7), so \
-            every sign change of the force waits for the observer (see the rig-bridge report)"]
 fn dead_zone_cuts_rms_acceleration_by_at_least_90_percent() {
+    let c = cut(Case::DeadZoneInverse);
+    assert!(
+        c >= 0.90,
+        "dead-zone (with inverse) RMS cut {:.1} % < 90 %",
+        100.0 * c
+    );
+}
+
+/// The paper's claim proper: the law alone, no knowledge of the dead-zone.
+#[test]
+#[ignore = "fails: the paper's law alone reaches 56.4 % with the dead-zone (34 % on the ideal \
+            continuous-time path). Inside the dead-zone [-3, 2] the loop gain is zero and the \
+            observer integrates the acceleration error with gain m_s0 w to cross it, so every \
+            force reversal costs a velocity error of about (b_r - b_l) / (m_s0 w) = 0.025 m/s. \
+            With the dead-zone inverse (known dead-zone) the row reaches 93.0 %"]
+fn dead_zone_without_compensation_cuts_rms_acceleration_by_at_least_90_percent() {
     let c = cut(Case::DeadZone);
-    assert!(c >= 0.90, "dead-zone RMS cut {:.1} % < 90 %", 100.0 * c);
+    assert!(
+        c >= 0.90,
+        "dead-zone (law alone) RMS cut {:.1} % < 90 %",
+        100.0 * c
+    );
+}
+
+#[test]
+fn the_inverse_is_used_only_on_its_row() {
+    let law_alone = cut(Case::DeadZone);
+    let with_inverse = cut(Case::DeadZoneInverse);
+    assert!(
+        with_inverse > law_alone + 0.2,
+        "{law_alone} vs {with_inverse}"
+    );
+    assert_eq!(
+        Case::Hysteresis.compensation(),
+        ecu::config::CompensationKind::None
+    );
+    assert_eq!(
+        Case::DeadZone.compensation(),
+        ecu::config::CompensationKind::None
+    );
 }
 
 #[test]
