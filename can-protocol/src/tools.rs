@@ -425,3 +425,86 @@ mod tests {
         ));
     }
 }
+
+/// A frame schedule against absolute time, for load generation (`canproto flood`).
+///
+/// can-utils' `cangen` sleeps a fixed gap after each burst, so every late wake-up lowers its
+/// rate for good (measured in the emulated VM: 26-60 % of the asked load). This schedule
+/// counts from the start instead: at each wake-up the frames due by then are sent (at most
+/// `max_burst`, so a long stall does not turn into an unbounded burst), and the average rate
+/// holds whenever the sender is not starved for longer than `max_burst` frames' worth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloodSchedule {
+    /// Frames per second.
+    pub rate_hz: f64,
+    /// Frames in all.
+    pub total: u64,
+    /// Most frames sent in one wake-up.
+    pub max_burst: u64,
+}
+
+impl FloodSchedule {
+    /// A schedule for `load` (fraction of `bitrate`, e.g. 0.95) of `dlc`-byte standard frames
+    /// for `duration_s`, or `None` if a value is not positive and finite.
+    pub fn for_load(load: f64, bitrate: f64, dlc: u8, duration_s: f64) -> Option<Self> {
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        if !(ok(load) && ok(bitrate) && ok(duration_s)) || dlc > 8 {
+            return None;
+        }
+        let rate_hz = load * bitrate / f64::from(worst_case_frame_bits(u32::from(dlc)));
+        Some(Self {
+            rate_hz,
+            total: (rate_hz * duration_s).round() as u64,
+            max_burst: (rate_hz * 0.005).ceil().max(1.0) as u64, // 5 ms worth
+        })
+    }
+
+    /// Frames to send now, `elapsed_s` after the start with `sent` already sent.
+    pub fn due(&self, elapsed_s: f64, sent: u64) -> u64 {
+        let target = ((elapsed_s.max(0.0) * self.rate_hz).floor() as u64).min(self.total);
+        target.saturating_sub(sent).min(self.max_burst)
+    }
+
+    /// Time [s] at which frame number `n` (0-based) is due.
+    pub fn due_at_s(&self, n: u64) -> f64 {
+        n as f64 / self.rate_hz
+    }
+}
+
+#[cfg(test)]
+mod flood_tests {
+    use super::*;
+
+    #[test]
+    fn a_95_percent_load_of_8_byte_frames() {
+        // 8-byte worst-case frame: 64 + 47 + 24 = 135 bits; 0.95 * 500 kbit/s / 135 = 3518.5/s
+        let s = FloodSchedule::for_load(0.95, 500_000.0, 8, 1.0).unwrap();
+        assert!((s.rate_hz - 3518.52).abs() < 0.01, "{}", s.rate_hz);
+        assert_eq!(s.total, 3519);
+        assert_eq!(s.max_burst, 18);
+    }
+
+    #[test]
+    fn catches_up_after_a_late_wake_but_bounded() {
+        let s = FloodSchedule {
+            rate_hz: 1000.0,
+            total: 1000,
+            max_burst: 10,
+        };
+        assert_eq!(s.due(0.0, 0), 0);
+        assert_eq!(s.due(0.0035, 0), 3);
+        assert_eq!(s.due(0.0035, 3), 0);
+        assert_eq!(s.due(0.5, 3), 10, "a 0.5 s stall is capped at one burst");
+        assert_eq!(s.due(5.0, 995), 5, "never beyond the total");
+        assert_eq!(s.due(5.0, 1000), 0);
+        assert!((s.due_at_s(4) - 0.004).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_inputs_are_refused() {
+        assert!(FloodSchedule::for_load(f64::NAN, 500e3, 8, 1.0).is_none());
+        assert!(FloodSchedule::for_load(0.9, 0.0, 8, 1.0).is_none());
+        assert!(FloodSchedule::for_load(0.9, 500e3, 9, 1.0).is_none());
+        assert!(FloodSchedule::for_load(0.9, 500e3, 8, -1.0).is_none());
+    }
+}

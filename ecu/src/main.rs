@@ -26,9 +26,20 @@ struct Cli {
     /// Configuration file (TOML).
     #[arg(long, value_name = "FILE", required_unless_present = "check_config")]
     config: Option<PathBuf>,
+    /// Time base: `realtime` (a car, the default) or `lockstep`, the plant's virtual clock of
+    /// one period per sensor frame, for closed-loop tests against `plant-emulator --timing
+    /// lockstep` on a host too slow for 1 kHz (the VM test tier).
+    #[arg(long, value_enum, default_value = "realtime")]
+    timing: Timing,
     /// Validate FILE and exit (0 = valid).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["can", "config"])]
     check_config: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Timing {
+    Realtime,
+    Lockstep,
 }
 
 fn main() {
@@ -99,9 +110,17 @@ fn run(cli: Cli) -> Result<()> {
             period_us = cfg.period_us,
             "running (event-driven on SprungSensors)"
         );
-        let rep = ecu::shell::run_realtime(&mut node, &mut bus, now_us, cfg.period_us, shutdown)
-            .await
-            .context("CAN I/O failed")?;
+        let rep = match cli.timing {
+            Timing::Realtime => {
+                ecu::shell::run_realtime(&mut node, &mut bus, now_us, cfg.period_us, shutdown)
+                    .await
+            }
+            Timing::Lockstep => {
+                warn!("lockstep timing: the supervisor runs on the plant's virtual clock (tests only)");
+                ecu::shell::run_lockstep(&mut node, &mut bus, cfg.period_us, shutdown).await
+            }
+        }
+        .context("CAN I/O failed")?;
         let c = node.counters();
         info!(
             frames_in = rep.frames_in,
@@ -109,6 +128,8 @@ fn run(cli: Cli) -> Result<()> {
             tx_dropped = rep.tx_dropped,
             overruns = rep.overruns,
             max_latency_us = rep.max_latency_us,
+            max_wake_late_us = rep.max_wake_late_us,
+            late_wakes = rep.late_wakes,
             mean_latency_us = rep.mean_latency_us,
             good = c.good_frames,
             rejected = c.rejected_frames,

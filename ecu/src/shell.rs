@@ -18,7 +18,7 @@
 //! Mode changes are logged here (the node itself is pure).
 
 use crate::node::EcuNode;
-use can_protocol::{AppMessage, CanFrame, CanRx, CanTx, Command, RxError, TxError};
+use can_protocol::{AppMessage, CanFrame, CanRx, CanTx, Command, RxError, SensorSample, TxError};
 use std::future::Future;
 use std::time::Duration;
 
@@ -37,6 +37,11 @@ pub struct ShellReport {
     pub mean_latency_us: f64,
     /// Node calls that took longer than one period.
     pub overruns: u64,
+    /// Largest lateness of a timed wake-up [us]: time read after a receive deadline passed
+    /// without a frame, minus that deadline (timer precision plus scheduling delay).
+    pub max_wake_late_us: u64,
+    /// Timed wake-ups later than a quarter period.
+    pub late_wakes: u64,
 }
 
 /// Why the shell stopped with an error.
@@ -103,6 +108,13 @@ where
             _ = &mut shutdown => break,
             r = transport.recv_until(deadline) => r?,
         };
+        if rx.is_none() {
+            let late = now_us().saturating_sub(wake);
+            rep.max_wake_late_us = rep.max_wake_late_us.max(late);
+            if late > period_us / 4 {
+                rep.late_wakes += 1;
+            }
+        }
         if let Some(rx) = rx {
             rep.frames_in += 1;
             let t0 = now_us();
@@ -143,6 +155,49 @@ where
     } else {
         0.0
     };
+    Ok(rep)
+}
+
+/// Runs `node` in lockstep with a lockstep plant (plant-emulator `--timing lockstep`) until
+/// `shutdown`: the node's clock is the plant's, one `period_us` per received sensor frame, so
+/// the supervisor judges the plant's virtual time, not the wall clock of a slow host. Each
+/// frame is processed at its virtual arrival time and the watchdog ticked then, as the
+/// in-process lockstep driver of the root package does. Never for a car: without a wall
+/// clock a silent bus is never a timeout (there is no next virtual instant).
+pub async fn run_lockstep<T, S>(
+    node: &mut EcuNode,
+    transport: &mut T,
+    period_us: u64,
+    shutdown: S,
+) -> Result<ShellReport, ShellError>
+where
+    T: CanTx + CanRx,
+    S: Future<Output = ()>,
+{
+    let mut rep = ShellReport::default();
+    tokio::pin!(shutdown);
+    let mut virtual_us = 0u64;
+    loop {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(1);
+        let rx = tokio::select! {
+            biased;
+            _ = &mut shutdown => break,
+            r = transport.recv_until(deadline) => r?,
+        };
+        let Some(mut rx) = rx else { continue };
+        rep.frames_in += 1;
+        if rx.frame.raw_id() != SensorSample::SPEC.id {
+            continue;
+        }
+        virtual_us += period_us;
+        rx.t_us = virtual_us;
+        let out = node.on_frame_at(&rx, virtual_us);
+        send(transport, node, out.as_slice(), &mut rep)?;
+        let out = node.on_tick(virtual_us);
+        send(transport, node, out.as_slice(), &mut rep)?;
+    }
+    let out = node.shutdown();
+    send(transport, node, out.as_slice(), &mut rep)?;
     Ok(rep)
 }
 

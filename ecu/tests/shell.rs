@@ -85,3 +85,77 @@ async fn realtime_shell_runs_and_goes_safe_on_shutdown() {
         .unwrap();
     assert_eq!(st.state, EcuMode::Safe);
 }
+
+/// Lockstep shell: the node's clock is one period per sensor frame, so a sensor stream that
+/// arrives with 8 ms wall-clock gaps (longer than T_safe) keeps the ECU ACTIVE and every
+/// frame answered, as against a lockstep plant on a slow host; the real-time shell would go
+/// SAFE on the same stream (checked below on a second node).
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_shell_runs_on_the_frames_clock_not_the_wall_clock() {
+    use can_protocol::{CanTx, Sender, SensorSample};
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ecu_ep = bus.endpoint("ecu");
+    let mut plant_ep = bus.endpoint("plant");
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
+    const N: u32 = 40;
+    let plant = tokio::spawn(async move {
+        let mut tx = Sender::<SensorSample>::new();
+        let mut cmds = Vec::new();
+        for k in 0..N {
+            let f = tx
+                .encode(&SensorSample {
+                    position_m: 1e-3 * f64::from(k % 5),
+                    accel_mps2: 0.0,
+                })
+                .unwrap();
+            plant_ep.try_send(&f).unwrap();
+            tokio::time::sleep(Duration::from_millis(8)).await;
+            while let Some(rx) = plant_ep.try_recv() {
+                if let Some(c) = Command::decode_unchecked(rx.frame.data())
+                    .filter(|_| rx.frame.raw_id() == Command::SPEC.id)
+                {
+                    cmds.push(c);
+                }
+            }
+        }
+        let _ = done_tx.send(());
+        cmds
+    });
+    let mut node = EcuNode::new(&EcuConfig::car());
+    let rep = ecu::shell::run_lockstep(&mut node, &mut ecu_ep, 1000, async {
+        let _ = done_rx.await;
+    })
+    .await
+    .unwrap();
+    let cmds = plant.await.unwrap();
+    assert_eq!(rep.frames_in, u64::from(N));
+    assert_eq!(node.counters().good_frames, u64::from(N));
+    let init = EcuConfig::car().supervisor.init_good_frames as usize;
+    assert_eq!(
+        cmds.len(),
+        N as usize,
+        "one command per sensor frame, no held ones"
+    );
+    assert!(
+        cmds[init..].iter().all(|c| c.mode == EcuMode::Active),
+        "{cmds:?}"
+    );
+    for (k, c) in cmds.iter().enumerate() {
+        assert_eq!(usize::from(c.sensor_counter_echo), k % 16);
+    }
+    // The same stream judged on the wall clock: 8 ms between frames is past T_safe.
+    let mut wall = EcuNode::new(&EcuConfig::car());
+    let mut tx = Sender::<SensorSample>::new();
+    for k in 0..N {
+        let f = tx
+            .encode(&SensorSample {
+                position_m: 0.0,
+                accel_mps2: 0.0,
+            })
+            .unwrap();
+        let t = u64::from(k) * 8000;
+        wall.on_frame(&can_protocol::RxFrame { frame: f, t_us: t });
+        wall.on_tick(t + 7000);
+    }
+    assert_ne!(wall.mode(), EcuMode::Active);
+}

@@ -40,12 +40,82 @@ enum Cmd {
         #[arg(long, default_value = "vcan0")]
         channel: String,
     },
+    /// Send `--load` of a `--bitrate` bus in frames of one id on a SocketCAN interface for
+    /// `--duration-s`, paced against absolute time (see `FloodSchedule`); prints what it sent.
+    Flood {
+        /// Interface, e.g. vcan0.
+        #[arg(long)]
+        iface: String,
+        /// Standard (11-bit) id, hex.
+        #[arg(long, value_parser = parse_std_id)]
+        id: u16,
+        /// Data bytes per frame (0-8), filled with a running byte.
+        #[arg(long, default_value_t = 8)]
+        dlc: u8,
+        /// Fraction of the bus, e.g. 0.95.
+        #[arg(long)]
+        load: f64,
+        /// Bit rate the load refers to (bit/s).
+        #[arg(long, default_value_t = 500_000.0)]
+        bitrate: f64,
+        /// Duration (s).
+        #[arg(long, default_value_t = 1.0)]
+        duration_s: f64,
+    },
     /// Print the worst-case bus load at the DBC's nominal cycle times.
     Busload {
         /// Bit rate (bit/s).
         #[arg(long, default_value_t = 500_000.0)]
         bitrate: f64,
     },
+}
+
+fn parse_std_id(s: &str) -> std::result::Result<u16, String> {
+    let v = u16::from_str_radix(s.trim_start_matches("0x"), 16)
+        .map_err(|e| format!("{s}: not a hex id ({e})"))?;
+    if v > 0x7FF {
+        return Err(format!("{s}: beyond the 11-bit range 0x7FF"));
+    }
+    Ok(v)
+}
+
+/// The shell of `canproto flood`: a blocking socket and `std::thread::sleep` to each frame's
+/// due time; the schedule itself is `FloodSchedule` (pure). A full transmit queue drops that
+/// frame (counted, never retried).
+fn flood(iface: &str, id: u16, dlc: u8, load: f64, bitrate: f64, duration_s: f64) -> Result<bool> {
+    use socketcan::{CanSocket, EmbeddedFrame, Socket, StandardId};
+    let sched = can_protocol::tools::FloodSchedule::for_load(load, bitrate, dlc, duration_s)
+        .context("--load, --bitrate and --duration-s must be positive, --dlc at most 8")?;
+    let sock = CanSocket::open(iface).with_context(|| format!("cannot open {iface}"))?;
+    let sid = StandardId::new(id).context("id beyond 11 bits")?;
+    let t0 = std::time::Instant::now();
+    let (mut sent, mut dropped, mut attempted) = (0u64, 0u64, 0u64);
+    let mut data = [0u8; 8];
+    while attempted < sched.total {
+        let n = sched.due(t0.elapsed().as_secs_f64(), attempted);
+        for _ in 0..n {
+            data.iter_mut().for_each(|b| *b = attempted as u8);
+            let f = socketcan::CanFrame::new(sid, &data[..usize::from(dlc)])
+                .context("frame not representable")?;
+            match sock.write_frame(&f) {
+                Ok(()) => sent += 1,
+                Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => dropped += 1,
+                Err(e) => return Err(e).context("write"),
+            }
+            attempted += 1;
+        }
+        let next = std::time::Duration::from_secs_f64(sched.due_at_s(attempted + 1));
+        if let Some(wait) = next.checked_sub(t0.elapsed()) {
+            std::thread::sleep(wait);
+        }
+    }
+    let dt = t0.elapsed().as_secs_f64();
+    println!(
+        "flood: {sent} frames sent ({dropped} dropped on a full queue) in {dt:.3} s = {:.0} frames/s, {:.1} % of {bitrate:.0} bit/s",
+        sent as f64 / dt,
+        100.0 * sent as f64 / dt * f64::from(can_protocol::tools::worst_case_frame_bits(u32::from(dlc))) / bitrate
+    );
+    Ok(true)
 }
 
 fn open_input(file: &str) -> Result<Box<dyn BufRead>> {
@@ -165,6 +235,14 @@ fn main() -> ExitCode {
             protect,
             channel,
         } => encode(&file, protect, &channel),
+        Cmd::Flood {
+            iface,
+            id,
+            dlc,
+            load,
+            bitrate,
+            duration_s,
+        } => flood(&iface, id, dlc, load, bitrate, duration_s),
         Cmd::Busload { bitrate } => {
             let l = bus_load(bitrate);
             for m in &l.messages {

@@ -4,9 +4,13 @@ road 1 with the dead zone, against the in-process lockstep run of the same scena
 Real-time timing cannot hold 1 kHz inside the emulated VM (measured: see
 tests/python/scenarios/vcan-faults.toml), so, as the issue allows, the vcan0 run is in lockstep:
 the plant waits for the ECU's answer to each sensor frame (at most the scenario's
-lockstep_timeout_ms). The ECU runs the tier's VM config (car.toml with max_frame_age_us 2,000
-instead of 500, canlib/rig.py), and the test reports the lockstep timeouts, the frames the ECU
-rejected and the VM's deadline misses beside the metrics. Metrics: within 10 % of the
+lockstep_timeout_ms), and the ECU runs `--timing lockstep`: its supervisor's clock is the
+plant's, one period per sensor frame, as in the in-process lockstep driver. (With the ECU on
+the wall clock, the VM's stalls of several ms between the plant's frames made it leave ACTIVE
+for 1,372 of 15,000 cycles and zero its command for 20 frames each time: RMS 0.328 against
+0.0138 m/s^2.) The ECU's real-time supervision is what the fault matrix tests. The test
+reports the lockstep timeouts and the plant's command counts beside the metrics, and a 3 s
+real-time attempt in the same VM reports its deadline misses. Metrics: within 10 % of the
 in-process run (relative to it).
 """
 
@@ -18,7 +22,7 @@ import subprocess
 import pytest
 
 from canlib.capture import ARTIFACTS, Candump
-from canlib.dbc import REPO_ROOT
+from canlib.dbc import REPO_ROOT, message
 from canlib.measure import record
 from canlib.rig import ECU_IF, RT_PRIO, ecu_config, missing_prerequisites
 from canlib.tools import binary
@@ -42,7 +46,7 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
         f.unlink()
     cap = Candump(out / "candump.log", [ECU_IF])
     ecu_log = open(out / "ecu.log", "wb")
-    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out))],
+    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out)), "--timing", "lockstep"],
                            stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
     try:
         plant = subprocess.run([*(["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []), binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
@@ -74,3 +78,45 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
     record("closed_loop_road1_dead_zone_vcan0_lockstep_vs_inproc", res)
     worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
     assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
+
+
+def test_realtime_attempt_reports_the_vm_deadline_misses():
+    """The same nodes in real time for 3 s in this VM: records the plant's deadline misses and
+    the ECU's supervision counters (the reason the closed loop above runs in lockstep here).
+    Asserts only that both ran and the ECU answered; the figures go to the tier's summary."""
+    import signal
+    import time
+
+    out = ARTIFACTS / "vcan" / "test_closed_loop_realtime"
+    out.mkdir(parents=True, exist_ok=True)
+    for f in out.glob("*"):
+        f.unlink()
+    cap = Candump(out / "candump.log", [ECU_IF])
+    ecu_log = open(out / "ecu.log", "wb")
+    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out))],
+                           stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
+    rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
+    plant = subprocess.Popen([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
+                              "--timing", "realtime", "--metrics", str(out / "plant-metrics.json")],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
+    try:
+        time.sleep(3.0)
+        plant.send_signal(signal.SIGTERM)
+        p_out, p_err = plant.communicate(timeout=60)
+    finally:
+        ecu.terminate()
+        ecu_rc = ecu.wait(20)
+        ecu_log.close()
+        frames = cap.stop()
+    (out / "plant.log").write_text(p_out + p_err)
+    assert plant.returncode == 0, p_err[-2000:]
+    assert ecu_rc == 0, f"ecu exit status {ecu_rc}"
+    rep = json.loads((out / "plant-metrics.json").read_text())
+    shell, node = rep["shell"], rep["summary"]["node"]
+    commands = sum(1 for f in frames if f.id == message("ActuatorCommand").frame_id)
+    res = {"cycles": shell["cycles"], "deadline_misses": shell["deadline_misses"],
+           "max_lateness_us": shell["max_lateness_us"], "mean_lateness_us": round(shell["mean_lateness_us"]),
+           "commands_accepted": node["commands_accepted"], "commands_on_bus": commands,
+           "plant_timeout_cycles": node["timeout_cycles"]}
+    record("closed_loop_realtime_attempt_in_this_vm_3s", res)
+    assert shell["cycles"] > 0 and node["commands_accepted"] > 0, res

@@ -35,7 +35,7 @@ from canlib.dbc import DB, e2e_spec, message
 from canlib.measure import record
 from canlib.report import record_fault
 from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_STATUS, PLANT_IF, PLANT_STATE, PLANT_STATUS,
-                        SENSOR, Analysis, Rig, missing_prerequisites)
+                        SENSOR, Analysis, Rig, binary, missing_prerequisites)
 
 pytestmark = pytest.mark.faults
 
@@ -225,22 +225,21 @@ def test_unknown_id_flood(artifact_dir):
     keeps ACTIVE and answers (>= 95 % of valid sensor frames answered).
 
     vcan has no bitrate, so the load is computed: frames seen in the capture times the DBC bit
-    length of a worst-case stuffed 8-byte standard frame, over the flood's span. Python cannot
-    pace 3,300+ frames/s in the emulated VM (it reached 76 %), so can-utils' cangen sends bursts
-    of 10 frames every 2 ms (nominal 135 % of the bus: measured, sleeps overshoot by ~0.9 ms in
-    the VM, and 4 frames per 1 ms reached only 58 %); -p polls on a full queue instead of
-    dropping."""
+    length of a worst-case stuffed 8-byte standard frame, over the flood's span. The flood is
+    `canproto flood` (95 % asked), which paces against absolute time: Python could not pace
+    3,300+ frames/s in the emulated VM (it reached 76 %), and can-utils' cangen, which sleeps a
+    fixed gap after each burst, reached only 26-60 % there (every late wake-up is lost)."""
     bits = 8 * 8 + 47 + (34 + 8 * 8 - 1) // 4  # worst-case stuffed 8-byte standard frame
-    burst, gap_ms = 10, 2.0
-    n = int(burst / (gap_ms / 1000.0) * 1.0)  # 1 s
     unknown = 0x7FE
     assert unknown not in [m.frame_id for m in DB.messages]
     with Rig(artifact_dir) as rig:
         _started(rig)
         t0 = time.time()
         rig.event("flood start")
-        subprocess.run(["cangen", ECU_IF, "-I", f"{unknown:03X}", "-L", "8", "-D", "r", "-g", str(gap_ms),
-                        "-c", str(burst), "-n", str(n), "-p", "10"], check=True, timeout=60)
+        flood = subprocess.run([binary("canproto"), "flood", "--iface", ECU_IF, "--id", f"{unknown:03X}",
+                                "--dlc", "8", "--load", "0.95", "--duration-s", "1"],
+                               check=True, timeout=60, capture_output=True, text=True)
+        (rig.dir / "flood.txt").write_text(flood.stdout + flood.stderr)
         t1 = time.time()
         rig.event("flood end")
         rig.sleep(RECOVER_S / 2)
