@@ -20,6 +20,12 @@
 //! dead-zone before the disturbance observer has to. The observer (eq 23/32) is fed
 //! [`DeadZoneInverse::modelled_force`] of the command sent, i.e. the force the ECU believes it
 //! applied, in the law's units.
+//!
+//! [`JumpAdaptation`] (optional, `adapt_gain`): corrects the inverse's width on line from the
+//! step a bound error leaves in eq (23)'s measured disturbance at each sign change of the
+//! command. On rig-bridge's Table 5 (road 3, w = 100): exact 92.7 % (fixed 93.0 %), both
+//! bounds +-20 % off 87.3-87.9 % (fixed 38.7-76.4 %); a shifted centre (one bound +20 %, the
+//! other -20 %) is not corrected (77 %). See `ecu/config/rig.toml` for the whole table.
 
 /// Dead-zone inverse with a linear blend band around zero. Build with [`DeadZoneInverse::new`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,6 +126,138 @@ impl DeadZoneInverse {
     }
 }
 
+/// Most samples on each side of a branch change used by [`JumpAdaptation`].
+pub const JUMP_WINDOW: usize = 6;
+/// Fewest samples before a change for the trend fit.
+const MIN_BEFORE: usize = 3;
+
+/// Optional on-line correction of a [`DeadZoneInverse`]'s bounds from the step its error
+/// leaves in eq (23)'s measured disturbance when the command changes branch. With the bounds
+/// off, the force on a branch is off by `e = m (b_hat - b)`; d1 itself is continuous, so at a
+/// change from branch A to B the measured d1 steps by about `(e_B - e_A) / m_s0`. The step is
+/// the mean, over the samples after the change (up to `JUMP_WINDOW`, until the next change), of
+/// the measured d1 minus the straight line fitted to the samples before it (3 to
+/// `JUMP_WINDOW` on branch A; samples inside the blend band are skipped). Each event moves
+/// `b_B` by `-gain m_s0 step / (2 m)` and `b_A` by the opposite, projected onto
+/// `[0, 2 b_configured]` (sign kept). [`JumpAdaptation::push`] is the whole update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JumpAdaptation {
+    /// Fraction of each measured step corrected per event (0 < gain <= 1).
+    pub gain: f64,
+    /// Nominal sprung mass m_s0 of the law [kg].
+    pub m_s0: f64,
+    b_l0: f64,
+    b_r0: f64,
+    /// Samples on the current branch (the newest last), at most `JUMP_WINDOW`.
+    cur: [f64; JUMP_WINDOW],
+    n_cur: usize,
+    branch: i8,
+    /// The run before the last change (its length, 0 = none usable).
+    before: [f64; JUMP_WINDOW],
+    n_before: usize,
+    events: u64,
+}
+
+impl JumpAdaptation {
+    /// Adaptation around the configured bounds of `inv`.
+    pub fn new(inv: &DeadZoneInverse, gain: f64, m_s0: f64) -> Self {
+        Self {
+            gain,
+            m_s0,
+            b_l0: inv.b_l,
+            b_r0: inv.b_r,
+            cur: [0.0; JUMP_WINDOW],
+            n_cur: 0,
+            branch: 0,
+            before: [0.0; JUMP_WINDOW],
+            n_before: 0,
+            events: 0,
+        }
+    }
+
+    /// Corrections made so far.
+    pub fn events(&self) -> u64 {
+        self.events
+    }
+
+    /// One sample: `d1` measured (eq 23) with the command whose modelled force was `v_prev`.
+    /// Returns the corrected inverse (`inv` unchanged between events or on non-finite input).
+    pub fn push(&mut self, inv: &DeadZoneInverse, v_prev: f64, d1: f64) -> DeadZoneInverse {
+        if !(d1.is_finite() && v_prev.is_finite()) {
+            self.n_cur = 0;
+            self.n_before = 0;
+            self.branch = 0;
+            return *inv;
+        }
+        let b: i8 = if v_prev >= inv.blend {
+            1
+        } else if v_prev <= -inv.blend {
+            -1
+        } else {
+            return *inv; // inside the blend band: skipped
+        };
+        let mut out = *inv;
+        if b != self.branch {
+            // A change ends the run after the previous change: correct with it first.
+            if self.n_before >= MIN_BEFORE && self.n_cur > 0 {
+                out = self.correct(&out, self.branch);
+            }
+            self.before = self.cur;
+            self.n_before = if self.branch == -b { self.n_cur } else { 0 };
+            self.n_cur = 0;
+            self.branch = b;
+        }
+        if self.n_cur == JUMP_WINDOW {
+            self.cur.rotate_left(1);
+            self.cur[JUMP_WINDOW - 1] = d1;
+        } else {
+            self.cur[self.n_cur] = d1;
+            self.n_cur += 1;
+        }
+        if self.n_cur == JUMP_WINDOW && self.n_before >= MIN_BEFORE {
+            // The run after a change is complete: correct once; it is history from now on.
+            out = self.correct(&out, b);
+        }
+        out
+    }
+
+    /// The step at the change into branch `to`: the samples after (`cur`, `n_cur`) against
+    /// the line through the samples before (`before`, `n_before`).
+    fn correct(&mut self, inv: &DeadZoneInverse, to: i8) -> DeadZoneInverse {
+        let nb = self.n_before;
+        let before = &self.before[..nb];
+        let n = nb as f64;
+        let tm = (n - 1.0) / 2.0;
+        let ym = before.iter().sum::<f64>() / n;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (i, y) in before.iter().enumerate() {
+            let t = i as f64 - tm;
+            sxy += t * (y - ym);
+            sxx += t * t;
+        }
+        let slope = sxy / sxx;
+        let after = &self.cur[..self.n_cur];
+        let mut r = 0.0;
+        for (j, y) in after.iter().enumerate() {
+            let t = n + j as f64 - tm;
+            r += y - (ym + slope * t);
+        }
+        let step = r / after.len() as f64;
+        self.n_before = 0;
+        let d = self.gain * self.m_s0 * step / (2.0 * inv.m);
+        if !d.is_finite() {
+            return *inv;
+        }
+        self.events += 1;
+        let mut out = *inv;
+        // Branch B (`to`) moves by -d, branch A by +d.
+        let (dr, dl) = if to > 0 { (-d, d) } else { (d, -d) };
+        out.b_r = (out.b_r + dr).clamp(0.0, 2.0 * self.b_r0);
+        out.b_l = (out.b_l + dl).clamp(2.0 * self.b_l0, 0.0);
+        out
+    }
+}
+
 /// Overflow saturates at the largest finite value (an `m` below 1 can overflow `v / m`).
 #[inline]
 fn finite(x: f64) -> f64 {
@@ -198,6 +336,68 @@ mod tests {
         }
         assert_eq!(d.invert(f64::NAN), 0.0);
         assert_eq!(d.modelled_force(f64::NAN), 0.0);
+    }
+
+    /// Feeds `n` samples of d1 = `f(k)` on branch `v` (a modelled force) through `a`.
+    fn feed(
+        a: &mut JumpAdaptation,
+        inv: DeadZoneInverse,
+        k0: usize,
+        n: usize,
+        v: f64,
+        f: impl Fn(usize) -> f64,
+    ) -> DeadZoneInverse {
+        let mut inv = inv;
+        for k in k0..k0 + n {
+            inv = a.push(&inv, v, f(k));
+        }
+        inv
+    }
+
+    #[test]
+    fn a_step_at_a_branch_change_corrects_the_width() {
+        let ramp = |k: usize| 0.1 * k as f64 - 3.0;
+        // A pure ramp across changes: no step, nothing moves.
+        let mut a = JumpAdaptation::new(&paper(), 1.0, 2.0);
+        let inv = feed(&mut a, paper(), 0, 8, 5.0, ramp);
+        let inv = feed(&mut a, inv, 8, 8, -5.0, ramp);
+        let inv = feed(&mut a, inv, 16, 8, 5.0, ramp);
+        assert_eq!(a.events(), 2);
+        assert!((inv.b_r() - 2.0).abs() < 1e-12 && (inv.b_l() + 3.0).abs() < 1e-12);
+        // + to -: d1 steps up by 0.9 m/s^2 (the left branch gives more force than modelled
+        // relative to the right): step 0.9, d = gain m_s0 step / (2 m) = 0.5; b_l moves down
+        // by 0.5, b_r up by 0.5. Samples inside the blend band are skipped.
+        let mut a = JumpAdaptation::new(&paper(), 1.0, 2.0);
+        let inv = feed(&mut a, paper(), 0, 8, 5.0, ramp);
+        let inv = feed(&mut a, inv, 8, 2, 0.01, |_| 100.0);
+        let inv = feed(&mut a, inv, 10, 6, -5.0, |k| ramp(k - 2) + 0.9);
+        assert_eq!(a.events(), 1);
+        assert!((inv.b_l() + 3.5).abs() < 1e-9, "{inv:?}");
+        assert!((inv.b_r() - 2.5).abs() < 1e-9, "{inv:?}");
+        // Projection onto [2 b_l0, 0] and [0, 2 b_r0].
+        let mut a = JumpAdaptation::new(&paper(), 1.0, 2.0);
+        let inv = feed(&mut a, paper(), 0, 8, 5.0, |_| 0.0);
+        let inv = feed(&mut a, inv, 8, 6, -5.0, |_| 1e6);
+        assert_eq!((inv.b_l(), inv.b_r()), (-6.0, 4.0));
+    }
+
+    #[test]
+    fn adaptation_never_lets_nan_in() {
+        let mut a = JumpAdaptation::new(&paper(), 0.5, 2.0);
+        let mut inv = paper();
+        for k in 0..400 {
+            let v = if (k / 7) % 2 == 0 { 4.0 } else { -4.0 };
+            let d1 = match k % 13 {
+                0 => f64::NAN,
+                5 => f64::INFINITY,
+                _ => (k as f64 * 0.37).sin(),
+            };
+            let vp = if k % 17 == 0 { f64::NAN } else { v };
+            inv = a.push(&inv, vp, d1);
+            assert!(inv.b_l().is_finite() && inv.b_r().is_finite(), "{k}");
+            assert!(inv.b_l() <= 0.0 && inv.b_r() >= 0.0);
+            assert!(inv.invert(v).is_finite());
+        }
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! the value and the allowed range; unknown keys are errors; LDO-SMC gains are checked for
 //! discrete-time stability at the configured period ([`crate::stability`]).
 
-use crate::compensation::DeadZoneInverse;
+use crate::compensation::{DeadZoneInverse, JumpAdaptation};
 use crate::controller::{InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
 use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
@@ -305,10 +305,15 @@ pub struct ActuatorCompensationConfig {
     /// Blend half-width around v = 0 in law units (> 0, default 0.05).
     #[serde(default = "default_blend")]
     pub blend: f64,
+    /// Fraction of each measured branch-change step corrected in the bounds
+    /// ([`JumpAdaptation`]; 0 = fixed bounds, the default; at most 1).
+    #[serde(default)]
+    pub adapt_gain: f64,
 }
 
 impl ActuatorCompensationConfig {
-    /// Section 6's emulated dead-zone (m = 1.8, b_l = -3, b_r = 2), blend 0.05.
+    /// Section 6's emulated dead-zone (m = 1.8, b_l = -3, b_r = 2), blend 0.05, bounds
+    /// corrected on line with gain 0.5.
     pub const fn rig_dead_zone() -> Self {
         Self {
             kind: CompensationKind::DeadZoneInverse,
@@ -316,6 +321,7 @@ impl ActuatorCompensationConfig {
             b_l: -3.0,
             b_r: 2.0,
             blend: 0.05,
+            adapt_gain: 0.5,
         }
     }
 
@@ -337,6 +343,12 @@ impl ActuatorCompensationConfig {
         range("actuator_compensation.b_l", self.b_l, -1e3, 0.0)?;
         range("actuator_compensation.b_r", self.b_r, 0.0, 1e3)?;
         range("actuator_compensation.blend", self.blend, 1e-6, 1e3)?;
+        range(
+            "actuator_compensation.adapt_gain",
+            self.adapt_gain,
+            0.0,
+            1.0,
+        )?;
         Ok(match self.kind {
             CompensationKind::None => None,
             CompensationKind::DeadZoneInverse => Some(inv),
@@ -756,7 +768,16 @@ impl EcuConfig {
             v_max: self.limits.v_max,
             rate_max: self.limits.rate_max_per_s,
         };
-        EcuCore::new(estimator, controller, limits, dt).with_compensation(self.compensation())
+        let comp = self.compensation();
+        let adaptation = match (comp, self.actuator_compensation) {
+            (Some(inv), Some(a)) if a.adapt_gain > 0.0 => {
+                Some(JumpAdaptation::new(&inv, a.adapt_gain, p.m_s0))
+            }
+            _ => None,
+        };
+        EcuCore::new(estimator, controller, limits, dt)
+            .with_compensation(comp)
+            .with_adaptation(adaptation, p)
     }
 
     /// The supervisor configuration.
@@ -890,6 +911,9 @@ mod tests {
             ("b_r", "inf"),
             ("blend", "0.0"),
             ("blend", "-1.0"),
+            ("adapt_gain", "1.5"),
+            ("adapt_gain", "-0.1"),
+            ("adapt_gain", "nan"),
         ] {
             let mut t = String::from("[actuator_compensation]\nkind = \"dead-zone-inverse\"\n");
             for (k, v) in [
@@ -897,6 +921,7 @@ mod tests {
                 ("b_l", "-3.0"),
                 ("b_r", "2.0"),
                 ("blend", "0.05"),
+                ("adapt_gain", "0.5"),
             ] {
                 let v = if k == key { bad } else { v };
                 t.push_str(&format!("{k} = {v}\n"));

@@ -2,7 +2,7 @@
 //! limit), then feed the applied command back to the controller (eq 32) and the estimator.
 //! Static dispatch over enums: no heap, no virtual call per cycle.
 
-use crate::compensation::DeadZoneInverse;
+use crate::compensation::{DeadZoneInverse, JumpAdaptation};
 use crate::controller::{
     ControlOutput, Controller, ControllerInput, LdoSmc, LdoSmcParams, ObserverForm, Passive,
     Skyhook,
@@ -154,6 +154,9 @@ pub struct EcuCore {
     pub dt: f64,
     /// Actuator pre-compensation after the limits (None: the command goes out as computed).
     pub compensation: Option<DeadZoneInverse>,
+    /// Optional on-line correction of the compensation's bounds (None: fixed).
+    pub adaptation: Option<JumpAdaptation>,
+    nominal: Option<LdoSmcParams>,
     v_eff: f64,
     v_sent: f64,
 }
@@ -172,6 +175,8 @@ impl EcuCore {
             limits,
             dt,
             compensation: None,
+            adaptation: None,
+            nominal: None,
             v_eff: 0.0,
             v_sent: 0.0,
         }
@@ -181,6 +186,14 @@ impl EcuCore {
     /// [`crate::compensation`]).
     pub fn with_compensation(mut self, c: Option<DeadZoneInverse>) -> Self {
         self.compensation = c;
+        self
+    }
+
+    /// The same core correcting its compensation's bounds on line ([`JumpAdaptation`]) with
+    /// the law's nominal model `nominal` (eq 23). Without a compensation it does nothing.
+    pub fn with_adaptation(mut self, a: Option<JumpAdaptation>, nominal: LdoSmcParams) -> Self {
+        self.adaptation = a;
+        self.nominal = Some(nominal);
         self
     }
 
@@ -196,8 +209,8 @@ impl EcuCore {
 
     /// Compensation of a limited law command: (sent command, its modelled effect).
     #[inline]
-    fn compensate(&self, p: Protected) -> Protected {
-        match self.compensation {
+    fn compensate(&self, comp: Option<DeadZoneInverse>, p: Protected) -> Protected {
+        match comp {
             None => p,
             Some(c) => {
                 let u_raw = c.invert(p.v);
@@ -219,8 +232,21 @@ impl EcuCore {
     pub fn step(&mut self, y: &Measurement, active: bool) -> Option<CoreOutput> {
         let estimate = self.estimator.update(y, self.v_eff);
         let control = self.controller.compute(&estimate);
+        let mut adapt = self.adaptation;
+        let comp = match (
+            self.compensation,
+            adapt.as_mut(),
+            self.nominal,
+            estimate.accel,
+        ) {
+            (Some(c), Some(a), Some(p), Some(acc)) if active => {
+                let d1 = acc - p.nominal_accel(estimate.x1, estimate.x2, self.v_eff);
+                Some(a.push(&c, self.v_eff, d1))
+            }
+            (c, ..) => c,
+        };
         let applied = if active {
-            self.compensate(self.limits.apply(control.v, self.v_eff, self.dt))
+            self.compensate(comp, self.limits.apply(control.v, self.v_eff, self.dt))
         } else {
             Protected::default()
         };
@@ -236,6 +262,8 @@ impl EcuCore {
             return None;
         }
         self.controller.commit(applied.v_effective);
+        self.compensation = comp;
+        self.adaptation = adapt;
         self.v_eff = applied.v_effective;
         self.v_sent = applied.v;
         Some(CoreOutput {
@@ -301,7 +329,6 @@ mod tests {
     #[test]
     fn the_inverse_goes_out_and_its_modelled_force_goes_to_eq_32() {
         let (mut off, mut on) = cores();
-        let inv = on.compensation.unwrap();
         for k in 0..200 {
             let t = f64::from(k) * 1e-3;
             let y = Measurement {
@@ -310,6 +337,7 @@ mod tests {
             };
             let a = off.step(&y, true).unwrap();
             let b = on.step(&y, true).unwrap();
+            let inv = on.compensation.unwrap(); // the (adapted) inverse this step used
             assert_eq!(
                 a.applied.v, a.applied.v_effective,
                 "no compensation: unchanged"
@@ -325,7 +353,9 @@ mod tests {
         on.set_applied(0.0);
         assert_eq!((on.v_applied(), on.v_effective()), (0.0, 0.0));
         on.set_applied(4.0);
-        assert!((on.v_effective() - 3.6).abs() < 1e-12);
+        let inv = on.compensation.unwrap();
+        assert_eq!(on.v_effective(), inv.modelled_force(4.0));
+        assert!((on.v_effective() - 1.8 * (4.0 - inv.b_r())).abs() < 1e-12);
     }
 
     #[test]

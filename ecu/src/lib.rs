@@ -14,8 +14,9 @@
 //! - [`core`]: estimate -> control -> protect (saturation, rate limit) -> commit the applied
 //!   command to eq (32) and the estimator. [`supervisor`]: INIT/ACTIVE/DEGRADED/SAFE/FAULT.
 //! - [`compensation`]: optional dead-zone inverse after the limits (`[actuator_compensation]`,
-//!   off unless configured; it assumes the dead-zone is known). The core sends the inverse
-//!   and feeds eq (32) the force its model gives for what was sent.
+//!   off unless configured; it assumes the dead-zone is known), its width optionally
+//!   corrected on line. The core sends the inverse and feeds eq (32) the force its model
+//!   gives for what was sent.
 //! - [`node`]: [`node::EcuNode`] (`on_frame`, `on_tick`, fixed-capacity output, no heap per
 //!   cycle), [`config`]: TOML, [`shell`]: tokio loop on any transport.
 //!

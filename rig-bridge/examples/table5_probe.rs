@@ -1,5 +1,5 @@
 //! Development probe: Table 5 rows of the simulated bench with knobs from the environment
-//! (`W` observer pole, `CPM` encoder counts/m, `NOISE` accel density, `VOLTAGE=1` plain
+//! (`W` observer pole, `DUR` record [s], `CPM` encoder counts/m, `NOISE` accel density, `VOLTAGE=1` plain
 //! H-bridge, `KE` back-EMF constant, `TABLE=1` print the formatted table).
 //! `cargo run --release -p rig-bridge --example table5_probe`
 use rig_bridge::calibration::{ActuatorModel, DriveMode};
@@ -16,6 +16,9 @@ fn main() {
         c.encoders.sprung_counts_per_metre = v;
         c.encoders.unsprung_counts_per_metre = v;
         c.encoders.road_counts_per_metre = v;
+    }
+    if let Some(v) = env("DUR") {
+        opts.duration_s = v;
     }
     if let Some(v) = env("NOISE") {
         c.sim.accel_noise_density = v;
@@ -38,6 +41,9 @@ fn main() {
     comp.b_r *= env("DZR").unwrap_or(1.0);
     if let Some(b) = env("BLEND") {
         comp.blend = b;
+    }
+    if let Some(r) = env("ADAPT") {
+        comp.adapt_gain = r;
     }
     let dzc = env("DZC").is_some();
     let hystc = env("HYSTC").is_some();

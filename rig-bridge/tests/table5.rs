@@ -31,7 +31,7 @@ fn hysteresis_cuts_rms_acceleration_by_at_least_90_percent() {
 
 /// The dead-zone row with the ECU's dead-zone inverse after the unchanged law (Section 6's
 /// gains; `[actuator_compensation] kind = "dead-zone-inverse"` with the emulated dead-zone's
-/// m = 1.8, [-3, 2]). It assumes the dead-zone is known.
+/// m = 1.8, [-3, 2], width corrected on line). It assumes the dead-zone is known.
 #[test]
 fn dead_zone_cuts_rms_acceleration_by_at_least_90_percent() {
     let c = cut(Case::DeadZoneInverse);
@@ -48,7 +48,7 @@ fn dead_zone_cuts_rms_acceleration_by_at_least_90_percent() {
             continuous-time path). Inside the dead-zone [-3, 2] the loop gain is zero and the \
             observer integrates the acceleration error with gain m_s0 w to cross it, so every \
             force reversal costs a velocity error of about (b_r - b_l) / (m_s0 w) = 0.025 m/s. \
-            With the dead-zone inverse (known dead-zone) the row reaches 93.0 %"]
+            With the dead-zone inverse (known dead-zone) the row reaches 92.7 %"]
 fn dead_zone_without_compensation_cuts_rms_acceleration_by_at_least_90_percent() {
     let c = cut(Case::DeadZone);
     assert!(
@@ -95,4 +95,31 @@ fn the_bench_stays_inside_its_limits_and_every_command_is_accepted() {
     let p = row(Case::Passive);
     assert_eq!(p.peak_motor_current_a, 0.0);
     assert!(p.ours.rms_accel_mps2 > 0.1, "{p:?}");
+}
+
+/// Regression guard (not the issue's acceptance): the ECU's dead-zone bounds both 20 % off,
+/// narrow and wide. Measured 87.9 % / 87.3 % with the on-line width correction (fixed
+/// inverse: 76.4 % / 38.7 %).
+#[test]
+fn the_inverse_with_bounds_20_percent_off_keeps_85_percent() {
+    use ecu::config::CompensationKind;
+    use rig_bridge::table5::run_case;
+    let opts = Options::default();
+    for scale in [0.8, 1.2] {
+        let mut cfg = rig_ecu_config(&opts.calibration)
+            .with_compensation_kind(CompensationKind::DeadZoneInverse);
+        let a = cfg.actuator_compensation.as_mut().unwrap();
+        a.b_l *= scale;
+        a.b_r *= scale;
+        cfg.validate().unwrap();
+        let mut node = ecu::node::EcuNode::new(&cfg);
+        let r = run_case(Case::DeadZoneInverse, &opts, Some(&mut node)).unwrap();
+        let c = rms_reduction(row(Case::Passive), &r);
+        println!("bounds x{scale}: cut {:.1} %", 100.0 * c);
+        assert!(
+            c >= 0.85,
+            "bounds x{scale}: RMS cut {:.1} % < 85 %",
+            100.0 * c
+        );
+    }
 }
