@@ -2,7 +2,7 @@
 //!
 //! `rig-bridge --can <iface> --calibration <file.toml> [--bench linux|sim] [--road rig-3]
 //! [--actuator ideal|dead-zone|hysteresis] [--timing realtime|lockstep]
-//! [--lockstep-timeout-ms 100] [--duration-s S] [--metrics FILE.json]`
+//! [--lockstep-timeout-ms 100] [--lockstep-start-wait-ms 0] [--duration-s S] [--metrics FILE.json]`
 //!
 //! SIGTERM / SIGINT: motor off, final PlantStatus (STOPPED), exit 0. SIGUSR1: reset a latched
 //! e-stop (only if the e-stop input is released). `--duration-s` stops after that much bus time.
@@ -76,6 +76,10 @@ struct Args {
     /// (0: never wait, for a run without an ECU such as the passive row).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=60_000))]
     lockstep_timeout_ms: u64,
+    /// Lockstep: wait up to this long [ms] for the ECU's first answer before the bench moves,
+    /// re-sending cycle 0's sensor frame every --lockstep-timeout-ms (0: no wait).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=600_000))]
+    lockstep_start_wait_ms: u64,
     /// Stop after this much bus time [s] (default: run until SIGTERM).
     #[arg(long)]
     duration_s: Option<f64>,
@@ -140,6 +144,7 @@ fn main() -> Result<()> {
     let opts = RunOptions {
         timing: args.timing,
         lockstep_timeout: std::time::Duration::from_millis(args.lockstep_timeout_ms),
+        start_wait: std::time::Duration::from_millis(args.lockstep_start_wait_ms),
         max_cycles,
     };
     match args.bench {
@@ -179,6 +184,7 @@ fn main() -> Result<()> {
 struct RunOptions {
     timing: Timing,
     lockstep_timeout: std::time::Duration,
+    start_wait: std::time::Duration,
     max_cycles: Option<u64>,
 }
 
@@ -206,6 +212,7 @@ fn metrics_json(
             "cycles": s.cycles,
             "deadline_misses": s.deadline_misses,
             "lockstep_timeouts": s.lockstep_timeouts,
+            "start_resends": s.start_resends,
             "bench_errors": s.bench_errors,
             "frames_sent": s.tx.sent,
             "tx_queue_full": s.tx.queue_full,
@@ -273,6 +280,7 @@ async fn run<B: Bench>(
                     cycle_us: CYCLE_US,
                     timeout: opts.lockstep_timeout,
                     max_cycles: opts.max_cycles,
+                    start_wait: opts.start_wait,
                 },
                 on_cycle,
             )
@@ -280,11 +288,12 @@ async fn run<B: Bench>(
         }
     };
     tracing::info!(
-        "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
+        "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} start re-sends, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
         summary.reason,
         summary.cycles,
         summary.deadline_misses,
         summary.lockstep_timeouts,
+        summary.start_resends,
         summary.bench_errors,
         summary.tx.sent,
         summary.tx.queue_full,

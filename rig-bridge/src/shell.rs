@@ -9,7 +9,10 @@
 //!   then advances anyway (counted), so it never hangs. Received frames are stamped with the
 //!   cycle's virtual time, as the in-process lockstep bus of [`crate::table5`] stamps them, so
 //!   a run over SocketCAN in lockstep matches the in-process Table 5 run. For a slow machine
-//!   (the emulated VM of the vcan tier), where real time cannot hold 1 kHz.
+//!   (the emulated VM of the vcan tier), where real time cannot hold 1 kHz. With a
+//!   `start_wait`, cycle 0 waits up to that long for its first answer, re-sending its sensor
+//!   frame every `timeout`, before the bench moves: the run starts when the ECU is there (an
+//!   ECU started first would see no sensor frame for T_safe and begin in SAFE).
 
 use crate::bench::{Bench, BenchDrive};
 use crate::node::{Actuation, BridgeNode};
@@ -47,6 +50,8 @@ pub struct RunSummary {
     pub final_status_sent: bool,
     /// Lockstep: cycles advanced without an answering command.
     pub lockstep_timeouts: u64,
+    /// Lockstep: sensor frames of cycle 0 re-sent while waiting for the ECU (`start_wait`).
+    pub start_resends: u64,
 }
 
 impl RunSummary {
@@ -59,6 +64,7 @@ impl RunSummary {
             tx: TxStats::default(),
             final_status_sent: false,
             lockstep_timeouts: 0,
+            start_resends: 0,
         }
     }
 }
@@ -248,14 +254,18 @@ pub struct LockstepOptions {
     pub timeout: Duration,
     /// Stop after this many cycles (None: until the shutdown future completes).
     pub max_cycles: Option<u64>,
+    /// Cycle 0 only: wait up to this long for the first answer, re-sending the sensor frame
+    /// every `timeout` (zero: cycle 0 is like every other cycle).
+    pub start_wait: Duration,
 }
 
 impl Default for LockstepOptions {
     fn default() -> Self {
         LockstepOptions {
             cycle_us: 1000,
-            timeout: Duration::from_millis(20),
+            timeout: Duration::from_millis(100),
             max_cycles: None,
+            start_wait: Duration::ZERO,
         }
     }
 }
@@ -279,6 +289,7 @@ where
 {
     tokio::pin!(shutdown);
     let mut s = RunSummary::new();
+    let start_deadline = Instant::now() + opts.start_wait;
     'run: loop {
         if opts.max_cycles.is_some_and(|m| s.cycles >= m) {
             break;
@@ -288,7 +299,7 @@ where
             node.reset_estop();
         }
         sense_and_send(node, bench, transport, &mut s, now_us);
-        let wall_deadline = Instant::now() + opts.timeout;
+        let mut wall_deadline = Instant::now() + opts.timeout;
         loop {
             let r = tokio::select! {
                 biased;
@@ -303,6 +314,12 @@ where
                     if node.answered() {
                         break;
                     }
+                }
+                Ok(None) if s.cycles == 0 && Instant::now() < start_deadline => {
+                    // Waiting for the ECU: the bench holds still, the sensor frame goes again.
+                    s.start_resends += 1;
+                    sense_and_send(node, bench, transport, &mut s, now_us);
+                    wall_deadline = Instant::now() + opts.timeout;
                 }
                 Ok(None) => {
                     s.lockstep_timeouts += 1;

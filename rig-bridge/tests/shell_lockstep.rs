@@ -21,8 +21,16 @@ fn bench(cal: &Calibration) -> SimBench {
 
 /// A stand-in ECU task: answers every sensor frame with v = k (the k-th answer), echoing its
 /// counter; returns the number of answers and the last PlantStatus it saw.
-fn echo_ecu(mut ep: can_protocol::Endpoint) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
+fn echo_ecu(
+    mut ep: can_protocol::Endpoint,
+    start_after: Duration,
+) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
     tokio::spawn(async move {
+        // A late ECU: whatever was sent before it started never reaches it.
+        if !start_after.is_zero() {
+            tokio::time::sleep(start_after).await;
+            while ep.try_recv().is_some() {}
+        }
         let mut tx = Sender::<Command>::new();
         let mut rx_sensor = Receiver::<SensorSample>::new();
         let mut answered = 0u32;
@@ -59,7 +67,7 @@ fn echo_ecu(mut ep: can_protocol::Endpoint) -> tokio::task::JoinHandle<(u32, Opt
 async fn lockstep_applies_each_answer_in_its_own_cycle() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
-    let ecu = echo_ecu(bus.endpoint("ecu"));
+    let ecu = echo_ecu(bus.endpoint("ecu"), Duration::ZERO);
     let cal = Calibration::sim_default();
     let mut b = bench(&cal);
     let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
@@ -74,6 +82,7 @@ async fn lockstep_applies_each_answer_in_its_own_cycle() {
             cycle_us: 1000,
             timeout: Duration::from_millis(200),
             max_cycles: Some(40),
+            ..LockstepOptions::default()
         },
         &mut |_, act| applied.push(act.v_applied),
     )
@@ -112,6 +121,7 @@ async fn lockstep_never_hangs_without_an_ecu() {
             cycle_us: 1000,
             timeout: Duration::from_millis(2),
             max_cycles: Some(20),
+            ..LockstepOptions::default()
         },
         &mut |_, _| {},
     )
@@ -142,6 +152,7 @@ async fn lockstep_stops_on_the_shutdown_future() {
             cycle_us: 1000,
             timeout: Duration::from_millis(1),
             max_cycles: None,
+            ..LockstepOptions::default()
         },
         &mut |_, _| {},
     )
@@ -156,4 +167,43 @@ async fn lockstep_stops_on_the_shutdown_future() {
         }
     }
     assert_eq!(last.unwrap().state, PlantState::Stopped);
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_start_wait_holds_the_bench_until_the_ecu_answers() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ep = bus.endpoint("rig-bridge");
+    let ecu = echo_ecu(bus.endpoint("ecu"), Duration::from_millis(50));
+    let cal = Calibration::sim_default();
+    let mut b = bench(&cal);
+    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let mut applied = Vec::new();
+    let summary = run_lockstep(
+        &mut node,
+        &mut b,
+        &mut ep,
+        std::future::pending::<()>(),
+        || false,
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(2),
+            max_cycles: Some(30),
+            start_wait: Duration::from_secs(5),
+        },
+        &mut |b: &mut SimBench, act| applied.push((b.truth().t_s, act.v_applied)),
+    )
+    .await;
+    drop(ep);
+    assert_eq!(summary.cycles, 30);
+    assert!(summary.start_resends >= 5, "{summary:?}");
+    assert_eq!(summary.lockstep_timeouts, 0, "{summary:?}");
+    // The bench had not moved while cycle 0 waited; every cycle applied an answer
+    // (consecutive answers carry consecutive v mod 4).
+    assert_eq!(applied[0].0, 0.0);
+    let v0 = applied[0].1;
+    for (k, (_, v)) in applied.iter().enumerate() {
+        assert_eq!(*v, (v0 + k as f64) % 4.0, "cycle {k}: {applied:?}");
+    }
+    let (answered, _) = ecu.await.unwrap();
+    assert!(answered >= 30);
 }

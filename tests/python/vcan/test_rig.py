@@ -8,7 +8,8 @@ the simulated bench's ground-truth metrics (`--metrics`, Table 5's columns); the
 RMS sprung acceleration within 10 % of the in-process row of the same actuator, a clean exit
 of both nodes, and for hysteresis the RMS cut against passive >= 90 % (issue 7's floor). The
 dead-zone cut is printed and recorded, not asserted (56 % in-process, a known shortfall).
-Passive is the bridge alone on vcan0 (no ECU: motor off), compared the same way.
+Passive is the bridge alone on vcan0 (no ECU: motor off), compared the same way. The bridge
+starts first and holds its bench at rest until the ECU answers (--lockstep-start-wait-ms).
 
 Timing: real time cannot hold 1 kHz inside the emulated VM (plant-emulator there missed 10,095
 of 10,308 deadlines, tests/python/scenarios/vcan-faults.toml), so the bridge runs in lockstep:
@@ -24,7 +25,8 @@ in-process run sets them and as the tier does for car.toml (canlib/rig.py): the 
 position_step_m = the bench's encoder step (1 / sprung_counts_per_metre of the calibration, as
 rig_bridge::table5::rig_ecu_config tells the in-process ECU), max_frame_age_us raised to the
 tier's VM value and sched_fifo_priority to the tier's. T_safe and every controller value are
-rig.toml's. CANTEST_RIG_ECU_CONFIG=<file> runs another config.
+rig.toml's. CANTEST_RIG_ECU_CONFIG=<file> runs another config and
+CANTEST_RIG_LOCKSTEP_TIMEOUT_MS another timeout (diagnostics).
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ CALIBRATION = REPO_ROOT / "rig-bridge" / "config" / "sim-bench.toml"
 RIG_TOML = REPO_ROOT / "ecu" / "config" / "rig.toml"
 ROAD = "rig-3"
 DURATION_S = 15.0  # Table 5's record (plant_emulator::passive::PAPER_RECORD_S), as tables --rig
-LOCKSTEP_TIMEOUT_MS = VM_MAX_FRAME_AGE_US // 1000
+LOCKSTEP_TIMEOUT_MS = int(os.environ.get("CANTEST_RIG_LOCKSTEP_TIMEOUT_MS", VM_MAX_FRAME_AGE_US // 1000))
+START_WAIT_S = 120  # the bridge's wait for the ECU's first answer (the VM loads binaries slowly)
 TOLERANCE = 0.10  # RMS sprung acceleration, relative to the in-process run
 FLOOR = 0.90  # issue 7: RMS cut against passive
 OUT = ARTIFACTS / "vcan" / "test_rig"
@@ -137,6 +140,7 @@ def bridge_argv(case: str, out: Path, timeout_ms: int) -> list[str]:
     return [*chrt, str(binary("rig-bridge")), "--can", ECU_IF, "--calibration", str(CALIBRATION),
             "--bench", "sim", "--road", ROAD, "--actuator", "ideal" if case == "passive" else case,
             "--timing", "lockstep", "--lockstep-timeout-ms", str(timeout_ms),
+            "--lockstep-start-wait-ms", str(0 if case == "passive" else START_WAIT_S * 1000),
             "--duration-s", str(DURATION_S), "--metrics", str(out / "bridge-metrics.json")]
 
 
@@ -170,30 +174,37 @@ def run_case(case: str) -> dict:
         f.unlink()
     cap = Candump(out / "candump.log", [ECU_IF])
     ecu = None
-    ecu_rc = None
+    ecu_rc = bridge_rc = bridge = None
     t0 = time.monotonic()
+    bridge_log = out / "bridge.log"
     try:
+        # The bridge first: cycle 0 waits (START_WAIT_S) for the ECU's first answer, re-sending
+        # its sensor frame every lockstep timeout, so the ECU sees frames from its first moment
+        # (started first, it would see none for T_safe and begin in SAFE).
+        with open(bridge_log, "wb") as lf:
+            bridge = subprocess.Popen(bridge_argv(case, out, 0 if case == "passive" else LOCKSTEP_TIMEOUT_MS),
+                                      stdout=lf, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
         if case != "passive":
+            wait_for(bridge_log, "running on", bridge, 60)
             ecu_log = out / "ecu.log"
             with open(ecu_log, "wb") as lf:
                 ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(rig_ecu_config(out))],
                                        stdout=lf, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
-            wait_for(ecu_log, "running", ecu, 60)
-        t_bridge = time.monotonic()
-        bridge = subprocess.run(bridge_argv(case, out, 0 if case == "passive" else LOCKSTEP_TIMEOUT_MS),
-                                capture_output=True, text=True, timeout=900, cwd=REPO_ROOT)
-        bridge_wall = time.monotonic() - t_bridge
+        bridge_rc = bridge.wait(900)
+        bridge_wall = time.monotonic() - t0
     finally:
+        for p in (bridge, ecu):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         if ecu is not None:
-            ecu.terminate()
-            try:
-                ecu_rc = ecu.wait(20)
-            except subprocess.TimeoutExpired:
-                ecu.kill()
-                ecu_rc = ecu.wait()
+            ecu_rc = ecu.returncode
         frames = cap.stop()
-    (out / "bridge.log").write_text(bridge.stdout + bridge.stderr)
-    assert bridge.returncode == 0, f"rig-bridge exit status {bridge.returncode}: {bridge.stderr[-2000:]}"
+    assert bridge_rc == 0, f"rig-bridge exit status {bridge_rc}: {bridge_log.read_text()[-2000:]}"
     if ecu is not None:
         assert ecu_rc == 0, f"ecu exit status {ecu_rc}: {(out / 'ecu.log').read_text()[-2000:]}"
     m = json.loads((out / "bridge-metrics.json").read_text())
