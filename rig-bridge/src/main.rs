@@ -2,7 +2,8 @@
 //!
 //! `rig-bridge --can <iface> --calibration <file.toml> [--bench linux|sim] [--road rig-3]
 //! [--actuator ideal|dead-zone|hysteresis] [--timing realtime|lockstep]
-//! [--lockstep-timeout-ms 100] [--lockstep-start-wait-ms 0] [--duration-s S] [--metrics FILE.json]`
+//! [--lockstep-timeout-ms 100] [--lockstep-start-wait-ms 0] [--lockstep-resends 0]
+//! [--duration-s S] [--metrics FILE.json]`
 //!
 //! SIGTERM / SIGINT: motor off, final PlantStatus (STOPPED), exit 0. SIGUSR1: reset a latched
 //! e-stop (only if the e-stop input is released). `--duration-s` stops after that much bus time.
@@ -80,6 +81,10 @@ struct Args {
     /// re-sending cycle 0's sensor frame every --lockstep-timeout-ms (0: no wait).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=600_000))]
     lockstep_start_wait_ms: u64,
+    /// Lockstep: after a timeout without an answer, re-send the cycle's sensor frame (bench
+    /// not advanced) up to this many times before advancing anyway (0: advance at once).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=i64::from(rig_bridge::shell::MAX_RESENDS)))]
+    lockstep_resends: u32,
     /// Stop after this much bus time [s] (default: run until SIGTERM).
     #[arg(long)]
     duration_s: Option<f64>,
@@ -145,6 +150,7 @@ fn main() -> Result<()> {
         timing: args.timing,
         lockstep_timeout: std::time::Duration::from_millis(args.lockstep_timeout_ms),
         start_wait: std::time::Duration::from_millis(args.lockstep_start_wait_ms),
+        max_resends: args.lockstep_resends,
         max_cycles,
     };
     match args.bench {
@@ -185,6 +191,7 @@ struct RunOptions {
     timing: Timing,
     lockstep_timeout: std::time::Duration,
     start_wait: std::time::Duration,
+    max_resends: u32,
     max_cycles: Option<u64>,
 }
 
@@ -212,7 +219,7 @@ fn metrics_json(
             "cycles": s.cycles,
             "deadline_misses": s.deadline_misses,
             "lockstep_timeouts": s.lockstep_timeouts,
-            "start_resends": s.start_resends,
+            "resends": s.resends,
             "bench_errors": s.bench_errors,
             "frames_sent": s.tx.sent,
             "tx_queue_full": s.tx.queue_full,
@@ -281,6 +288,7 @@ async fn run<B: Bench>(
                     timeout: opts.lockstep_timeout,
                     max_cycles: opts.max_cycles,
                     start_wait: opts.start_wait,
+                    max_resends: opts.max_resends,
                 },
                 on_cycle,
             )
@@ -288,12 +296,12 @@ async fn run<B: Bench>(
         }
     };
     tracing::info!(
-        "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} start re-sends, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
+        "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} re-sent sensor frames, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
         summary.reason,
         summary.cycles,
         summary.deadline_misses,
         summary.lockstep_timeouts,
-        summary.start_resends,
+        summary.resends,
         summary.bench_errors,
         summary.tx.sent,
         summary.tx.queue_full,

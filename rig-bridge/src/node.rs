@@ -117,6 +117,9 @@ pub struct BridgeNode {
     next_monitor_us: u64,
     last_verdict: Option<SafetyVerdict>,
     last_sensor_counter: Option<u8>,
+    last_sensor: Option<SensorSample>,
+    /// Bit c set: a SprungSensors frame with alive counter c was sent for this cycle.
+    cycle_counters: u16,
     answered: bool,
 }
 
@@ -187,6 +190,8 @@ impl BridgeNode {
             next_monitor_us: 0,
             last_verdict: None,
             last_sensor_counter: None,
+            last_sensor: None,
+            cycle_counters: 0,
             answered: false,
             cycle_s: cycle_us as f64 * 1e-6,
             cal,
@@ -233,22 +238,41 @@ impl BridgeNode {
         self.x3_prev = Some(x3);
         let a = &self.cal.accelerometer;
         let accel = a.polarity.sign() * s.accel_mps2 - a.gravity_mps2;
-        let mut out = Frames::default();
         self.answered = false;
-        let counter = self.sensor_tx.next_counter();
-        if let Ok(f) = self.sensor_tx.encode(&SensorSample {
+        self.cycle_counters = 0;
+        let sample = SensorSample {
             position_m: x1,
             accel_mps2: accel,
-        }) {
+        };
+        self.last_sensor = Some(sample);
+        self.encode_sensor(&sample)
+    }
+
+    fn encode_sensor(&mut self, sample: &SensorSample) -> Frames {
+        let mut out = Frames::default();
+        let counter = self.sensor_tx.next_counter();
+        if let Ok(f) = self.sensor_tx.encode(sample) {
             out.push(f);
             self.last_sensor_counter = Some(counter);
+            self.cycle_counters |= 1 << (counter & 0x0F);
         }
         out
     }
 
-    /// A valid `ActuatorCommand` answering the last `SprungSensors` frame (its
-    /// SensorCounterEcho equals that frame's alive counter) arrived since [`BridgeNode::sense`].
-    /// The lockstep shell waits for this before the next cycle.
+    /// Lockstep: the cycle's `SprungSensors` value again, in a new frame (next alive counter),
+    /// for an ECU that has not answered it (e.g. it rejected the frame as stale). Filters and
+    /// the bench state are untouched; an answer to any frame sent for this cycle counts.
+    /// Empty before the first [`BridgeNode::sense`].
+    pub fn resend_sensor(&mut self) -> Frames {
+        match self.last_sensor {
+            Some(sample) => self.encode_sensor(&sample),
+            None => Frames::default(),
+        }
+    }
+
+    /// A valid `ActuatorCommand` answering this cycle's `SprungSensors` frame (its
+    /// SensorCounterEcho equals the alive counter of a frame sent since [`BridgeNode::sense`],
+    /// re-sends included) arrived. The lockstep shell waits for this before the next cycle.
     pub fn answered(&self) -> bool {
         self.answered
     }
@@ -267,7 +291,7 @@ impl BridgeNode {
         let r = self.cmd_rx.receive_frame(&rx.frame, rx.t_us);
         match r.value {
             Some(cmd) => {
-                self.answered |= Some(cmd.sensor_counter_echo) == self.last_sensor_counter;
+                self.answered |= self.cycle_counters & (1 << (cmd.sensor_counter_echo & 0x0F)) != 0;
                 self.last_cmd = Some(cmd);
                 self.safety.on_valid_command(rx.t_us);
                 self.accepted_in_period += 1;
@@ -508,6 +532,47 @@ mod tests {
         assert!(!n.answered());
         assert_eq!(n.rejected_commands(), 1);
         n.on_frame(&command(&mut tx, c1, 1000));
+        assert!(n.answered());
+    }
+
+    #[test]
+    fn a_resent_sensor_frame_repeats_the_value_and_either_answer_counts() {
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        assert!(
+            n.resend_sensor().is_empty(),
+            "nothing to re-send before the first sample"
+        );
+        let sample = BenchSample {
+            sprung_counts: 0,
+            accel_mps2: 9.80665,
+            ..BenchSample::default()
+        };
+        n.sense(0, &sample);
+        let moved = BenchSample {
+            sprung_counts: 7,
+            ..sample
+        };
+        let f0 = n.sense(1000, &moved);
+        let c0 = sensor_counter(&n, &f0);
+        let f1 = n.resend_sensor();
+        let c1 = sensor_counter(&n, &f1);
+        assert_ne!(c0, c1, "a re-send is a new frame");
+        let value =
+            |f: &Frames| SensorSample::decode_unchecked(f.iter().next().unwrap().data()).unwrap();
+        assert_eq!(value(&f0), value(&f1));
+        assert!(value(&f0).position_m > 0.0);
+        // The previous cycle's counter is not an answer; the first frame's counter is.
+        n.on_frame(&command(&mut tx, c0.wrapping_sub(1) & 0x0F, 1000));
+        assert!(!n.answered());
+        n.on_frame(&command(&mut tx, c0, 1000));
+        assert!(n.answered());
+        // After the next sense() only that cycle's frames count.
+        let f2 = n.sense(2000, &moved);
+        let c2 = sensor_counter(&n, &f2);
+        n.on_frame(&command(&mut tx, c1, 2000));
+        assert!(!n.answered());
+        n.on_frame(&command(&mut tx, c2, 2000));
         assert!(n.answered());
     }
 }

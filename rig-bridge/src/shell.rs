@@ -50,8 +50,9 @@ pub struct RunSummary {
     pub final_status_sent: bool,
     /// Lockstep: cycles advanced without an answering command.
     pub lockstep_timeouts: u64,
-    /// Lockstep: sensor frames of cycle 0 re-sent while waiting for the ECU (`start_wait`).
-    pub start_resends: u64,
+    /// Lockstep: sensor frames re-sent for a cycle whose answer had not come (`max_resends`,
+    /// and cycle 0's `start_wait`).
+    pub resends: u64,
 }
 
 impl RunSummary {
@@ -64,7 +65,7 @@ impl RunSummary {
             tx: TxStats::default(),
             final_status_sent: false,
             lockstep_timeouts: 0,
-            start_resends: 0,
+            resends: 0,
         }
     }
 }
@@ -257,7 +258,15 @@ pub struct LockstepOptions {
     /// Cycle 0 only: wait up to this long for the first answer, re-sending the sensor frame
     /// every `timeout` (zero: cycle 0 is like every other cycle).
     pub start_wait: Duration,
+    /// After a `timeout` without an answer, re-send the cycle's sensor frame (same value, bench
+    /// not advanced) up to this many times before advancing anyway (0: plant-emulator's
+    /// lockstep; at most [`MAX_RESENDS`], so the counters of one cycle stay distinct).
+    pub max_resends: u32,
 }
+
+/// Largest [`LockstepOptions::max_resends`]: 15 frames of one cycle with distinct 4-bit alive
+/// counters.
+pub const MAX_RESENDS: u32 = 14;
 
 impl Default for LockstepOptions {
     fn default() -> Self {
@@ -266,6 +275,7 @@ impl Default for LockstepOptions {
             timeout: Duration::from_millis(100),
             max_cycles: None,
             start_wait: Duration::ZERO,
+            max_resends: 0,
         }
     }
 }
@@ -300,6 +310,7 @@ where
         }
         sense_and_send(node, bench, transport, &mut s, now_us);
         let mut wall_deadline = Instant::now() + opts.timeout;
+        let mut resent = 0;
         loop {
             let r = tokio::select! {
                 biased;
@@ -315,10 +326,18 @@ where
                         break;
                     }
                 }
-                Ok(None) if s.cycles == 0 && Instant::now() < start_deadline => {
-                    // Waiting for the ECU: the bench holds still, the sensor frame goes again.
-                    s.start_resends += 1;
-                    sense_and_send(node, bench, transport, &mut s, now_us);
+                Ok(None)
+                    if (s.cycles == 0 && Instant::now() < start_deadline)
+                        || resent < opts.max_resends.min(MAX_RESENDS) =>
+                {
+                    // No answer yet: the bench holds still, the cycle's sensor frame goes again.
+                    if s.cycles > 0 {
+                        resent += 1;
+                    }
+                    s.resends += 1;
+                    for f in node.resend_sensor().iter() {
+                        send(transport, &mut s.tx, f);
+                    }
                     wall_deadline = Instant::now() + opts.timeout;
                 }
                 Ok(None) => {

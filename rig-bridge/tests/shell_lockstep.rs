@@ -22,8 +22,18 @@ fn bench(cal: &Calibration) -> SimBench {
 /// A stand-in ECU task: answers every sensor frame with v = k (the k-th answer), echoing its
 /// counter; returns the number of answers and the last PlantStatus it saw.
 fn echo_ecu(
+    ep: can_protocol::Endpoint,
+    start_after: Duration,
+) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
+    stand_in_ecu(ep, start_after, false)
+}
+
+/// As [`echo_ecu`]; with `ignore_odd`, every other sensor frame (the 1st, 3rd, ...) goes
+/// unanswered, as a frame an ECU rejects as stale.
+fn stand_in_ecu(
     mut ep: can_protocol::Endpoint,
     start_after: Duration,
+    ignore_odd: bool,
 ) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
     tokio::spawn(async move {
         // A late ECU: whatever was sent before it started never reaches it.
@@ -34,6 +44,7 @@ fn echo_ecu(
         let mut tx = Sender::<Command>::new();
         let mut rx_sensor = Receiver::<SensorSample>::new();
         let mut answered = 0u32;
+        let mut seen = 0u32;
         let mut last_status = None;
         loop {
             let deadline = Instant::now() + Duration::from_millis(500);
@@ -43,6 +54,10 @@ fn echo_ecu(
                     let r = rx_sensor.receive_frame(&rx.frame, rx.t_us);
                     assert!(r.value.is_some(), "{r:?}");
                     let counter = r.check.counter.unwrap();
+                    seen += 1;
+                    if ignore_odd && seen % 2 == 1 {
+                        continue;
+                    }
                     let f = tx
                         .encode(&Command {
                             mode: EcuMode::Active,
@@ -189,13 +204,14 @@ async fn lockstep_start_wait_holds_the_bench_until_the_ecu_answers() {
             timeout: Duration::from_millis(2),
             max_cycles: Some(30),
             start_wait: Duration::from_secs(5),
+            max_resends: 0,
         },
         &mut |b: &mut SimBench, act| applied.push((b.truth().t_s, act.v_applied)),
     )
     .await;
     drop(ep);
     assert_eq!(summary.cycles, 30);
-    assert!(summary.start_resends >= 5, "{summary:?}");
+    assert!(summary.resends >= 5, "{summary:?}");
     assert_eq!(summary.lockstep_timeouts, 0, "{summary:?}");
     // The bench had not moved while cycle 0 waited; every cycle applied an answer
     // (consecutive answers carry consecutive v mod 4).
@@ -206,4 +222,45 @@ async fn lockstep_start_wait_holds_the_bench_until_the_ecu_answers() {
     }
     let (answered, _) = ecu.await.unwrap();
     assert!(answered >= 30);
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn lockstep_resends_an_unanswered_sensor_frame_before_advancing() {
+    let bus = InprocBus::new(BusConfig::realtime());
+    let mut ep = bus.endpoint("rig-bridge");
+    let ecu = stand_in_ecu(bus.endpoint("ecu"), Duration::ZERO, true);
+    let cal = Calibration::sim_default();
+    let mut b = bench(&cal);
+    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let mut applied = Vec::new();
+    let summary = run_lockstep(
+        &mut node,
+        &mut b,
+        &mut ep,
+        std::future::pending::<()>(),
+        || false,
+        LockstepOptions {
+            cycle_us: 1000,
+            timeout: Duration::from_millis(5),
+            max_cycles: Some(20),
+            start_wait: Duration::ZERO,
+            max_resends: 2,
+        },
+        &mut |b: &mut SimBench, act| applied.push((b.truth().t_s, act.v_applied)),
+    )
+    .await;
+    drop(ep);
+    // Each cycle's first frame goes unanswered, its re-send is answered: no cycle advanced
+    // without an answer, and cycle k ran at virtual time k ms.
+    assert_eq!(summary.cycles, 20);
+    assert_eq!(summary.lockstep_timeouts, 0, "{summary:?}");
+    assert_eq!(summary.resends, 20, "{summary:?}");
+    let expect: Vec<(f64, f64)> = (0..20)
+        .map(|k| (k as f64 * 1e-3, f64::from(k % 4)))
+        .collect();
+    for ((t, v), (te, ve)) in applied.iter().zip(&expect) {
+        assert!((t - te).abs() < 1e-9 && v == ve, "{applied:?}");
+    }
+    let (answered, _) = ecu.await.unwrap();
+    assert_eq!(answered, 20);
 }

@@ -11,14 +11,16 @@ dead-zone cut is printed and recorded, not asserted (56 % in-process, a known sh
 Passive is the bridge alone on vcan0 (no ECU: motor off), compared the same way. The bridge
 starts first and holds its bench at rest until the ECU answers (--lockstep-start-wait-ms).
 
-Timing: real time cannot hold 1 kHz inside the emulated VM (plant-emulator there missed 10,095
-of 10,308 deadlines, tests/python/scenarios/vcan-faults.toml), so the bridge runs in lockstep:
-sensor frame k+1 goes out once the ECU's answer to frame k arrived, or after
-LOCKSTEP_TIMEOUT_MS of wall time (counted; a late answer is applied in the next cycle). That
-timeout is the tier's max_frame_age_us: an answer can only come to a frame the ECU processed
-within that age (older ones are stale, rejected, unanswered), and waiting longer only leaves
-the ECU without sensor frames towards its T_safe (5 ms). Measured with 4 ms: nearly every
-timeout (191 of 191, dead-zone) made a sensor gap > 5 ms and sent the ECU SAFE.
+Timing: real time cannot hold 1 kHz inside the emulated VM (measured for the bridge: 5,000
+deadline misses in 5,000 cycles; plant-emulator: 10,095 of 10,308), so the bridge runs in
+lockstep: sensor frame k+1 goes out once the ECU's answer to frame k arrived. An unanswered
+frame (the ECU rejected it as stale: processed more than max_frame_age_us after its kernel
+stamp) is re-sent, same value, bench not advanced, every LOCKSTEP_TIMEOUT_MS (the tier's
+max_frame_age_us: a later answer could only be to a stale frame), at most LOCKSTEP_RESENDS
+times, then the cycle advances anyway (counted). So a rejected frame costs the ECU a DEGRADED
+cycle, not a bench cycle without control, and the bridge never leaves the ECU without sensor
+frames for its T_safe. Measured without re-sends (advance after one 2-4 ms timeout): 1-18 %
+of the frames stale, the ECU SAFE for 12-70 % of the run and the RMS 4-16x the in-process one.
 
 ECU config: ecu/config/rig.toml (Section 6's values) with three keys set for this run, as the
 in-process run sets them and as the tier does for car.toml (canlib/rig.py): the estimator's
@@ -51,6 +53,7 @@ CALIBRATION = REPO_ROOT / "rig-bridge" / "config" / "sim-bench.toml"
 RIG_TOML = REPO_ROOT / "ecu" / "config" / "rig.toml"
 ROAD = "rig-3"
 DURATION_S = 15.0  # Table 5's record (plant_emulator::passive::PAPER_RECORD_S), as tables --rig
+LOCKSTEP_RESENDS = 5
 LOCKSTEP_TIMEOUT_MS = int(os.environ.get("CANTEST_RIG_LOCKSTEP_TIMEOUT_MS", VM_MAX_FRAME_AGE_US // 1000))
 START_WAIT_S = 120  # the bridge's wait for the ECU's first answer (the VM loads binaries slowly)
 TOLERANCE = 0.10  # RMS sprung acceleration, relative to the in-process run
@@ -141,6 +144,7 @@ def bridge_argv(case: str, out: Path, timeout_ms: int) -> list[str]:
             "--bench", "sim", "--road", ROAD, "--actuator", "ideal" if case == "passive" else case,
             "--timing", "lockstep", "--lockstep-timeout-ms", str(timeout_ms),
             "--lockstep-start-wait-ms", str(0 if case == "passive" else START_WAIT_S * 1000),
+            "--lockstep-resends", str(0 if case == "passive" else LOCKSTEP_RESENDS),
             "--duration-s", str(DURATION_S), "--metrics", str(out / "bridge-metrics.json")]
 
 
