@@ -22,6 +22,14 @@ cycle, not a bench cycle without control, and the bridge never leaves the ECU wi
 frames for its T_safe. Measured without re-sends (advance after one 2-4 ms timeout): 1-18 %
 of the frames stale, the ECU SAFE for 12-70 % of the run and the RMS 4-16x the in-process one.
 
+Status (qemu TCG, shared 2-core host; not wired into scripts/test.sh): passive matches
+(0.2333 vs 0.2333 m/s^2, -0.02 %); dead-zone and hysteresis FAIL: the ECU's wall-clock
+supervision (stale frames past max_frame_age_us, sensor gaps past T_safe when the VM stalls)
+sends it SAFE 5-70 times a run, every SAFE entry and exit steps v by about 10 on the 2 kg plate
+(peak 8-9 m/s^2), and the RMS ends 4-20x the in-process one. With that supervision out of the
+way (diagnostic: CANTEST_RIG_ECU_CONFIG = the same config with max_frame_age_us and t_safe_us
+50,000) the same run matches: dead-zone +0.0 % (cut 56.4 %), hysteresis -1.5 % (cut 93.6 %).
+
 ECU config: ecu/config/rig.toml (Section 6's values) with three keys set for this run, as the
 in-process run sets them and as the tier does for car.toml (canlib/rig.py): the estimator's
 position_step_m = the bench's encoder step (1 / sprung_counts_per_metre of the calibration, as
@@ -249,7 +257,10 @@ def test_rig_table5_vcan0_vs_inproc(case, inproc):
           + f"; {res['shell']['cycles']} cycles, {res['shell']['lockstep_timeouts']} lockstep timeouts, "
           f"bridge {res['bridge_wall_s']} s wall")
     assert res["shell"]["cycles"] == round(DURATION_S * 1000), res["shell"]
-    assert res["shell"]["final_status_sent"] and res["capture"]["last_plant_state"] == "STOPPED", res["capture"]
+    assert res["shell"]["final_status_sent"], res["shell"]
+    # candump in the VM drops frames when the run goes fast; judge the capture only when whole.
+    if res["capture"]["sensor_frames"] == res["shell"]["cycles"] + res["shell"]["resends"]:
+        assert res["capture"]["last_plant_state"] == "STOPPED", res["capture"]
     assert abs(rel) <= TOLERANCE, f"RMS sprung accel over vcan0 beyond {TOLERANCE * 100:.0f} % of the in-process run: {report}"
     if case == "hysteresis":
         assert report["rms_cut_vcan0"] >= FLOOR, f"RMS cut vs passive over vcan0 below {FLOOR * 100:.0f} %: {report}"
