@@ -43,15 +43,23 @@ enum Timing {
 }
 
 fn main() {
+    // Log lines go through a background thread (lossy when its queue is full): a write to
+    // stderr (a pipe to journald, a file on a slow share) never blocks the control loop.
+    let (log_writer, log_guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(true)
+        .thread_name("ecu-log")
+        .finish(std::io::stderr());
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
+        .with_writer(log_writer)
         .init();
     let cli = Cli::parse();
-    if let Err(e) = run(cli) {
+    let result = run(cli);
+    drop(log_guard); // flushes the queued lines
+    if let Err(e) = result {
         eprintln!("ecu: error: {e:#}");
         std::process::exit(1);
     }

@@ -98,11 +98,33 @@ mkdir -p "$ART/$RUN"
     fi
 } > "$ART/$RUN/job.sh"
 
-QEMU=(qemu-system-x86_64 -accel tcg,thread=multi -cpu max -smp 2 -m 2048 -nographic -no-reboot -nic none
+# tsc=reliable: under TCG the guest kernel finds the two vCPUs' TSCs "unsynchronized" and falls
+# back to the HPET, whose every read (each clock_gettime: the ECU's clock, candump's stamps) is an
+# emulated MMIO access under qemu's global lock. qemu derives both TSCs from one host clock, so
+# they are in step; measured in the fault tier, it cut the ECU's wake-up stalls and the SAFE
+# misses (VMTEST_APPEND replaces it).
+QEMU=(qemu-system-x86_64 -accel tcg,thread=multi -cpu max -smp "${VMTEST_SMP:-2}" -m 2048 -nographic -no-reboot -nic none
       -kernel "$VMLINUZ" -initrd "$INITRD"
-      -append "console=ttyS0 quiet loglevel=3 panic=-1 vmtest.results=$ART vmtest.run=$RUN vmtest.root=$ROOT"
+      -append "console=ttyS0 quiet loglevel=3 panic=-1 ${VMTEST_APPEND-tsc=reliable} vmtest.results=$ART vmtest.run=$RUN vmtest.root=$ROOT"
       -virtfs "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap"
       -virtfs "local,path=$ART,mount_tag=results,security_model=none,multidevs=remap")
+
+# The guest's timer interrupts (its LAPIC timer) are fired by qemu's main-loop thread; on a
+# 2-core host whose cores the two vCPU threads keep busy, the host scheduler can leave that
+# thread waiting for milliseconds, and every timed wake-up in the guest (the ECU's SAFE
+# deadline) with it. So the main-loop thread alone (its tid is the pid; the vCPU threads keep
+# normal priority) runs SCHED_FIFO on the host when permitted. VMTEST_HOST_RT=0 turns it off.
+raise_main_loop() {
+    local pid="" i
+    for i in $(seq 50); do
+        pid="$(pgrep -n -f "qemu-system-x86_64.*vmtest.run=$RUN" || true)"
+        [[ -n "$pid" ]] && break
+        sleep 0.1
+    done
+    [[ -n "$pid" ]] && chrt -f -p "${VMTEST_HOST_RT_PRIO:-10}" "$pid" >/dev/null 2>&1 \
+        && echo "vm: qemu main loop (pid $pid) at SCHED_FIFO ${VMTEST_HOST_RT_PRIO:-10} on the host" >&2
+}
+if [[ "${VMTEST_HOST_RT:-1}" != 0 ]]; then raise_main_loop & fi
 
 t0=$EPOCHREALTIME
 set +e

@@ -75,11 +75,18 @@ def missing_prerequisites() -> str | None:
 
 # The emulated VM (qemu TCG) runs the ECU 10x+ slower than a real ECU: kernel receive stamp to
 # processing takes 0.5-2 ms there under load, so car.toml's max_frame_age_us = 500 (sized for a
-# real ECU) rejects clean frames as stale. The tier runs car.toml with only that key raised to
+# real ECU) rejects clean frames as stale. The tier runs car.toml with that key (and the slack below) raised to
 # VM_MAX_FRAME_AGE_US: still far below T_safe (5 ms), which, like the plant's 10 ms command
 # timeout, is unchanged. CANTEST_ECU_CONFIG=<file> runs another config (e.g. car.toml itself on
 # a real machine).
 VM_MAX_FRAME_AGE_US = 2000
+# Likewise the missed-cycle slack (a cycle counts as missed at period + slack after the last
+# good frame): the lockstep plant's frames reach the ECU 1-3 ms apart in the VM, and with
+# car.toml's 500 us the ECU flapped ACTIVE <-> DEGRADED about 60 times a second on a clean
+# stream (measured: 100 transitions in 1.5 s). Raised to the largest value the config accepts,
+# one period; T_safe and the K held cycles are unchanged, so SAFE and the hold limit are judged
+# as on a car.
+VM_DEADLINE_SLACK_US = 1000
 # Both nodes run SCHED_FIFO in the tier (the ECU through its own [realtime] key, the plant under
 # chrt), as on a deployed ECU: otherwise the tier's Python (capture monitor, fault switcher)
 # preempts them for milliseconds inside the slow VM. 0 (CANTEST_RT_PRIO=0) turns it off.
@@ -93,6 +100,8 @@ def ecu_config(out_dir: Path) -> Path:
     car = (REPO_ROOT / "ecu" / "config" / "car.toml").read_text()
     vm, n = re.subn(r"(?m)^max_frame_age_us\s*=\s*\d+", f"max_frame_age_us = {VM_MAX_FRAME_AGE_US}", car)
     assert n == 1, "ecu/config/car.toml has no single [supervisor] max_frame_age_us line to raise for the VM"
+    vm, n = re.subn(r"(?m)^deadline_slack_us\s*=\s*\d+", f"deadline_slack_us = {VM_DEADLINE_SLACK_US}", vm)
+    assert n == 1, "ecu/config/car.toml has no single [supervisor] deadline_slack_us line to raise for the VM"
     vm, n = re.subn(r"(?m)^sched_fifo_priority\s*=\s*\d+", f"sched_fifo_priority = {RT_PRIO}", vm)
     assert n == 1, "ecu/config/car.toml has no single [realtime] sched_fifo_priority line"
     path = Path(out_dir) / "ecu-vm.toml"

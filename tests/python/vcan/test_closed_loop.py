@@ -80,13 +80,12 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
     assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
 
 
-def test_realtime_attempt_reports_the_vm_deadline_misses():
-    """The same nodes in real time for 3 s in this VM: records the plant's deadline misses and
-    the ECU's supervision counters (the reason the closed loop above runs in lockstep here).
-    Asserts only that both ran and the ECU answered; the figures go to the tier's summary."""
-    import signal
-    import time
-
+def test_realtime_closed_loop_reports_the_vm_deadline_misses():
+    """The same closed loop in real time in this VM (both nodes on the wall clock, the ECU's
+    real-time supervision on): records the plant's deadline misses, the ECU's supervision
+    counters and the metrics against the in-process lockstep run. Not asserted within 10 %
+    (real time in the emulated VM is what issue 6 lets us replace by lockstep); asserts that
+    both ran the whole road and the ECU answered. The figures go to the tier's summary."""
     out = ARTIFACTS / "vcan" / "test_closed_loop_realtime"
     out.mkdir(parents=True, exist_ok=True)
     for f in out.glob("*"):
@@ -96,27 +95,28 @@ def test_realtime_attempt_reports_the_vm_deadline_misses():
     ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out))],
                            stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
     rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
-    plant = subprocess.Popen([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
-                              "--timing", "realtime", "--metrics", str(out / "plant-metrics.json")],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
     try:
-        time.sleep(3.0)
-        plant.send_signal(signal.SIGTERM)
-        p_out, p_err = plant.communicate(timeout=60)
+        plant = subprocess.run([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
+                                "--timing", "realtime", "--metrics", str(out / "plant-metrics.json")],
+                               capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
     finally:
         ecu.terminate()
         ecu_rc = ecu.wait(20)
         ecu_log.close()
         frames = cap.stop()
-    (out / "plant.log").write_text(p_out + p_err)
-    assert plant.returncode == 0, p_err[-2000:]
+    (out / "plant.log").write_text(plant.stdout + plant.stderr)
+    assert plant.returncode == 0, plant.stderr[-2000:]
     assert ecu_rc == 0, f"ecu exit status {ecu_rc}"
     rep = json.loads((out / "plant-metrics.json").read_text())
-    shell, node = rep["shell"], rep["summary"]["node"]
-    commands = sum(1 for f in frames if f.id == message("ActuatorCommand").frame_id)
+    shell, node, row_v = rep["shell"], rep["summary"]["node"], rep["summary"]["row"]
+    inproc = json.loads(subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
+                                       capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout)["metrics"]
+    rel = {m: round((row_v[m + ("_mps2" if m.endswith("accel") else "")] - inproc[m]) / inproc[m], 4) for m in METRICS}
+    cmd_id = message("ActuatorCommand").frame_id
     res = {"cycles": shell["cycles"], "deadline_misses": shell["deadline_misses"],
            "max_lateness_us": shell["max_lateness_us"], "mean_lateness_us": round(shell["mean_lateness_us"]),
-           "commands_accepted": node["commands_accepted"], "commands_on_bus": commands,
-           "plant_timeout_cycles": node["timeout_cycles"]}
-    record("closed_loop_realtime_attempt_in_this_vm_3s", res)
-    assert shell["cycles"] > 0 and node["commands_accepted"] > 0, res
+           "commands_accepted": node["commands_accepted"], "commands_on_bus": sum(1 for f in frames if f.id == cmd_id),
+           "plant_timeout_cycles": node["timeout_cycles"], "rms_accel_vcan0": row_v["rms_accel_mps2"],
+           "rms_accel_inproc": inproc["rms_accel"], "rel_to_inproc": rel}
+    record("closed_loop_road1_dead_zone_vcan0_realtime_vs_inproc", res)
+    assert shell["cycles"] == 15000 and node["commands_accepted"] > 0, res

@@ -19,7 +19,8 @@ T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs / GenMsgCyc
 
 Timing in the emulated VM (see scenarios/vcan-faults.toml and canlib/rig.py): the plant runs in
 lockstep (issue 6 allows it when real time cannot hold 1 kHz in the VM: measured, it cannot),
-and the ECU runs car.toml with only supervisor.max_frame_age_us raised from 500 to 2,000 us.
+and the ECU runs car.toml with supervisor.max_frame_age_us raised from 500 to 2,000 us and
+supervisor.deadline_slack_us from 500 to 1,000 us (canlib/rig.py says why); T_safe and K unchanged.
 """
 
 from __future__ import annotations
