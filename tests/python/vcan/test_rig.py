@@ -12,23 +12,13 @@ Passive is the bridge alone on vcan0 (no ECU: motor off), compared the same way.
 starts first and holds its bench at rest until the ECU answers (--lockstep-start-wait-ms).
 
 Timing: real time cannot hold 1 kHz inside the emulated VM (measured for the bridge: 5,000
-deadline misses in 5,000 cycles; plant-emulator: 10,095 of 10,308), so the bridge runs in
-lockstep: sensor frame k+1 goes out once the ECU's answer to frame k arrived. An unanswered
-frame (the ECU rejected it as stale: processed more than max_frame_age_us after its kernel
-stamp) is re-sent, same value, bench not advanced, every LOCKSTEP_TIMEOUT_MS (the tier's
-max_frame_age_us: a later answer could only be to a stale frame), at most LOCKSTEP_RESENDS
-times, then the cycle advances anyway (counted). So a rejected frame costs the ECU a DEGRADED
-cycle, not a bench cycle without control, and the bridge never leaves the ECU without sensor
-frames for its T_safe. Measured without re-sends (advance after one 2-4 ms timeout): 1-18 %
-of the frames stale, the ECU SAFE for 12-70 % of the run and the RMS 4-16x the in-process one.
-
-Status (qemu TCG, shared 2-core host; not wired into scripts/test.sh): passive matches
-(0.2333 vs 0.2333 m/s^2, -0.02 %); dead-zone and hysteresis FAIL: the ECU's wall-clock
-supervision (stale frames past max_frame_age_us, sensor gaps past T_safe when the VM stalls)
-sends it SAFE 5-70 times a run, every SAFE entry and exit steps v by about 10 on the 2 kg plate
-(peak 8-9 m/s^2), and the RMS ends 4-20x the in-process one. With that supervision out of the
-way (diagnostic: CANTEST_RIG_ECU_CONFIG = the same config with max_frame_age_us and t_safe_us
-50,000) the same run matches: dead-zone +0.0 % (cut 56.4 %), hysteresis -1.5 % (cut 93.6 %).
+deadline misses in 5,000 cycles; plant-emulator: 731 of 15,000 in test_closed_loop.py), so
+both nodes run in lockstep, as the closed loop of issue 6 does: the bridge sends sensor frame
+k+1 once the ECU's answer to frame k arrived (at most LOCKSTEP_TIMEOUT_MS, counted), and the
+ECU runs `--timing lockstep`, its supervisor on the bridge's clock (one period per sensor frame).
+With the ECU on the wall clock instead, the VM's stalls sent it SAFE 5-70 times a run (stale
+frames past max_frame_age_us, gaps past T_safe) and the RMS ended 4-20x the in-process one; the
+ECU's real-time supervision is what the fault matrix tests.
 
 ECU config: ecu/config/rig.toml (Section 6's values) with three keys set for this run, as the
 in-process run sets them and as the tier does for car.toml (canlib/rig.py): the estimator's
@@ -61,8 +51,8 @@ CALIBRATION = REPO_ROOT / "rig-bridge" / "config" / "sim-bench.toml"
 RIG_TOML = REPO_ROOT / "ecu" / "config" / "rig.toml"
 ROAD = "rig-3"
 DURATION_S = 15.0  # Table 5's record (plant_emulator::passive::PAPER_RECORD_S), as tables --rig
-LOCKSTEP_RESENDS = 5
-LOCKSTEP_TIMEOUT_MS = int(os.environ.get("CANTEST_RIG_LOCKSTEP_TIMEOUT_MS", VM_MAX_FRAME_AGE_US // 1000))
+LOCKSTEP_RESENDS = 0  # the ECU in lockstep answers every frame; nothing to re-send
+LOCKSTEP_TIMEOUT_MS = int(os.environ.get("CANTEST_RIG_LOCKSTEP_TIMEOUT_MS", "100"))
 START_WAIT_S = 120  # the bridge's wait for the ECU's first answer (the VM loads binaries slowly)
 TOLERANCE = 0.10  # RMS sprung acceleration, relative to the in-process run
 FLOOR = 0.90  # issue 7: RMS cut against passive
@@ -200,7 +190,8 @@ def run_case(case: str) -> dict:
             wait_for(bridge_log, "running on", bridge, 60)
             ecu_log = out / "ecu.log"
             with open(ecu_log, "wb") as lf:
-                ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(rig_ecu_config(out))],
+                ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(rig_ecu_config(out)),
+                                        "--timing", "lockstep"],
                                        stdout=lf, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
         bridge_rc = bridge.wait(900)
         bridge_wall = time.monotonic() - t0
