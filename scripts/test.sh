@@ -60,10 +60,13 @@ fi
 
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
-    # The fault matrix (tests/python/vcan/test_fault_matrix.py) is wired in once it passes
-    # against the real ECU and plant: ./tests/vm/run.sh -- .venv/bin/python -m pytest \
-    #   tests/python/vcan/test_fault_matrix.py  runs it by hand.
-    VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py)
+    # Not wired: the fault matrix (tests/python/vcan/test_fault_matrix.py). In the emulated VM it
+    # passes 16-17 of its 18 faults per run, and which one fails varies: the whole VM freezes for
+    # several ms at times (no node sends), which the ms-scale SAFE and stale-command criteria
+    # catch. Run it by hand: ./tests/vm/run.sh -- .venv/bin/python -m pytest \
+    #   tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
+    VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
+                tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py)
     run "vcan tier ($(tests/vm/run.sh --which 2>/dev/null || echo vm))" \
         tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
 fi

@@ -39,28 +39,36 @@ def _needs_nodes():
         pytest.skip(f"closed loop needs the real nodes: {why}")
 
 
-def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
-    out = ARTIFACTS / "vcan" / "test_closed_loop"
+def run_nodes(out, timing: str):
+    """ecu and plant-emulator on vcan0 over the whole scenario, both with `timing`; returns the
+    plant's metrics JSON and the capture (kept in `out`)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in out.glob("*"):
         f.unlink()
     cap = Candump(out / "candump.log", [ECU_IF])
     ecu_log = open(out / "ecu.log", "wb")
-    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out)), "--timing", "lockstep"],
+    ecu_timing = ["--timing", "lockstep"] if timing == "lockstep" else []
+    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out)), *ecu_timing],
                            stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
+    rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
     try:
-        plant = subprocess.run([*(["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []), binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
-                                "--timing", "lockstep", "--metrics", str(out / "plant-metrics.json")],
+        plant = subprocess.run([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
+                                "--timing", timing, "--metrics", str(out / "plant-metrics.json")],
                                capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
     finally:
         ecu.terminate()
         ecu_rc = ecu.wait(20)
         ecu_log.close()
-        cap.stop()
+        frames = cap.stop()
     (out / "plant.log").write_text(plant.stdout + plant.stderr)
     assert plant.returncode == 0, plant.stderr[-2000:]
     assert ecu_rc == 0, f"ecu exit status {ecu_rc}"
-    vcan = json.loads((out / "plant-metrics.json").read_text())
+    return json.loads((out / "plant-metrics.json").read_text()), frames
+
+
+def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
+    out = ARTIFACTS / "vcan" / "test_closed_loop"
+    vcan, _frames = run_nodes(out, "lockstep")
     inproc = json.loads(subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
                                        capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout)
     (out / "inproc.json").write_text(json.dumps(inproc, indent=1))
@@ -86,28 +94,7 @@ def test_realtime_closed_loop_reports_the_vm_deadline_misses():
     counters and the metrics against the in-process lockstep run. Not asserted within 10 %
     (real time in the emulated VM is what issue 6 lets us replace by lockstep); asserts that
     both ran the whole road and the ECU answered. The figures go to the tier's summary."""
-    out = ARTIFACTS / "vcan" / "test_closed_loop_realtime"
-    out.mkdir(parents=True, exist_ok=True)
-    for f in out.glob("*"):
-        f.unlink()
-    cap = Candump(out / "candump.log", [ECU_IF])
-    ecu_log = open(out / "ecu.log", "wb")
-    ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out))],
-                           stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
-    rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
-    try:
-        plant = subprocess.run([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
-                                "--timing", "realtime", "--metrics", str(out / "plant-metrics.json")],
-                               capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
-    finally:
-        ecu.terminate()
-        ecu_rc = ecu.wait(20)
-        ecu_log.close()
-        frames = cap.stop()
-    (out / "plant.log").write_text(plant.stdout + plant.stderr)
-    assert plant.returncode == 0, plant.stderr[-2000:]
-    assert ecu_rc == 0, f"ecu exit status {ecu_rc}"
-    rep = json.loads((out / "plant-metrics.json").read_text())
+    rep, frames = run_nodes(ARTIFACTS / "vcan" / "test_closed_loop_realtime", "realtime")
     shell, node, row_v = rep["shell"], rep["summary"]["node"], rep["summary"]["row"]
     inproc = json.loads(subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
                                        capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout)["metrics"]
