@@ -418,6 +418,13 @@ class Analysis:
     def plant_first(self, pred, after: float):
         return self.first(self.plant_status, pred, after)
 
+    def bus_silences(self, t0: float, t1: float, min_s: float = 0.003) -> list[tuple[float, float]]:
+        """(start, length) of the intervals in [t0, t1] in which no frame at all was seen on
+        either interface. With the plant sending at about 1 kHz and the ECU answering, such a
+        silence means no node ran: in the emulated VM, the whole guest stood still."""
+        ts = sorted(f.t for f in self.rig.frames if t0 <= f.t <= t1)
+        return [(a, b - a) for a, b in zip(ts, ts[1:]) if b - a >= min_s]
+
     def reaction_latency(self, t0=None, t1=None) -> dict:
         """Sensor frame in -> command out on vcan0 (candump kernel timestamps), matched by
         SensorCounterEcho to the latest sensor frame with that counter."""

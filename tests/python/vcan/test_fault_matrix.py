@@ -144,6 +144,13 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
             if rc != 0 and rc not in allow_exit.get(name, ()):
                 problems.append(f"{name} exit status {rc}")
     rejected = an.rejected_between(t_fault0 - 0.05, t_fault1 + 0.3)
+    # diagnostic, not a criterion: the longest time no node sent anything around the fault
+    # (the emulated VM standing still; a violation inside or right after one is the VM's)
+    silences = an.bus_silences(t_fault0 - 0.2, t_fault1 + 0.5)
+    longest = max(silences, key=lambda s: s[1]) if silences else None
+    if longest:
+        note = f"{note}; longest bus silence {longest[1] * 1e3:.1f} ms" if note else \
+            f"longest bus silence {longest[1] * 1e3:.1f} ms"
     # the ECU's own count of cycles that overran a period (EcuStats, 100 ms): in the VM these
     # are the ECU process descheduled, the cause of frames it rejects as stale
     stats_id = message("EcuStats").frame_id
@@ -153,7 +160,8 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
             f"ECU overruns in the test {max(overruns) - min(overruns)}"
     row = {"fault": fault, "detected": detected, "detection_ms": det_ms, "recovery_ms": rec_ms,
            "rejected": rejected, "safe_ms": safe_ms, "max_valid_gap_ms": gap * 1e3 if gap else None,
-           "plant_timeout_ms": plant_ms, "passed": not problems,
+           "plant_timeout_ms": plant_ms, "max_bus_silence_ms": longest[1] * 1e3 if longest else None,
+           "passed": not problems,
            "note": "; ".join(p for p in [note] + problems if p)}
     record_fault(row)
     (rig.dir / "verdict.txt").write_text("\n".join(problems) or "pass")
