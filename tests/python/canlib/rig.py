@@ -23,6 +23,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -110,9 +111,18 @@ def ecu_config(out_dir: Path) -> Path:
 
 
 class Node:
+    """A node process whose stdout/stderr go to a local temporary file (tmpfs in the VM),
+    appended to `log` (the artifact) when it stops: a write to the VM's 9p artifact share is a
+    synchronous round trip through qemu's main loop, which stalls the whole guest (measured:
+    bus-wide silences of 5-10 ms in the fault tier while the ECU logged transitions there)."""
+
     def __init__(self, name: str, argv: list[str], log: Path):
         self.name, self.argv = name, [str(a) for a in argv]
-        self._log = open(log, "ab")
+        self._final = Path(log)
+        fd, tmp = tempfile.mkstemp(prefix=f"{name}-", suffix=".log")
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._log = open(self._tmp, "ab")
         self._log.write(f"$ {' '.join(self.argv)}\n".encode())
         self._log.flush()
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
@@ -130,6 +140,9 @@ class Node:
                 self.proc.kill()
                 self.proc.wait()
         self._log.close()
+        with open(self._final, "ab") as out:
+            out.write(self._tmp.read_bytes())
+        self._tmp.unlink()
         return self.proc.returncode
 
 

@@ -113,7 +113,8 @@ def test_e2e_verdicts_on_bad_frames(canproto, tmp_path):
     name = "SprungSensors"
     msg = message(name)
     rng = random.Random(7)
-    frames = [msg.encode(random_grid_values(name, rng, counter=i), scaling=True, strict=True) for i in range(6)]
+    frames = [msg.encode(random_grid_values(name, rng, counter=i), scaling=True, strict=True) for i in range(16)]
+    jump = 2 + e2e_spec(name).max_delta_counter + 1  # one step beyond E2EMaxDeltaCounter after frame 2
     crc_bad = bytearray(frames[3])
     crc_bad[0] ^= 0x01
     lines = [
@@ -122,7 +123,7 @@ def test_e2e_verdicts_on_bad_frames(canproto, tmp_path):
         candump_line(1.002, "vcan0", msg.frame_id, frames[1]),  # repeated
         candump_line(1.003, "vcan0", msg.frame_id, bytes(crc_bad)),  # CRC error
         candump_line(1.004, "vcan0", msg.frame_id, frames[2]),
-        candump_line(1.005, "vcan0", msg.frame_id, frames[5]),  # counter jump by 3
+        candump_line(1.005, "vcan0", msg.frame_id, frames[jump]),  # counter jump
         candump_line(1.006, "vcan0", msg.frame_id, frames[0][:5]),  # wrong length
     ]
     log = tmp_path / "bad.log"
