@@ -73,6 +73,9 @@ pub struct NodeCounters {
     pub missed_cycles: u64,
     /// Held commands sent.
     pub held_commands: u64,
+    /// Held commands not sent because the node was ticked more than a period after that
+    /// missed cycle's deadline (the cycle was over; the actuator keeps the same last command).
+    pub late_holds_skipped: u64,
     /// Commands sent.
     pub commands: u64,
     /// Overruns reported by the shell.
@@ -281,6 +284,13 @@ impl EcuNode {
             self.next_deadline_us = Some(d + self.period_us);
             self.counters.missed_cycles += 1;
             match self.sup.on_missed_cycle(now_us) {
+                // Ticked more than a period after this deadline (the shell was not scheduled):
+                // that cycle is over, and a re-send of the same command would only reach the
+                // actuator late. It still counts as held (K) for the supervisor.
+                MissAction::Hold if now_us >= d + self.period_us => {
+                    self.flags.degraded = true;
+                    self.counters.late_holds_skipped += 1;
+                }
                 MissAction::Hold => {
                     self.flags.degraded = true;
                     self.counters.held_commands += 1;

@@ -306,3 +306,18 @@ fn waking_only_when_due_reaches_safe_exactly_at_t_safe_after_the_last_good_frame
     assert_eq!(safe_at, Some(last_good + c.supervisor.t_safe_us + 1));
     assert_eq!(r.node.mode(), EcuMode::Safe);
 }
+
+#[test]
+fn a_late_tick_sends_no_hold_for_a_cycle_that_is_over() {
+    // cfg(): deadline = last good + period + 500 us slack. Ticked 1.7 ms after the first
+    // missed deadline: that cycle is over (no command for it), the second one is current.
+    let mut r = active_rig();
+    let (_, _) = r.good();
+    let t = r.t;
+    let late = commands(&r.node.on_tick(t + 1500 + 1700));
+    assert_eq!(late.len(), 1, "{late:?}");
+    assert_eq!(late[0].mode, EcuMode::Degraded);
+    assert_eq!(r.node.counters().late_holds_skipped, 1);
+    assert_eq!(r.node.counters().held_commands, 1);
+    assert_eq!(r.node.counters().missed_cycles, 2);
+}
