@@ -61,7 +61,7 @@ fi
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
     # Not wired: the fault matrix (tests/python/vcan/test_fault_matrix.py). In the emulated VM it
-    # passes 16-17 of its 18 faults per run, and which one fails varies: the whole VM freezes for
+    # passes 14-17 of its 18 faults per run, and which one fails varies: the whole VM freezes for
     # several ms at times (no node sends), which the ms-scale SAFE and stale-command criteria
     # catch. Run it by hand: ./tests/vm/run.sh -- .venv/bin/python -m pytest \
     #   tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
