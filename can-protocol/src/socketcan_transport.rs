@@ -229,42 +229,40 @@ impl CanTx for SocketCanTransport {
     }
 }
 
-impl SocketCanTransport {
-    async fn read(&mut self) -> std::io::Result<(socketcan::CanFrame, Option<SystemTime>)> {
-        if self.kernel_timestamps {
-            self.sock
-                .read_frame_with_timestamp()
-                .await
-                .map(|(f, t)| (f, Some(t)))
-        } else {
-            self.sock.read_frame().await.map(|f| (f, None))
-        }
-    }
+type Read = (socketcan::CanFrame, Option<SystemTime>);
 
+/// One frame from `sock`, with its kernel receive time when `stamped`.
+async fn read(sock: &socketcan::tokio::CanSocket, stamped: bool) -> std::io::Result<Read> {
+    if stamped {
+        sock.read_frame_with_timestamp()
+            .await
+            .map(|(f, t)| (f, Some(t)))
+    } else {
+        sock.read_frame().await.map(|f| (f, None))
+    }
+}
+
+impl SocketCanTransport {
     /// One frame, or `None` at `deadline` (a frame already queued wins over a passed deadline).
+    /// Cancel-safe: the timer stays in place if the caller drops this future.
     async fn read_until(
         &mut self,
         deadline: tokio::time::Instant,
-    ) -> std::io::Result<Option<(socketcan::CanFrame, Option<SystemTime>)>> {
-        let Some(timer) = self.timer.take() else {
+    ) -> std::io::Result<Option<Read>> {
+        let stamped = self.kernel_timestamps;
+        let Some(timer) = &self.timer else {
             self.stats.coarse_deadlines += 1;
-            return match tokio::time::timeout_at(deadline, self.read()).await {
+            return match tokio::time::timeout_at(deadline, read(&self.sock, stamped)).await {
                 Err(_elapsed) => Ok(None),
                 Ok(r) => r.map(Some),
             };
         };
-        let r = match timer.arm(deadline.saturating_duration_since(tokio::time::Instant::now())) {
-            Ok(()) => {
-                tokio::select! {
-                    biased;
-                    r = self.read() => r.map(Some),
-                    r = timer.expired() => r.map(|()| None),
-                }
-            }
-            Err(e) => Err(e),
-        };
-        self.timer = Some(timer);
-        r
+        timer.arm(deadline.saturating_duration_since(tokio::time::Instant::now()))?;
+        tokio::select! {
+            biased;
+            r = read(&self.sock, stamped) => r.map(Some),
+            r = timer.expired() => r.map(|()| None),
+        }
     }
 }
 

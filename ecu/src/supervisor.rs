@@ -186,12 +186,16 @@ impl Supervisor {
     /// comes first (`None` when SAFE, FAULT or before any time was seen). The shell wakes at
     /// it, so SAFE is not left to the next periodic tick.
     pub fn safe_deadline_us(&self) -> Option<u64> {
-        let live = matches!(
+        let since = self.last_good_us.or(self.started_us)?;
+        self.can_time_out().then(|| since + self.cfg.t_safe_us + 1)
+    }
+
+    /// States that a sensor timeout sends to SAFE.
+    fn can_time_out(&self) -> bool {
+        matches!(
             self.state,
             EcuMode::Active | EcuMode::Degraded | EcuMode::Init
-        );
-        let since = self.last_good_us.or(self.started_us)?;
-        live.then(|| since + self.cfg.t_safe_us + 1)
+        )
     }
 
     /// Timeout check at `now_us`; `Some(Zero(SAFE))` when SAFE is entered now.
@@ -203,11 +207,7 @@ impl Supervisor {
                 0
             }
         };
-        let live = matches!(
-            self.state,
-            EcuMode::Active | EcuMode::Degraded | EcuMode::Init
-        );
-        if live && since > self.cfg.t_safe_us {
+        if self.can_time_out() && since > self.cfg.t_safe_us {
             self.go(EcuMode::Safe);
             self.good_run = 0;
             self.timed_out = true;

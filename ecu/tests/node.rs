@@ -50,6 +50,18 @@ impl Rig {
         let tick = self.node.on_tick(self.t + 10);
         (commands(&out), tick)
     }
+    /// One cycle whose frame is processed 2 ms after its receive stamp (stale).
+    fn stale(&mut self) -> Outgoing {
+        self.t += 1000;
+        let f = self.frame(0.001);
+        self.node.on_frame_at(
+            &RxFrame {
+                frame: f,
+                t_us: self.t,
+            },
+            self.t + 2000,
+        )
+    }
     /// One cycle without a frame, ticked after the frame's deadline (period + 500 us slack).
     fn silent(&mut self) -> Vec<Command> {
         self.t += 1000;
@@ -123,15 +135,7 @@ fn corrupted_frame_yields_no_command_and_degrades() {
 #[test]
 fn stale_frame_is_rejected() {
     let mut r = active_rig();
-    r.t += 1000;
-    let f = r.frame(0.001);
-    let out = r.node.on_frame_at(
-        &RxFrame {
-            frame: f,
-            t_us: r.t,
-        },
-        r.t + 2000,
-    );
+    let out = r.stale();
     assert!(commands(&out).is_empty());
     assert_eq!(r.node.counters().stale_frames, 1);
     assert_eq!(r.node.mode(), EcuMode::Degraded);
@@ -140,15 +144,7 @@ fn stale_frame_is_rejected() {
 #[test]
 fn a_stale_frame_does_not_make_the_next_fresh_frame_a_counter_jump() {
     let mut r = active_rig();
-    r.t += 1000;
-    let f = r.frame(0.001);
-    let stale = r.node.on_frame_at(
-        &RxFrame {
-            frame: f,
-            t_us: r.t,
-        },
-        r.t + 2000,
-    );
+    let stale = r.stale();
     assert!(commands(&stale).is_empty());
     let rejected = r.node.counters().rejected_frames;
     let (c, _) = r.good();
