@@ -15,8 +15,11 @@ use rig_bridge::sim::SimBench;
 use std::time::Duration;
 use tokio::time::Instant;
 
-fn bench(cal: &Calibration) -> SimBench {
-    SimBench::new(plant_emulator::params::QuarterCarParams::rig(), cal, 1e-3).unwrap()
+/// The bridge under test: the simulated bench at rest, the road plate held, 1 ms cycles.
+fn bridge() -> (BridgeNode, SimBench) {
+    let cal = Calibration::sim_default();
+    let bench = SimBench::new(plant_emulator::params::QuarterCarParams::rig(), &cal, 1e-3).unwrap();
+    (BridgeNode::new(cal, 1000, RoadPlay::Hold), bench)
 }
 
 /// A stand-in ECU task: answers every sensor frame with v = k (the k-th answer), echoing its
@@ -83,9 +86,7 @@ async fn lockstep_applies_each_answer_in_its_own_cycle() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
     let ecu = echo_ecu(bus.endpoint("ecu"), Duration::ZERO);
-    let cal = Calibration::sim_default();
-    let mut b = bench(&cal);
-    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let (mut node, mut b) = bridge();
     let mut applied = Vec::new();
     let summary = run_lockstep(
         &mut node,
@@ -122,9 +123,7 @@ async fn lockstep_never_hangs_without_an_ecu() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
     let _silent = bus.endpoint("silent");
-    let cal = Calibration::sim_default();
-    let mut b = bench(&cal);
-    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let (mut node, mut b) = bridge();
     let t0 = std::time::Instant::now();
     let summary = run_lockstep(
         &mut node,
@@ -154,9 +153,7 @@ async fn lockstep_stops_on_the_shutdown_future() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
     let mut tester = bus.endpoint("tester");
-    let cal = Calibration::sim_default();
-    let mut b = bench(&cal);
-    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let (mut node, mut b) = bridge();
     let summary = run_lockstep(
         &mut node,
         &mut b,
@@ -189,9 +186,7 @@ async fn lockstep_start_wait_holds_the_bench_until_the_ecu_answers() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
     let ecu = echo_ecu(bus.endpoint("ecu"), Duration::from_millis(50));
-    let cal = Calibration::sim_default();
-    let mut b = bench(&cal);
-    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let (mut node, mut b) = bridge();
     let mut applied = Vec::new();
     let summary = run_lockstep(
         &mut node,
@@ -229,9 +224,7 @@ async fn lockstep_resends_an_unanswered_sensor_frame_before_advancing() {
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ep = bus.endpoint("rig-bridge");
     let ecu = stand_in_ecu(bus.endpoint("ecu"), Duration::ZERO, true);
-    let cal = Calibration::sim_default();
-    let mut b = bench(&cal);
-    let mut node = BridgeNode::new(cal, 1000, RoadPlay::Hold);
+    let (mut node, mut b) = bridge();
     let mut applied = Vec::new();
     let summary = run_lockstep(
         &mut node,

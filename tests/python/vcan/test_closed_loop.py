@@ -66,19 +66,29 @@ def run_nodes(out, timing: str):
     return json.loads((out / "plant-metrics.json").read_text()), frames
 
 
-def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
-    out = ARTIFACTS / "vcan" / "test_closed_loop"
-    vcan, _frames = run_nodes(out, "lockstep")
-    inproc = json.loads(subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
-                                       capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout)
-    (out / "inproc.json").write_text(json.dumps(inproc, indent=1))
-    row_v = vcan["summary"]["row"]
-    row_i = inproc["metrics"]
+@pytest.fixture(scope="module")
+def inproc() -> dict:
+    """The in-process lockstep run of the scenario (the root binary's `run --json`)."""
+    r = subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
+                       capture_output=True, text=True, check=True, cwd=REPO_ROOT)
+    return json.loads(r.stdout)
+
+
+def compare(row_v: dict, row_i: dict) -> dict:
+    """Per metric: the vcan0 value (plant-emulator's RideRow names), the in-process one and
+    the relative difference."""
     cmp = {}
     for m in METRICS:
-        key = m + ("_mps2" if m.endswith("accel") else "")
-        a, b = row_v[key], row_i[m]
+        a, b = row_v[m + ("_mps2" if m.endswith("accel") else "")], row_i[m]
         cmp[m] = {"vcan0": a, "inproc": b, "rel": (a - b) / b}
+    return cmp
+
+
+def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
+    out = ARTIFACTS / "vcan" / "test_closed_loop"
+    vcan, _frames = run_nodes(out, "lockstep")
+    (out / "inproc.json").write_text(json.dumps(inproc, indent=1))
+    cmp = compare(vcan["summary"]["row"], inproc["metrics"])
     node, shell = vcan["summary"]["node"], vcan["shell"]
     res = {"metrics": cmp, "cycles": shell["cycles"], "lockstep_timeouts": shell["lockstep_timeouts"],
            "plant_timeout_cycles": node["timeout_cycles"], "plant_inactive_cycles": node["inactive_cycles"],
@@ -88,7 +98,7 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc():
     assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
 
 
-def test_realtime_closed_loop_reports_the_vm_deadline_misses():
+def test_realtime_closed_loop_reports_the_vm_deadline_misses(inproc):
     """The same closed loop in real time in this VM (both nodes on the wall clock, the ECU's
     real-time supervision on): records the plant's deadline misses, the ECU's supervision
     counters and the metrics against the in-process lockstep run. Not asserted within 10 %
@@ -96,14 +106,12 @@ def test_realtime_closed_loop_reports_the_vm_deadline_misses():
     both ran the whole road and the ECU answered. The figures go to the tier's summary."""
     rep, frames = run_nodes(ARTIFACTS / "vcan" / "test_closed_loop_realtime", "realtime")
     shell, node, row_v = rep["shell"], rep["summary"]["node"], rep["summary"]["row"]
-    inproc = json.loads(subprocess.run([binary("suspension"), "run", "--scenario", str(SCENARIO), "--json"],
-                                       capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout)["metrics"]
-    rel = {m: round((row_v[m + ("_mps2" if m.endswith("accel") else "")] - inproc[m]) / inproc[m], 4) for m in METRICS}
+    rel = {m: round(c["rel"], 4) for m, c in compare(row_v, inproc["metrics"]).items()}
     cmd_id = message("ActuatorCommand").frame_id
     res = {"cycles": shell["cycles"], "deadline_misses": shell["deadline_misses"],
            "max_lateness_us": shell["max_lateness_us"], "mean_lateness_us": round(shell["mean_lateness_us"]),
            "commands_accepted": node["commands_accepted"], "commands_on_bus": sum(1 for f in frames if f.id == cmd_id),
            "plant_timeout_cycles": node["timeout_cycles"], "rms_accel_vcan0": row_v["rms_accel_mps2"],
-           "rms_accel_inproc": inproc["rms_accel"], "rel_to_inproc": rel}
+           "rms_accel_inproc": inproc["metrics"]["rms_accel"], "rel_to_inproc": rel}
     record("closed_loop_road1_dead_zone_vcan0_realtime_vs_inproc", res)
     assert shell["cycles"] == 15000 and node["commands_accepted"] > 0, res

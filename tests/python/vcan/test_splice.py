@@ -5,18 +5,17 @@ neither loses nor doubles a frame."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import time
 
 import pytest
 
-from canlib.capture import ARTIFACTS, Candump
-from canlib.dbc import e2e_spec
+from canlib.capture import ARTIFACTS
+from canlib.dbc import e2e_spec, message
 from canlib.e2echeck import Checker
+from canlib.splicerun import splice_one_fault
 
-TOOLS = ARTIFACTS.parents[1] / "tests" / "python" / "tools"
 SENS = e2e_spec("SprungSensors")
+_POS = message("SprungSensors").get_signal_by_name("SprungPosition")
+BEYOND = _POS.maximum + 250 * _POS.scale  # 0.2505 m: representable in the bits, outside the DBC range
 
 # fault -> verdict kinds a DBC-based receiver sees on the ECU side. The frame after rejected
 # (wrong length / CRC / out of range) or lost frames is a counter jump only when its counter
@@ -28,7 +27,7 @@ CASES = {
     "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc": 2, "counter_jump": 1}),
     "jump": ({"op": "counter_jump", "by": 8}, {"extra": 1, "counter_jump": 2}),
     "dlc": ({"op": "dlc", "count": 2, "dlc": SENS.dlc - 1}, {"wrong_length": 2, "counter_jump": 1}),
-    "oor": ({"op": "set_signal", "count": 2, "signal": "SprungPosition", "value": 0.2505}, {"out_of_range": 2}),
+    "oor": ({"op": "set_signal", "count": 2, "signal": "SprungPosition", "value": BEYOND}, {"out_of_range": 2}),
     "stuck": ({"op": "counter_stuck", "ms": 10}, {"repeated": None, "counter_jump": 1}),
     "drop20ms": ({"op": "drop_for", "ms": 20}, {"missing": None, "counter_jump": 1}),
 }
@@ -39,25 +38,7 @@ def test_splice_fault(case):
     cmd, expect = CASES[case]
     d = ARTIFACTS / "vcan" / f"splice-{case}"
     d.mkdir(parents=True, exist_ok=True)
-    subprocess.run(["cangw", "-F"], capture_output=True)
-    cap = Candump(d / "candump.log", ["vcan0", "vcan1"])
-    sp = subprocess.Popen([sys.executable, str(TOOLS / "splice.py"), "--src", "vcan1", "--dst", "vcan0",
-                           "--id", str(SENS.frame_id)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    assert sp.stdout.readline().strip() == "ready"
-    gen = subprocess.Popen([sys.executable, str(TOOLS / "sensor_gen.py"), "vcan1", "500", "3"],
-                           stdout=subprocess.PIPE, text=True)
-    assert gen.stdout.readline().strip() == "ready"
-    time.sleep(0.8)
-    sp.stdin.write(json.dumps(cmd) + "\n")
-    sp.stdin.flush()
-    line = sp.stdout.readline()
-    assert line.startswith("ok "), line
-    res = json.loads(line[3:])
-    gen.wait(30)
-    time.sleep(0.2)
-    sp.stdin.close()
-    sp.wait(20)
-    frames = cap.stop()
+    res, frames = splice_one_fault(d, cmd)
     src = [f for f in frames if f.channel == "vcan1" and f.id == SENS.frame_id]
     dst = [f for f in frames if f.channel == "vcan0" and f.id == SENS.frame_id]
     diverted = [f for f in frames if f.channel == "vcan0" and f.id == 0x7FD]

@@ -8,15 +8,12 @@ not yet trustworthy. Run by hand: tests/vm/run.sh -- .venv/bin/python -m pytest 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import time
 
-from canlib.capture import ARTIFACTS, Candump
+from canlib.capture import ARTIFACTS
 from canlib.dbc import e2e_spec
 from canlib.e2echeck import Checker
+from canlib.splicerun import splice_one_fault
 
-TOOLS = ARTIFACTS.parents[1] / "tests" / "python" / "tools"
 SENS = e2e_spec("SprungSensors")
 
 
@@ -24,26 +21,7 @@ def test_splice_delay():
     """tc netem on vcan0 for the sensor id: frames in the window arrive >= the delay late, none
     is lost, none doubled, and other ids are not delayed."""
     d = ARTIFACTS / "vcan" / "splice-delay"
-    d.mkdir(parents=True, exist_ok=True)
-    subprocess.run(["cangw", "-F"], capture_output=True)
-    cap = Candump(d / "candump.log", ["vcan0", "vcan1"])
-    sp = subprocess.Popen([sys.executable, str(TOOLS / "splice.py"), "--src", "vcan1", "--dst", "vcan0",
-                           "--id", str(SENS.frame_id)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    assert sp.stdout.readline().strip() == "ready"
-    gen = subprocess.Popen([sys.executable, str(TOOLS / "sensor_gen.py"), "vcan1", "500", "3"],
-                           stdout=subprocess.PIPE, text=True)
-    assert gen.stdout.readline().strip() == "ready"
-    time.sleep(0.8)
-    sp.stdin.write(json.dumps({"op": "delay", "ms": 5, "for_ms": 500}) + "\n")
-    sp.stdin.flush()
-    line = sp.stdout.readline()
-    assert line.startswith("ok "), line
-    res = json.loads(line[3:])
-    gen.wait(30)
-    time.sleep(0.2)
-    sp.stdin.close()
-    sp.wait(20)
-    frames = cap.stop()
+    res, frames = splice_one_fault(d, {"op": "delay", "ms": 5, "for_ms": 500})
     src = {f.data: f.t for f in frames if f.channel == "vcan1" and f.id == SENS.frame_id}
     dst = [f for f in frames if f.channel == "vcan0" and f.id == SENS.frame_id]
     assert len(dst) == len(src)
