@@ -37,15 +37,16 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
-#[test]
-fn no_allocation_in_10000_steady_state_cycles() {
+/// Allocations counted on this thread over 10,000 ACTIVE cycles of a node built from `cfg`,
+/// and the commands it sent in all.
+fn steady_state_allocations(cfg: &EcuConfig) -> (u64, u64) {
     // Sanity: the counter does count on this thread.
     ON.with(|c| c.set(true));
     let probe = ALLOCS.load(Ordering::Relaxed);
     std::hint::black_box(vec![1u8; 16]);
     assert!(ALLOCS.load(Ordering::Relaxed) > probe);
     ON.with(|c| c.set(false));
-    let mut node = EcuNode::new(&EcuConfig::car());
+    let mut node = EcuNode::new(cfg);
     let mut tx = Sender::<SensorSample>::new();
     let mut cycle = |k: u64, node: &mut EcuNode| {
         let t = k * 1000;
@@ -69,7 +70,27 @@ fn no_allocation_in_10000_steady_state_cycles() {
         cycle(k, &mut node);
     }
     ON.with(|c| c.set(false));
-    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    (
+        ALLOCS.load(Ordering::Relaxed) - before,
+        node.counters().commands,
+    )
+}
+
+#[test]
+fn no_allocation_in_10000_steady_state_cycles() {
+    let (n, commands) = steady_state_allocations(&EcuConfig::car());
     assert_eq!(n, 0, "{n} allocations in 10,000 cycles");
-    assert_eq!(node.counters().commands, 10_200);
+    assert_eq!(commands, 10_200);
+}
+
+#[test]
+fn no_allocation_with_the_dead_zone_inverse_on() {
+    let cfg =
+        EcuConfig::rig().with_compensation_kind(ecu::config::CompensationKind::DeadZoneInverse);
+    let (n, commands) = steady_state_allocations(&cfg);
+    assert_eq!(
+        n, 0,
+        "{n} allocations in 10,000 cycles (rig, dead-zone inverse)"
+    );
+    assert_eq!(commands, 10_200);
 }
