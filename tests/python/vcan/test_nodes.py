@@ -10,7 +10,7 @@ import pytest
 
 from canlib.capture import ARTIFACTS
 from canlib.measure import record
-from canlib.rig import PLANT_IF, PLANT_STATE, SENSOR, Analysis, Rig, binary, scenario_path
+from canlib.rig import ECU_IF, PLANT_IF, PLANT_STATE, SENSOR, Analysis, Rig, binary, scenario_path
 
 
 @pytest.fixture(autouse=True)
@@ -37,7 +37,9 @@ def test_plant_alone():
                            "deadline_misses_mod256": status[-1]["DeadlineMisses"] if status else None})
     assert sensors_src and status
     assert set(verdicts) == {"ok"}, verdicts
-    assert len(sensors_ecu_side) == len(sensors_src)  # can-gw forwarded every frame
+    # can-gw forwarded every frame: counted over the whole capture (a window cut at t1 can hold
+    # a frame on the plant's side whose forwarded copy lands just after it)
+    assert len(rig.on(ECU_IF, SENSOR)) == len(rig.on(PLANT_IF, SENSOR))
     assert all(s["PlantState"] == PLANT_STATE["CMD_TIMEOUT"] and s["FlagCmdTimeout"] for s in status), status[-3:]
     assert rig.exits["plant"] == [0], rig.exits
 

@@ -27,7 +27,7 @@ CASES = {
     "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc": 2, "counter_jump": 1}),
     "jump": ({"op": "counter_jump", "by": 8}, {"extra": 1, "counter_jump": 2}),
     "dlc": ({"op": "dlc", "count": 2, "dlc": SENS.dlc - 1}, {"wrong_length": 2, "counter_jump": 1}),
-    "oor": ({"op": "set_signal", "count": 2, "signal": "SprungPosition", "value": BEYOND}, {"out_of_range": 2}),
+    "oor": ({"op": "set_signal", "count": 2, "signal": "SprungPosition", "value": BEYOND}, {"out_of_range": 2, "counter_jump": 1}),
     "stuck": ({"op": "counter_stuck", "ms": 10}, {"repeated": None, "counter_jump": 1}),
     "drop20ms": ({"op": "drop_for", "ms": 20}, {"missing": None, "counter_jump": 1}),
 }
