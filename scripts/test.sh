@@ -69,6 +69,12 @@ if [[ $NO_VM -eq 0 ]]; then
                 tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py)
     run "vcan tier ($(tests/vm/run.sh --which 2>/dev/null || echo vm))" \
         tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
+    if [[ "$(tests/vm/run.sh --which 2>/dev/null || echo vm)" == vm ]]; then
+        # The real-time closed loop again, in a VM whose clock the host's stalls do not move
+        # (tests/vm/run.sh --steady-clock): there it is asserted within 10 % of in-process.
+        run "vcan tier, steady-clock VM (real-time closed loop)" \
+            tests/vm/run.sh --steady-clock -- "$PY" -m pytest tests/python/vcan/test_closed_loop.py -k realtime
+    fi
 fi
 
 summary

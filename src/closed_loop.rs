@@ -491,6 +491,7 @@ pub fn run_stack_realtime(
                         &mut plant_io,
                         epoch,
                         n,
+                        None,
                         stop_rx,
                         &mut on_cycle,
                     )

@@ -270,6 +270,33 @@ impl PlantNode {
         }
     }
 
+    /// Whether the last accepted command came from an ACTIVE ECU.
+    pub fn ecu_active(&self) -> bool {
+        matches!(self.last_cmd, Some((cmd, _)) if cmd.mode == EcuMode::Active)
+    }
+
+    /// A cycle of the car standing still before its road starts (parked while the ECU comes
+    /// up): the SprungSensors frame of the resting state (no noise: the sensor model is not
+    /// drawn from, so the road's run sees the same noise as without the hold), and no physics
+    /// step, metrics, status or watchdog. Received commands are taken as usual.
+    pub fn hold_cycle(&mut self) -> Outgoing {
+        let mut o = Outgoing::new();
+        let sample = SensorSample {
+            position_m: self.sim.state()[0],
+            accel_mps2: 0.0,
+        };
+        let counter = self.sensor_tx.next_counter();
+        match self.sensor_tx.encode(&sample) {
+            Ok(f) => {
+                o.push(f);
+                self.last_sensor_counter = Some(counter);
+                self.answered = false;
+            }
+            Err(_) => self.stats.encode_errors += 1,
+        }
+        o
+    }
+
     /// The command in force at `now_us` and the resulting plant state.
     fn command_in_force(&self, now_us: u64) -> (f64, bool, PlantState) {
         if self.estop {

@@ -39,6 +39,8 @@ pub struct ShellReport {
     pub tx_queue_full: u64,
     /// Stopped by the `stop` signal before the end.
     pub stopped_early: bool,
+    /// Realtime with a hold: cycles the car stood still before the road started.
+    pub hold_cycles: u64,
 }
 
 /// A transport failure that ends the run.
@@ -50,6 +52,12 @@ pub enum ShellError {
     /// Transmit failed (other than a full queue, which is counted).
     #[error("transmit: {0}")]
     Tx(#[from] TxError),
+    /// The ECU's commands did not say ACTIVE within the hold.
+    #[error("no ACTIVE command from the ECU within the {cycles}-cycle hold")]
+    HoldTimeout {
+        /// Hold cycles run.
+        cycles: u64,
+    },
 }
 
 fn send_all<T: CanTx>(
@@ -106,14 +114,20 @@ fn spawn_ticker(
 }
 
 /// Real-time shell. `epoch` must be the transport's time base (received `t_us` count from it).
-/// `on_cycle` is called after every cycle (trace writing). Cycle k starts at the absolute
+/// `on_cycle` is called after every road cycle (trace writing). Cycle k starts at the absolute
 /// deadline `epoch + k period` (so lateness never accumulates), told by a precise ticker thread;
 /// frames are received in between.
+///
+/// With `hold_max_cycles`, the car first stands still ([`PlantNode::hold_cycle`], one frame a
+/// period) until the ECU's commands say ACTIVE, at most that many cycles
+/// ([`ShellError::HoldTimeout`] after), and the road's `cycles` start then: a car parked while
+/// its ECU boots, so a run is not judged on how long the other process took to start.
 pub async fn run_realtime<T: CanTx + CanRx>(
     node: &mut PlantNode,
     io: &mut T,
     epoch: Instant,
     cycles: u64,
+    hold_max_cycles: Option<u64>,
     mut stop: watch::Receiver<bool>,
     on_cycle: &mut dyn FnMut(&PlantNode),
 ) -> Result<ShellReport, ShellError> {
@@ -121,8 +135,11 @@ pub async fn run_realtime<T: CanTx + CanRx>(
     let period = Duration::from_micros(cycle_us);
     let mut report = ShellReport::default();
     let mut tx = TxStats::default();
-    let mut ticks = spawn_ticker(epoch, period, cycles);
-    for k in 0..cycles {
+    let hold_max = hold_max_cycles.unwrap_or(0);
+    let mut ticks = spawn_ticker(epoch, period, hold_max + cycles);
+    let mut holding = hold_max_cycles.is_some();
+    let mut k = 0u64;
+    while holding || report.cycles < cycles {
         let deadline = epoch + Duration::from_micros(k * cycle_us);
         // Safety net if the ticker thread were starved: never wait more than 2 periods late.
         let backstop = deadline + 2 * period;
@@ -145,10 +162,23 @@ pub async fn run_realtime<T: CanTx + CanRx>(
                 return finish(node, io, report, tx);
             }
         }
+        if holding {
+            if node.ecu_active() {
+                holding = false;
+                report.hold_cycles = k;
+            } else if k >= hold_max {
+                return Err(ShellError::HoldTimeout { cycles: k });
+            } else {
+                send_all(io, node.hold_cycle().iter().copied(), &mut tx)?;
+                k += 1;
+                continue;
+            }
+        }
         let late = Instant::now().saturating_duration_since(deadline);
         let late_us = late.as_micros() as u64;
+        let n = report.cycles + 1;
         report.max_lateness_us = report.max_lateness_us.max(late_us);
-        report.mean_lateness_us += (late_us as f64 - report.mean_lateness_us) / (k + 1) as f64;
+        report.mean_lateness_us += (late_us as f64 - report.mean_lateness_us) / n as f64;
         if late >= period {
             report.deadline_misses += 1;
             node.note_deadline_misses(1);
@@ -157,6 +187,7 @@ pub async fn run_realtime<T: CanTx + CanRx>(
         send_all(io, out.iter().copied(), &mut tx)?;
         report.cycles += 1;
         on_cycle(node);
+        k += 1;
     }
     finish(node, io, report, tx)
 }
@@ -305,6 +336,101 @@ mod tests {
         assert_eq!(n.state(), PlantState::Stopped);
     }
 
+    /// A fake ECU on `ep`: answers every SprungSensors frame, in INIT for the first
+    /// `init_frames`, ACTIVE after; returns (sensor frames seen, position of the first one).
+    fn fake_ecu(
+        mut ep: can_protocol::Endpoint,
+        init_frames: u32,
+    ) -> tokio::task::JoinHandle<(u32, Option<f64>)> {
+        tokio::spawn(async move {
+            let mut tx = Sender::<Command>::new();
+            let (mut seen, mut first) = (0u32, None);
+            loop {
+                let deadline = Instant::now() + Duration::from_millis(300);
+                match ep.recv_until(deadline).await.unwrap() {
+                    None => break,
+                    Some(rx) if rx.frame.raw_id() == SensorSample::SPEC.id => {
+                        if first.is_none() {
+                            first = SensorSample::decode_unchecked(rx.frame.data())
+                                .map(|s| s.position_m);
+                        }
+                        seen += 1;
+                        let mode = if seen > init_frames {
+                            EcuMode::Active
+                        } else {
+                            EcuMode::Init
+                        };
+                        let counter = rx.frame.data()[1] & 0x0F;
+                        let cmd = Command {
+                            mode,
+                            sensor_counter_echo: counter,
+                            v: 0.0,
+                        };
+                        let _ = ep.try_send(&tx.encode(&cmd).unwrap());
+                    }
+                    Some(_) => {}
+                }
+            }
+            (seen, first)
+        })
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn realtime_hold_starts_the_road_once_the_ecu_is_active() {
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut plant_ep = bus.endpoint("plant");
+        let ecu = fake_ecu(bus.endpoint("ecu"), 8);
+        let (_stop_tx, stop_rx) = watch::channel(false);
+        let mut n = node(10);
+        let mut road_cycles = 0;
+        let rep = run_realtime(
+            &mut n,
+            &mut plant_ep,
+            Instant::now(),
+            30,
+            Some(1000),
+            stop_rx,
+            &mut |_| road_cycles += 1,
+        )
+        .await
+        .unwrap();
+        let (seen, first) = ecu.await.unwrap();
+        // 8 INIT answers, the 9th (ACTIVE) answer is in before the next tick: 9 frames held
+        assert!((9..=12).contains(&rep.hold_cycles), "{rep:?}");
+        assert_eq!((rep.cycles, road_cycles), (30, 30));
+        assert_eq!(seen as u64, rep.hold_cycles + 30);
+        assert_eq!(first, Some(0.0), "a held car reports the resting state");
+        assert!(
+            (n.sim().t_s() - 0.030).abs() < 1e-9,
+            "only the road's cycles step the physics"
+        );
+        assert_eq!(n.stats().timeout_cycles, 0);
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn realtime_hold_without_an_active_ecu_is_an_error_and_no_road_runs() {
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut plant_ep = bus.endpoint("plant");
+        let _ecu = fake_ecu(bus.endpoint("ecu"), u32::MAX);
+        let (_stop_tx, stop_rx) = watch::channel(false);
+        let mut n = node(10);
+        let r = run_realtime(
+            &mut n,
+            &mut plant_ep,
+            Instant::now(),
+            30,
+            Some(20),
+            stop_rx,
+            &mut |_| {},
+        )
+        .await;
+        assert!(
+            matches!(r, Err(ShellError::HoldTimeout { cycles: 20 })),
+            "{r:?}"
+        );
+        assert_eq!(n.sim().t_s(), 0.0);
+    }
+
     #[tokio::test(flavor = "current_thread")]
     async fn realtime_runs_and_stops_on_signal() {
         let bus = InprocBus::new(BusConfig::realtime());
@@ -318,9 +444,15 @@ mod tests {
             tokio::time::sleep(Duration::from_millis(30)).await;
             stop_tx.send(true).unwrap();
         });
-        let rep = run_realtime(&mut n, &mut plant_ep, epoch, 10_000, stop_rx, &mut |_| {
-            seen += 1
-        })
+        let rep = run_realtime(
+            &mut n,
+            &mut plant_ep,
+            epoch,
+            10_000,
+            None,
+            stop_rx,
+            &mut |_| seen += 1,
+        )
         .await
         .unwrap();
         handle.await.unwrap();

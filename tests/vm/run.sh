@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run a command where vcan0 exists, with its exit status.
 #
-#   tests/vm/run.sh [--vm|--native] [--timeout S] -- CMD [ARGS...]
+#   tests/vm/run.sh [--vm|--native] [--steady-clock] [--timeout S] -- CMD [ARGS...]
 #
 # Native when the host kernel has vcan (a user's machine): vcan0/vcan1 are created if missing
 # (needs root; a clear message says so otherwise). Otherwise (CI, our dev machines: no CAN in
@@ -9,6 +9,12 @@
 # host's root shared read-only over 9p, so the host's binaries and .venv are used as they are;
 # tests/artifacts/ is shared read-write at the same path. Interfaces in both cases: vcan0, vcan1
 # (and in the VM a vxcan0<->vxcan1 pair).
+#
+# --steady-clock (VM only): one vCPU whose clock counts emulated instructions (qemu -icount
+# shift=1,sleep=off: 2 ns each, a 500 MIPS machine; idle time is skipped), so guest time does not
+# run on while the host leaves the emulator waiting. Real-time code then meets its deadlines in
+# guest time (measured: 0 plant deadline misses in 15,000 cycles, against hundreds in the default
+# two-vCPU VM), at the price of one slow CPU. Sets VMTEST_ICOUNT in the job's environment.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 MODE="${VMTEST_MODE:-auto}"
@@ -20,10 +26,12 @@ while [[ $# -gt 0 ]]; do
         --vm) MODE=vm; shift ;;
         --native) MODE=native; shift ;;
         --interactive) INTERACTIVE=1; shift ;;
+        --steady-clock) export VMTEST_ICOUNT="${VMTEST_ICOUNT:-shift=1,sleep=off}" VMTEST_SMP=1
+                        export VMTEST_APPEND="${VMTEST_APPEND-tsc=reliable preempt=full}"; shift ;;
         --which) WHICH=1; shift ;;
         --timeout) TIMEOUT="$2"; shift 2 ;;
         --) shift; break ;;
-        -h|--help) sed -n '2,13p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) break ;;
     esac
 done
@@ -67,6 +75,8 @@ fi
 
 if [[ "$MODE" == native ]]; then
     echo "vcan: host kernel has vcan; running natively" >&2
+    [[ -n "${VMTEST_ICOUNT:-}" ]] && echo "vcan: --steady-clock is for the VM; natively the host's clock is used" >&2
+    unset VMTEST_ICOUNT
     ensure_native_ifaces
     export VMTEST_WHERE=native
     exec "$@"
@@ -103,7 +113,10 @@ mkdir -p "$ART/$RUN"
 # emulated MMIO access under qemu's global lock. qemu derives both TSCs from one host clock, so
 # they are in step; measured in the fault tier, it cut the ECU's wake-up stalls and the SAFE
 # misses (VMTEST_APPEND replaces it).
-QEMU=(qemu-system-x86_64 -accel tcg,thread=multi -cpu max -smp "${VMTEST_SMP:-2}" -m 2048 -nographic -no-reboot -nic none
+ACCEL=(-accel tcg,thread=multi)
+# (-icount and two vCPUs: the guest's second CPU took 26 s to come up, and a job never finished.)
+[[ -n "${VMTEST_ICOUNT:-}" ]] && ACCEL=(-accel tcg -icount "$VMTEST_ICOUNT")
+QEMU=(qemu-system-x86_64 "${ACCEL[@]}" -cpu max -smp "${VMTEST_SMP:-2}" -m 2048 -nographic -no-reboot -nic none
       -kernel "$VMLINUZ" -initrd "$INITRD"
       -append "console=ttyS0 quiet loglevel=3 panic=-1 ${VMTEST_APPEND-tsc=reliable} vmtest.results=$ART vmtest.run=$RUN vmtest.root=$ROOT"
       -virtfs "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap"

@@ -45,6 +45,10 @@ struct Cli {
     /// Metrics JSON (default: printed to stdout at the end).
     #[arg(long)]
     metrics: Option<PathBuf>,
+    /// Realtime only: stand still (sensor frames of the resting car) until the ECU's commands
+    /// say ACTIVE, at most this long [ms], then start the road (exit status 1 if it never does).
+    #[arg(long, value_name = "MS")]
+    hold_until_active_ms: Option<u64>,
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum)]
@@ -127,7 +131,21 @@ fn main() -> Result<()> {
                 .enable_all()
                 .build()
                 .context("tokio runtime")?;
-            rt.block_on(run_node(sc, &can, mode, cli.trace, cli.metrics))
+            let hold_cycles = match (cli.hold_until_active_ms, mode) {
+                (Some(_), TimingMode::Lockstep) => {
+                    bail!("--hold-until-active-ms is for --timing realtime (lockstep waits for the ECU anyway)")
+                }
+                (Some(ms), TimingMode::Realtime) => Some(ms * 1000 / sc.raw.timing.cycle_us),
+                (None, _) => None,
+            };
+            rt.block_on(run_node(
+                sc,
+                &can,
+                mode,
+                hold_cycles,
+                cli.trace,
+                cli.metrics,
+            ))
         }
     }
 }
@@ -136,6 +154,7 @@ async fn run_node(
     sc: Scenario,
     can: &str,
     mode: TimingMode,
+    hold_cycles: Option<u64>,
     trace: Option<PathBuf>,
     metrics: Option<PathBuf>,
 ) -> Result<()> {
@@ -179,6 +198,7 @@ async fn run_node(
                 &mut io,
                 epoch,
                 sc.cycles(),
+                hold_cycles,
                 stop_rx,
                 &mut on_cycle,
             )

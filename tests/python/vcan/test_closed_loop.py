@@ -17,6 +17,7 @@ in-process run (relative to it).
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 
 import pytest
@@ -30,6 +31,7 @@ from canlib.tools import binary
 SCENARIO = REPO_ROOT / "scenarios" / "road1-dead-zone.toml"
 METRICS = ("rms_accel", "wrms_accel", "peak_accel", "rms_rtf", "peak_rsd", "rms_v")
 TOLERANCE = 0.10
+HOLD_MS = 30_000
 
 
 @pytest.fixture(autouse=True)
@@ -51,9 +53,13 @@ def run_nodes(out, timing: str):
     ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out)), *ecu_timing],
                            stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
     rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
+    # In real time the car stands still until the ECU is ACTIVE (the ECU goes SAFE while no
+    # sensor frame comes, then needs M good frames): started together, the road ran its first
+    # 30-40 ms with no commands and the ECU took over a moving car, a kick of 0.3 m/s^2.
+    hold = ["--hold-until-active-ms", str(HOLD_MS)] if timing == "realtime" else []
     try:
         plant = subprocess.run([*rt, binary("plant-emulator"), "--can", ECU_IF, "--scenario", str(SCENARIO),
-                                "--timing", timing, "--metrics", str(out / "plant-metrics.json")],
+                                "--timing", timing, "--metrics", str(out / "plant-metrics.json"), *hold],
                                capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
     finally:
         ecu.terminate()
@@ -98,20 +104,33 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
     assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
 
 
-def test_realtime_closed_loop_reports_the_vm_deadline_misses(inproc):
-    """The same closed loop in real time in this VM (both nodes on the wall clock, the ECU's
-    real-time supervision on): records the plant's deadline misses, the ECU's supervision
-    counters and the metrics against the in-process lockstep run. Not asserted within 10 %
-    (real time in the emulated VM is what issue 6 lets us replace by lockstep); asserts that
-    both ran the whole road and the ECU answered. The figures go to the tier's summary."""
-    rep, frames = run_nodes(ARTIFACTS / "vcan" / "test_closed_loop_realtime", "realtime")
+# Set by tests/vm/run.sh --steady-clock: the guest's clock counts emulated instructions, so it
+# does not run on while the host leaves the emulator waiting (see tests/vm/README.md).
+STEADY_CLOCK = bool(os.environ.get("VMTEST_ICOUNT"))
+
+
+def test_realtime_closed_loop(inproc):
+    """The same closed loop in real time: both nodes on the clock (the plant's 1 kHz deadlines,
+    the ECU's real-time supervision), nothing waiting for anything; the car stands still until
+    the ECU is ACTIVE. Records the plant's deadline misses, the ECU's and plant's counters and
+    the metrics against the in-process lockstep run. In the steady-clock VM (and only there:
+    measured) the metrics are asserted within 10 %; in the default VM, whose guest clock runs
+    on through the emulator's multi-ms stalls, it asserts that both ran the whole road and the
+    ECU answered. The figures go to the tier's summary."""
+    name = "test_closed_loop_realtime" + ("_steady_clock" if STEADY_CLOCK else "")
+    rep, frames = run_nodes(ARTIFACTS / "vcan" / name, "realtime")
     shell, node, row_v = rep["shell"], rep["summary"]["node"], rep["summary"]["row"]
-    rel = {m: round(c["rel"], 4) for m, c in compare(row_v, inproc["metrics"]).items()}
+    cmp = compare(row_v, inproc["metrics"])
+    rel = {m: round(c["rel"], 4) for m, c in cmp.items()}
     cmd_id = message("ActuatorCommand").frame_id
-    res = {"cycles": shell["cycles"], "deadline_misses": shell["deadline_misses"],
+    res = {"cycles": shell["cycles"], "hold_cycles": shell["hold_cycles"], "deadline_misses": shell["deadline_misses"],
            "max_lateness_us": shell["max_lateness_us"], "mean_lateness_us": round(shell["mean_lateness_us"]),
            "commands_accepted": node["commands_accepted"], "commands_on_bus": sum(1 for f in frames if f.id == cmd_id),
-           "plant_timeout_cycles": node["timeout_cycles"], "rms_accel_vcan0": row_v["rms_accel_mps2"],
-           "rms_accel_inproc": inproc["metrics"]["rms_accel"], "rel_to_inproc": rel}
-    record("closed_loop_road1_dead_zone_vcan0_realtime_vs_inproc", res)
+           "plant_timeout_cycles": node["timeout_cycles"], "plant_inactive_cycles": node["inactive_cycles"],
+           "rms_accel_vcan0": row_v["rms_accel_mps2"], "rms_accel_inproc": inproc["metrics"]["rms_accel"],
+           "rel_to_inproc": rel}
+    record(f"closed_loop_road1_dead_zone_vcan0_realtime{'_steady_clock' if STEADY_CLOCK else ''}_vs_inproc", res)
     assert shell["cycles"] == 15000 and node["commands_accepted"] > 0, res
+    if STEADY_CLOCK:
+        worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
+        assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
