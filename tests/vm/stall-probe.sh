@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Measure scheduling stalls on the host and inside the test VM, at the same time.
 #
-#   tests/vm/stall-probe.sh [--seconds S] [--load none|closed-loop]
+#   tests/vm/stall-probe.sh [--seconds S] [--load none|closed-loop] [--steady-clock]
 #
 # A SCHED_FIFO 90 probe (tests/python/tools/stall_probe.py) sleeps to a 1 ms grid on the host
 # and on each of the VM's vCPUs and reports how late it woke: p50/p99/max and counts over
 # 1/2/5/10 ms, plus how many guest stalls hit every vCPU at once (the whole VM stood still).
 # --load closed-loop runs the real-time closed loop over vcan0 (ecu + plant-emulator, 15 s)
-# beside the guest probes, like the fault tier does. Results: tests/artifacts/stall-probe/.
+# beside the guest probes, like the fault tier does; --steady-clock probes the one-vCPU
+# instruction-counted VM of tests/vm/run.sh --steady-clock. Results: tests/artifacts/stall-probe/.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 OUT="$ROOT/tests/artifacts/stall-probe"
@@ -15,12 +16,14 @@ PROBE="$ROOT/tests/python/tools/stall_probe.py"
 SECONDS_=20
 LOAD=none
 GUEST=0
+VMFLAGS=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --seconds) SECONDS_="$2"; shift 2 ;;
         --load) LOAD="$2"; shift 2 ;;
         --guest) GUEST=1; shift ;;
-        -h|--help) sed -n '2,10p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        --steady-clock) VMFLAGS+=(--steady-clock); shift ;;
+        -h|--help) sed -n '2,11p' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) echo "stall-probe: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -48,7 +51,7 @@ rm -f "$OUT"/*.json
 # The host probe covers the VM's boot as well (about 10 s); only its stalls are compared.
 python3 "$PROBE" --seconds "$((SECONDS_ + 15))" --label host --out "$OUT/host.json" &
 host_pid=$!
-"$ROOT/tests/vm/run.sh" -- "$ROOT/tests/vm/stall-probe.sh" --guest --seconds "$SECONDS_" --load "$LOAD" \
+"$ROOT/tests/vm/run.sh" "${VMFLAGS[@]}" -- "$ROOT/tests/vm/stall-probe.sh" --guest --seconds "$SECONDS_" --load "$LOAD" \
     2>&1 | grep -E "stall-probe|^vm:" || true
 wait "$host_pid" || true
 python3 - "$OUT" <<'EOF'

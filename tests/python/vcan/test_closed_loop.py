@@ -1,17 +1,16 @@
 """Issue 6, Show: the closed loop over vcan0 (plant-emulator and ecu as separate processes) on
-road 1 with the dead zone, against the in-process lockstep run of the same scenario.
+road 1 with the dead zone, against the in-process lockstep run of the same scenario, within 10 %
+(relative to it) on every metric.
 
-Real-time timing cannot hold 1 kHz inside the emulated VM (measured: see
-tests/python/scenarios/vcan-faults.toml), so, as the issue allows, the vcan0 run is in lockstep:
-the plant waits for the ECU's answer to each sensor frame (at most the scenario's
-lockstep_timeout_ms), and the ECU runs `--timing lockstep`: its supervisor's clock is the
-plant's, one period per sensor frame, as in the in-process lockstep driver. (With the ECU on
-the wall clock, the VM's stalls of several ms between the plant's frames made it leave ACTIVE
-for 1,372 of 15,000 cycles and zero its command for 20 frames each time: RMS 0.328 against
-0.0138 m/s^2.) The ECU's real-time supervision is what the fault matrix tests. The test
-reports the lockstep timeouts and the plant's command counts beside the metrics, and a 3 s
-real-time attempt in the same VM reports its deadline misses. Metrics: within 10 % of the
-in-process run (relative to it).
+- Lockstep (`test_closed_loop_road1_dead_zone_vcan0_vs_inproc`, any VM): the plant waits for
+  the ECU's answer to each sensor frame (at most the scenario's lockstep_timeout_ms), and the
+  ECU runs `--timing lockstep`: its supervisor's clock is the plant's, one period per sensor
+  frame, as in the in-process lockstep driver.
+- Real time (`test_realtime_closed_loop`): both nodes on their clocks. Asserted within 10 % in
+  the steady-clock VM (tests/vm/run.sh --steady-clock, which scripts/test.sh runs it in); in the
+  default VM, whose guest clock runs on through the emulator's multi-ms stalls, the figures are
+  recorded (the plant misses hundreds of deadlines there and the ECU goes SAFE when the VM
+  stalls: RMS 11-18x the in-process run).
 """
 
 from __future__ import annotations
