@@ -144,6 +144,9 @@ fn run(cli: Cli) -> Result<()> {
             transitions = node.supervisor().transitions(),
             "stopped: SAFE command and final status sent"
         );
+        if let Some(w) = ecu::shell::leave_realtime() {
+            warn!("{w}");
+        }
         Ok(())
     })
 }

@@ -232,3 +232,21 @@ pub fn setup_realtime(priority: u8, lock_memory: bool) -> Vec<String> {
     }
     warnings
 }
+
+/// Back to normal scheduling (SCHED_OTHER) for the calling thread, once the control loop is
+/// over and SAFE is on the bus. What follows (flushing the log writer's thread, which runs at
+/// normal priority) must not hold the CPU at real-time priority: measured on one CPU (the
+/// steady-clock VM), the shutdown handshake with the log thread spun at SCHED_FIFO for 1.5 s and
+/// held off every lower-priority real-time task (the plant's 1 kHz loop) until its timeout.
+/// Returns a warning if the call failed.
+pub fn leave_realtime() -> Option<String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    (rc != 0).then(|| {
+        format!(
+            "leaving SCHED_FIFO failed ({})",
+            std::io::Error::last_os_error()
+        )
+    })
+}

@@ -16,7 +16,6 @@ road 1 with the dead zone, against the in-process lockstep run of the same scena
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 
 import pytest
@@ -24,7 +23,7 @@ import pytest
 from canlib.capture import ARTIFACTS, Candump
 from canlib.dbc import REPO_ROOT, message
 from canlib.measure import record
-from canlib.rig import ECU_IF, RT_PRIO, ecu_config, missing_prerequisites
+from canlib.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, ecu_config, missing_prerequisites
 from canlib.tools import binary
 
 SCENARIO = REPO_ROOT / "scenarios" / "road1-dead-zone.toml"
@@ -101,11 +100,6 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
     record("closed_loop_road1_dead_zone_vcan0_lockstep_vs_inproc", res)
     worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
     assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
-
-
-# Set by tests/vm/run.sh --steady-clock: the guest's clock counts emulated instructions, so it
-# does not run on while the host leaves the emulator waiting (see tests/vm/README.md).
-STEADY_CLOCK = bool(os.environ.get("VMTEST_ICOUNT"))
 
 
 def test_realtime_closed_loop(inproc):
