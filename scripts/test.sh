@@ -60,20 +60,21 @@ fi
 
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
-    # Not wired: the fault matrix (tests/python/vcan/test_fault_matrix.py). In the emulated VM it
-    # passes 14-17 of its 18 faults per run, and which one fails varies: the whole VM freezes for
-    # several ms at times (no node sends), which the ms-scale SAFE and stale-command criteria
-    # catch. Run it by hand: ./tests/vm/run.sh -- .venv/bin/python -m pytest \
-    #   tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
                 tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py)
     run "vcan tier ($(tests/vm/run.sh --which 2>/dev/null || echo vm))" \
         tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
+    # The fault matrix and the real-time closed loop (asserted within 10 % of in-process) need
+    # real time: in the VM they run in the steady-clock VM (tests/vm/run.sh --steady-clock), whose
+    # clock the host's stalls do not move; natively the kernel's own clock does. The basics
+    # again first: the latency test's kernel round trips must come from the same run.
+    RT_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
+              tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
     if [[ "$(tests/vm/run.sh --which 2>/dev/null || echo vm)" == vm ]]; then
-        # The real-time closed loop again, in a VM whose clock the host's stalls do not move
-        # (tests/vm/run.sh --steady-clock): there it is asserted within 10 % of in-process.
-        run "vcan tier, steady-clock VM (real-time closed loop)" \
-            tests/vm/run.sh --steady-clock -- "$PY" -m pytest tests/python/vcan/test_closed_loop.py -k realtime
+        run "vcan tier, steady-clock VM (fault matrix, real-time closed loop)" \
+            tests/vm/run.sh --steady-clock -- "$PY" -m pytest "${RT_TESTS[@]}"
+    else
+        run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py
     fi
 fi
 

@@ -17,10 +17,14 @@ tests/artifacts/vcan/<test>/candump.log). Pass criteria, for every test:
   - no process crashes (exit status 0 on the final SIGTERM, or the intended signal).
 T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs / GenMsgCycleTime.
 
-Timing in the emulated VM (see scenarios/vcan-faults.toml and canlib/rig.py): the plant runs in
-lockstep (issue 6 allows it when real time cannot hold 1 kHz in the VM: measured, it cannot),
-and the ECU runs car.toml with supervisor.max_frame_age_us raised from 500 to 2,000 us and
-supervisor.deadline_slack_us from 500 to 1,000 us (canlib/rig.py says why); T_safe and K unchanged.
+Timing: CI runs this in the steady-clock VM (tests/vm/run.sh --steady-clock; scripts/test.sh),
+whose guest clock counts emulated instructions, so the host's stalls do not show in guest time:
+there both nodes run in real time and the ECU runs car.toml's own supervision values (only its
+SCHED_FIFO priority is set; canlib/rig.py). In the default two-vCPU VM, and natively unless
+CANTEST_TIMING=realtime is set, the plant runs in lockstep (scenarios/vcan-faults.toml) and the
+ECU's frame age and missed-cycle slack are raised (canlib/rig.py): that VM's guest clock runs on
+through multi-ms emulator stalls (tests/vm/stall-probe.sh measures them), and 14-17 of the 18
+faults passed per run there.
 """
 
 from __future__ import annotations
