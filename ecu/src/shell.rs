@@ -206,16 +206,10 @@ where
 pub fn setup_realtime(priority: u8, lock_memory: bool) -> Vec<String> {
     let mut warnings = Vec::new();
     if priority > 0 {
-        let param = libc::sched_param {
-            sched_priority: i32::from(priority),
-        };
-        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
-        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-        if rc != 0 {
+        if let Err(e) = set_scheduler(libc::SCHED_FIFO, priority) {
             warnings.push(format!(
-                "SCHED_FIFO priority {priority} not permitted ({}); running with normal \
-                 scheduling (grant CAP_SYS_NICE or LimitRTPRIO)",
-                std::io::Error::last_os_error()
+                "SCHED_FIFO priority {priority} not permitted ({e}); running with normal \
+                 scheduling (grant CAP_SYS_NICE or LimitRTPRIO)"
             ));
         }
     }
@@ -240,13 +234,21 @@ pub fn setup_realtime(priority: u8, lock_memory: bool) -> Vec<String> {
 /// held off every lower-priority real-time task (the plant's 1 kHz loop) until its timeout.
 /// Returns a warning if the call failed.
 pub fn leave_realtime() -> Option<String> {
-    let param = libc::sched_param { sched_priority: 0 };
+    set_scheduler(libc::SCHED_OTHER, 0)
+        .err()
+        .map(|e| format!("leaving SCHED_FIFO failed ({e})"))
+}
+
+/// `sched_setscheduler` for the calling thread.
+fn set_scheduler(policy: libc::c_int, priority: u8) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
     // SAFETY: plain syscall on the calling thread with a valid parameter struct.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
-    (rc != 0).then(|| {
-        format!(
-            "leaving SCHED_FIFO failed ({})",
-            std::io::Error::last_os_error()
-        )
-    })
+    let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }

@@ -285,16 +285,22 @@ impl PlantNode {
             position_m: self.sim.state()[0],
             accel_mps2: 0.0,
         };
+        self.answered = false;
+        self.push_sensor(&mut o, &sample);
+        o
+    }
+
+    /// Encode `sample` as the next SprungSensors frame into `o` (the counter the ECU's answer
+    /// must echo is remembered).
+    fn push_sensor(&mut self, o: &mut Outgoing, sample: &SensorSample) {
         let counter = self.sensor_tx.next_counter();
-        match self.sensor_tx.encode(&sample) {
+        match self.sensor_tx.encode(sample) {
             Ok(f) => {
                 o.push(f);
                 self.last_sensor_counter = Some(counter);
-                self.answered = false;
             }
             Err(_) => self.stats.encode_errors += 1,
         }
-        o
     }
 
     /// The command in force at `now_us` and the resulting plant state.
@@ -344,14 +350,7 @@ impl PlantNode {
             position_m: out.sensors.position_m,
             accel_mps2: out.sensors.accel_mps2,
         };
-        let counter = self.sensor_tx.next_counter();
-        match self.sensor_tx.encode(&sample) {
-            Ok(f) => {
-                o.push(f);
-                self.last_sensor_counter = Some(counter);
-            }
-            Err(_) => self.stats.encode_errors += 1,
-        }
+        self.push_sensor(&mut o, &sample);
         let t_end = self.cycles * self.cfg.cycle_us;
         if t_end.is_multiple_of(self.cfg.status_period_us.max(1)) {
             let st = self.status(self.state);
