@@ -17,8 +17,8 @@ receive times on SRC of the affected frames) or "error <json>".
   {"op": "counter_stuck", "ms": T}           counter frozen, CRC recomputed by can-gw
   {"op": "set_signal", "count": N, "signal": NAME, "value": V}  signal bits set, CRC recomputed
   {"op": "dlc", "count": N, "dlc": L}        frames cut to L bytes
-  {"op": "counter_jump", "by": K}            one extra frame injected on DST: the last frame
-                                             re-encoded with its counter + K (valid CRC)
+  {"op": "counter_jump", "count": N}         the next N frames' counters + 8 (half the range:
+                                             top counter bit flipped, CRC recomputed by can-gw)
   {"op": "delay", "ms": D, "jitter_ms": J, "for_ms": T}   tc netem on DST for this id
                                              (needs vcan echo=1, as the VM sets up)
 """
@@ -69,7 +69,6 @@ class Splice:
         self.msg = message(frame_id)
         self.nl = cgw.Netlink()
         self.rx = rawcan.open_raw(src, filters=[(frame_id, 0x7FF)], timestamps=True)
-        self.tx = rawcan.open_raw(dst, filters=[])
         # A no-op modification: the kernel (6.1) keeps a rule's uid only when it has one.
         self.plain = cgw.Rule(src, dst, frame_id, uid=UID, mods=[(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(8)))])
         self.drop_rule = cgw.Rule(src, dst, frame_id, uid=UID, mods=[
@@ -193,13 +192,21 @@ class Splice:
             affected = self.for_count(rule, cmd.get("count", 1))
             info["dlc"] = [dlc, cmd["dlc"]]
         elif op == "counter_jump":
-            data, t = self.fresh_arrival()
-            phys = self.msg.decode(data, decode_choices=False)
-            counter = (phys.pop("AliveCounter") + cmd["by"]) & 0x0F
-            phys.pop("Crc", None)
-            out = self.spec.encode(phys, counter)
-            self.tx.send(rawcan.pack(self.id, out))
-            affected = [{"t_rx": time.time(), "data": out.hex(), "after": data.hex()}]
+            # In place, not an extra frame: the counter's top bit flipped by can-gw (CRC
+            # recomputed) is +half its range modulo the range for every counter value, so the
+            # jump does not depend on which frame Python woke up after (an injected copy of the
+            # last frame did: when Python woke 8 frames late, its "+8" repeated a counter).
+            cbits = self.msg.get_signal_by_name("AliveCounter").length
+            half = 1 << (cbits - 1)
+            if cmd.get("by", half) != half:
+                raise ValueError(f"counter_jump: 'by' must be {half} (half the {cbits}-bit counter range)")
+            if half <= self.spec.max_delta_counter:
+                raise ValueError(f"counter_jump: +{half} is within E2EMaxDeltaCounter ({self.spec.max_delta_counter})")
+            flip = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, "AliveCounter": half},
+                                   scaling=False, strict=False)
+            rule = self.modded([(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(flip)))])
+            affected = self.for_count(rule, cmd.get("count", 1))
+            info["by"] = half
         elif op == "delay":
             affected = self.delay(cmd)
         else:

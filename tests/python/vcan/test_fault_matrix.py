@@ -219,7 +219,7 @@ def test_counter_stuck(artifact_dir):
 
 
 def test_counter_jump(artifact_dir):
-    _sensor_fault(artifact_dir, "counter jump (+8, injected)", {"op": "counter_jump", "by": 8})
+    _sensor_fault(artifact_dir, "counter jump (+8)", {"op": "counter_jump", "by": 8})
 
 
 def test_wrong_dlc(artifact_dir):

@@ -21,16 +21,20 @@ BEYOND = _POS.maximum + 250 * _POS.scale  # 0.2505 m: representable in the bits,
 # (wrong length / CRC / out of range) or lost frames is a counter jump only when its counter
 # steps by more than E2EMaxDeltaCounter (5), as after a stuck or injected counter; the kind is
 # allowed wherever the fault may hit that many frames. `None` means "as many as the injector
-# reports affected".
+# reports affected". EXACT lists verdict counts that must not depend on when Python woke up.
 CASES = {
     "drop3": ({"op": "drop", "count": 3}, {"missing": 3, "counter_jump": 1}),
     "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc": 2, "counter_jump": 1}),
-    "jump": ({"op": "counter_jump", "by": 8}, {"extra": 1, "counter_jump": 2}),
+    "jump": ({"op": "counter_jump", "by": 8}, {"counter_jump": 2}),
+    # as if Python woke 5 frames late: still two jumps, the frames between step by 1
+    "jump5": ({"op": "counter_jump", "by": 8, "count": 5}, {"counter_jump": 2}),
     "dlc": ({"op": "dlc", "count": 2, "dlc": SENS.dlc - 1}, {"wrong_length": 2, "counter_jump": 1}),
     "oor": ({"op": "set_signal", "count": 2, "signal": "SprungPosition", "value": BEYOND}, {"out_of_range": 2, "counter_jump": 1}),
     "stuck": ({"op": "counter_stuck", "ms": 10}, {"repeated": None, "counter_jump": 1}),
     "drop20ms": ({"op": "drop_for", "ms": 20}, {"missing": None, "counter_jump": 1}),
 }
+# a counter +8 in place: the first frame hit and the first one after the fault (-8 = +8 mod 16)
+EXACT = {"jump": {"counter_jump": 2}, "jump5": {"counter_jump": 2}}
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -52,7 +56,7 @@ def test_splice_fault(case):
     # woke up after a frame arrived, so a count may differ from the request by a frame or two
     # in a loaded VM; the kind of every damaged frame, and the absence of any loss or double
     # outside the fault, must be exact.
-    missing = len(src) - len(dst) + expect.get("extra", 0)
+    missing = len(src) - len(dst)
     assert len(diverted) == missing, (len(diverted), missing)
     if "missing" in expect:
         assert missing >= 1, (missing, counts)
@@ -62,8 +66,10 @@ def test_splice_fault(case):
     assert set(counts) <= kinds | {"ok"}, (counts, expect)
     for k in kinds - {"counter_jump"}:
         assert counts.get(k, 0) >= 1, (counts, expect)
-    # at most the frame after the damaged ones (and after an injected frame) is a counter jump
+    # at most the first frame hit and the frame after the damaged ones are counter jumps
     assert counts.get("counter_jump", 0) <= 2, counts
+    for k, n in EXACT.get(case, {}).items():
+        assert counts.get(k, 0) == n, (k, counts)
     (d / "result.json").write_text(json.dumps({"requested": cmd, "python_affected": n_aff, "missing": missing,
                                                "counts": counts, "src": len(src), "dst": len(dst)}))
 
