@@ -264,14 +264,16 @@ impl E2eChecker {
                 }
             }
         }
-        // Counter: first frame, or first after a timeout, resynchronises.
+        // Counter: the first frame, or the first new counter after a timeout, resynchronises.
+        // A repeated counter never does: a sender stuck for longer than the timeout stays
+        // rejected (resynchronising on it would accept its frames as fresh).
         let timed_out = self.status(now_us) == MessageStatus::TimedOut;
         let seq = match (counter, self.last_counter) {
-            (Some(c), Some(last)) if !timed_out => {
+            (Some(c), Some(last)) => {
                 let by = c.wrapping_sub(last) & 0x0F;
                 if by == 0 {
                     Verdict::Repeated
-                } else if by > spec.max_delta_counter.max(1) {
+                } else if !timed_out && by > spec.max_delta_counter.max(1) {
                     Verdict::CounterJump { by }
                 } else {
                     Verdict::Ok
@@ -467,6 +469,27 @@ mod tests {
         let r = ch.check(&sensor_payload(12), 20_000);
         assert!(r.accepted, "{r:?}");
         assert_eq!(r.status, MessageStatus::Valid);
+    }
+
+    #[test]
+    fn stuck_counter_is_never_accepted_even_after_a_timeout() {
+        let mut ch = E2eChecker::new(SprungSensors::SPEC);
+        assert!(ch.check(&sensor_payload(3), 0).accepted);
+        // The sender's counter freezes at 3 for 30 ms (frames every 1 ms, 6x the timeout).
+        for t_ms in 1..=30u64 {
+            let r = ch.check(&sensor_payload(3), t_ms * 1000);
+            assert_eq!(r.verdict, Verdict::Repeated, "at {t_ms} ms: {r:?}");
+            assert!(!r.accepted, "stuck frame accepted at {t_ms} ms");
+        }
+        // The counter moves again: the first new counter after the timeout resynchronises and
+        // the stream recovers after `ok_frames_to_recover` good frames.
+        let got: Vec<bool> = (4..8u8)
+            .map(|c| {
+                ch.check(&sensor_payload(c), 31_000 + u64::from(c) * 1000)
+                    .accepted
+            })
+            .collect();
+        assert_eq!(got, [false, true, true, true]);
     }
 
     #[test]

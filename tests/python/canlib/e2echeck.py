@@ -21,8 +21,8 @@ class Checker:
     """Classifies each frame of one message in order: ok, wrong_length, crc, repeated,
     counter_jump, out_of_range, as can-protocol's E2eChecker does. The counter reference is the
     last frame with a good length and CRC (as a receiver resynchronises after a sequence
-    error); with receive times `t` [s], the first frame after E2ETimeoutMs without a good frame
-    resynchronises too."""
+    error); with receive times `t` [s], the first new counter after E2ETimeoutMs without a good
+    frame resynchronises too (a repeated counter never does)."""
 
     def __init__(self, name_or_id):
         self.spec = e2e_spec(name_or_id)
@@ -42,11 +42,11 @@ class Checker:
                      and t - self.last_good_t > self.spec.timeout_ms / 1000.0)
         if self.spec.has_counter:
             c = self.spec.counter(data)
-            if self.last_counter is not None and not timed_out:
+            if self.last_counter is not None:
                 delta = (c - self.last_counter) & 0x0F
                 if delta == 0:
-                    verdict = "repeated"
-                elif delta > self.spec.max_delta_counter:
+                    verdict = "repeated"  # even after a timeout: a stuck sender stays rejected
+                elif delta > self.spec.max_delta_counter and not timed_out:
                     verdict = "counter_jump"
             self.last_counter = c
         if verdict == "ok" and t is not None:
