@@ -62,8 +62,14 @@ def test_splice_fault(case):
         assert missing >= 1, (missing, counts)
     else:
         assert missing == 0, (missing, counts)
-    kinds = set(expect) - {"missing", "extra"}
-    assert set(counts) <= kinds | {"ok"}, (counts, expect)
+    kinds = set(expect) - {"missing"}
+    allowed = kinds | {"ok"}
+    # The 4-bit counter wraps: after a run of 15 lost or rejected frames the next good frame
+    # repeats the last accepted counter (a late Python switch-back can make a run that long).
+    run = missing if "missing" in expect else sum(counts.get(k, 0) for k in kinds - {"counter_jump", "repeated"})
+    if (run + 1) % 16 == 0:
+        allowed.add("repeated")
+    assert set(counts) <= allowed, (counts, expect)
     for k in kinds - {"counter_jump"}:
         assert counts.get(k, 0) >= 1, (counts, expect)
     # at most the first frame hit and the frame after the damaged ones are counter jumps
