@@ -226,16 +226,22 @@ class Splice:
         if j:
             netem += [f"{j}ms"]
         tc(*netem)
+        # The delay starts when the filter steers the id into netem, somewhere inside the `tc`
+        # call (which takes tens of ms in the one-CPU VM); each end is reported as the window
+        # [t_rx, t_rx_by], and judges use t_rx, the earlier bound.
+        t_on = time.time()
         tc("filter", "add", "dev", dev, "parent", "1:", "prio", "1", "basic", "match",
            f"canid(sff 0x{self.id:X})", "flowid", "1:1")
-        t0 = time.time()
+        t_on_by = time.time()
         time.sleep(cmd["for_ms"] / 1000.0)
         # Deleting a netem qdisc drops what it holds: set the delay to 0 and let it drain first.
+        t_off = time.time()
         tc("qdisc", "change", "dev", dev, "parent", "1:1", "handle", "10:", "netem", "limit", "10000", "delay", "0ms")
-        t1 = time.time()
+        t_off_by = time.time()
         time.sleep((d + j) / 1000.0 + 0.02)
         subprocess.run(["tc", "qdisc", "del", "dev", dev, "root"], capture_output=True)
-        return [{"t_rx": t0, "data": None}, {"t_rx": t1, "data": None}]
+        return [{"t_rx": t_on, "t_rx_by": t_on_by, "data": None, "what": "delay on"},
+                {"t_rx": t_off, "t_rx_by": t_off_by, "data": None, "what": "delay off"}]
 
     def close(self):
         try:

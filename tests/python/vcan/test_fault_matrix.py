@@ -172,15 +172,33 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
     return row
 
 
+DELAYED_S = 0.5e-3  # a sensor frame this much later on the ECU's side than on the plant's is delayed
+
+
+def _delay_onset(rig: Rig, on: dict) -> float:
+    """When the netem delay took hold, from the capture: the plant-side time of the first sensor
+    frame in the `tc` call's window [t_rx, t_rx_by] that reached the ECU's side delayed (frames
+    matched by payload; counter and CRC make them distinct). The window's start if none is."""
+    sent = {f.data: f.t for f in rig.on(PLANT_IF, SENSOR)}
+    lagged = sorted(sent[f.data] for f in rig.on(ECU_IF, SENSOR)
+                    if f.data in sent and on["t_rx"] <= sent[f.data] <= on["t_rx_by"] + 0.05
+                    and f.t - sent[f.data] > DELAYED_S)
+    return lagged[0] if lagged else on["t_rx"]
+
+
 def _sensor_fault(artifact_dir, fault: str, cmd: dict, expect_detect=True, settle=1.0):
     with Rig(artifact_dir) as rig:
         _started(rig)
         res = rig.fault(cmd)
-        affected = [a["t_rx"] for a in res["affected"]]
-        t0 = min(affected) if affected else res["t_start"]
-        t1 = max(affected) if affected else res["t_end"]
         rig.sleep(settle + RECOVER_S / 2)
-    row = _judge(rig, fault, t0, t1, expect_detect, note=f"{len(affected)} frames affected")
+    affected = [a["t_rx"] for a in res["affected"]]
+    t0 = min(affected) if affected else res["t_start"]
+    t1 = max(affected) if affected else res["t_end"]
+    note = f"{len(affected)} frames affected"
+    if cmd["op"] == "delay":
+        t0 = _delay_onset(rig, res["affected"][0])
+        note = f"delay from {(t0 - res['affected'][0]['t_rx']) * 1e3:.0f} ms into the tc call"
+    row = _judge(rig, fault, t0, t1, expect_detect, note=note)
     assert row["passed"], row["note"]
 
 
