@@ -415,6 +415,11 @@ fn range_u(key: &'static str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigErro
     }
 }
 
+/// Sprung-plate encoder step of the paper's bench [m]: a 10-bit encoder on a 6.35 mm pinion,
+/// 1 / 25 664.7 counts/m (`sprung_counts_per_metre` of `rig-bridge/config/*.toml`; a
+/// rig-bridge test keeps the two equal).
+pub const RIG_ENCODER_STEP_M: f64 = 1.0 / 25_664.7;
+
 impl EcuConfig {
     /// The shipped car configuration (paper's Section 5 gains, this ECU's observer design).
     pub fn car() -> Self {
@@ -450,6 +455,11 @@ impl EcuConfig {
             limits: LimitsConfig {
                 v_max: 50.0,
                 rate_max_per_s: 1.0e5,
+            },
+            // The bench's 10-bit plate encoder: one count is 39 um, not the DBC's 2 um bit.
+            estimator: EstimatorConfig {
+                position_step_m: RIG_ENCODER_STEP_M,
+                ..EstimatorConfig::default()
             },
             // The bench's emulated dead-zone, known but off (the paper's law alone);
             // [`Self::with_compensation_kind`] switches the inverse on.

@@ -190,7 +190,8 @@ fn position_only_differentiator_is_far_worse_than_the_shipped_estimator() {
     }
 }
 
-/// The rig configuration (Section 6 values, `config/rig.toml`) on the rig plant and road 3.
+/// The rig configuration (Section 6 values, `config/rig.toml`) on the rig plant and road 3,
+/// with the bench's 39 um encoder.
 #[test]
 fn rig_config_on_the_rig_plant() {
     let cfg = EcuConfig::load(std::path::Path::new(concat!(
@@ -204,6 +205,8 @@ fn rig_config_on_the_rig_plant() {
     ] {
         let mut case = Case::road1(act).with_road(RoadSpec::from_name("rig-3", 0).unwrap(), 15.0);
         case.params = QuarterCarParams::rig();
+        // the bench's encoder, as rig.toml's estimator assumes
+        case.sensors.encoder_counts_per_m = 1.0 / ecu::config::RIG_ENCODER_STEP_M;
         let p = run_passive(&case);
         let s = run_stack(&cfg, &case);
         let c = cut(&s.row, &p);
@@ -211,7 +214,15 @@ fn rig_config_on_the_rig_plant() {
             "rig {act:?}: passive {:.4} stack {:.5} cut {c:.1} % rms_v {:.2}",
             p.rms_accel_mps2, s.row.rms_accel_mps2, s.row.rms_v
         );
-        assert!(c > 50.0, "{c}");
+        // Issue 7's floor for hysteresis; the dead-zone with the law alone is a known
+        // shortfall (58 %; rig.toml's [actuator_compensation] reaches 93 %). With the DBC's
+        // 2 um step in the estimator instead of the encoder's 39 um, hysteresis fell to 78 %.
+        let floor = if matches!(act, ActuatorConfig::Hysteresis { .. }) {
+            90.0
+        } else {
+            50.0
+        };
+        assert!(c > floor, "{act:?}: cut {c:.1} % <= {floor} %");
         check_safety(&s.row);
     }
 }

@@ -22,11 +22,11 @@ With the ECU on the wall clock instead, the VM's stalls sent it SAFE 5-70 times 
 frames past max_frame_age_us, gaps past T_safe) and the RMS ended 4-20x the in-process one; the
 ECU's real-time supervision is what the fault matrix tests.
 
-ECU config: ecu/config/rig.toml (Section 6's values) with three keys set for this run, as the
-in-process run sets them and as the tier does for car.toml (canlib/rig.py): the estimator's
-position_step_m = the bench's encoder step (1 / sprung_counts_per_metre of the calibration, as
-rig_bridge::table5::rig_ecu_config tells the in-process ECU), max_frame_age_us raised to the
-tier's VM value and sched_fifo_priority to the tier's. T_safe and every controller value are
+ECU config: ecu/config/rig.toml (Section 6's values) with two keys set for this run, as the
+tier does for car.toml (canlib/rig.py): max_frame_age_us raised to the tier's VM value and
+sched_fifo_priority to the tier's. T_safe, the estimator's position_step_m (checked to be the
+bench's encoder step, 1 / sprung_counts_per_metre of the calibration, as
+rig_bridge::table5::rig_ecu_config tells the in-process ECU) and every controller value are
 rig.toml's. CANTEST_RIG_ECU_CONFIG=<file> runs another config and
 CANTEST_RIG_LOCKSTEP_TIMEOUT_MS another timeout (diagnostics).
 """
@@ -106,7 +106,7 @@ def inproc() -> dict[str, dict[str, float]]:
 
 
 def rig_ecu_config(out_dir: Path, inverse: bool = False) -> Path:
-    """ecu/config/rig.toml with the three keys of the module docstring set (a copy in out_dir)."""
+    """ecu/config/rig.toml with the two keys of the module docstring set (a copy in out_dir)."""
     env = os.environ.get("CANTEST_RIG_ECU_CONFIG")
     if env:
         return REPO_ROOT / env
@@ -114,10 +114,12 @@ def rig_ecu_config(out_dir: Path, inverse: bool = False) -> Path:
     step = 1.0 / cal["encoders"]["sprung_counts_per_metre"]
     text = RIG_TOML.read_text()
     tables = tomllib.loads(text)
-    for table, key in (("estimator", "position_step_m"), ("supervisor", "max_frame_age_us")):
+    shipped = tables.get("estimator", {}).get("position_step_m")
+    assert shipped is not None and abs(shipped - step) <= 1e-12 * step, \
+        f"{RIG_TOML} [estimator] position_step_m {shipped} is not the bench's encoder step {step}"
+    for table, key in (("supervisor", "max_frame_age_us"),):
         assert key not in tables.get(table, {}), f"{RIG_TOML} sets [{table}] {key}: update this test"
-    for table, line in (("estimator", f"position_step_m = {step!r}"),
-                        ("supervisor", f"max_frame_age_us = {VM_MAX_FRAME_AGE_US}")):
+    for table, line in (("supervisor", f"max_frame_age_us = {VM_MAX_FRAME_AGE_US}"),):
         text, n = re.subn(rf"(?m)^\[{table}\]\s*$", f"[{table}]\n{line}", text)
         assert n == 1, f"{RIG_TOML} has no single [{table}] table"
     text, n = re.subn(r"(?m)^sched_fifo_priority\s*=\s*\d+", f"sched_fifo_priority = {RT_PRIO}", text)
