@@ -39,7 +39,8 @@
 //! are rejected; after a jump the checker resynchronises on the received counter. More than
 //! `max_counter_errors` consecutive counter errors make the stream `Invalid` until
 //! `ok_frames_to_recover` in-sequence frames; `TimedOut` when the last accepted frame is older
-//! than the DBC's `E2ETimeoutMs`; the first frame after a timeout resynchronises.
+//! than the DBC's `E2ETimeoutMs`; the first new counter after a timeout resynchronises (a
+//! repeated counter never does: a sender stuck past the timeout stays rejected).
 //!
 //! # Why a build.rs extension
 //! dbc-codegen 0.4 scales in `f32` and truncates in its setters; the issue requires

@@ -1,4 +1,5 @@
-//! `canproto`: decode / encode candump logs with the project's DBC, and print the bus load.
+//! `canproto`: decode / encode candump logs with the project's DBC, print the bus load, flood
+//! a bus, echo frames (a reaction-latency floor).
 //! See the crate docs of `can_protocol` ("canproto") for the exact formats.
 use anyhow::{Context, Result};
 use can_protocol::candump::{format_line, LogEntry, LogReader};
@@ -62,6 +63,26 @@ enum Cmd {
         #[arg(long, default_value_t = 1.0)]
         duration_s: f64,
     },
+    /// Answer each frame of `--rx-id` at once with its data on `--tx-id` (blocking socket, no
+    /// processing): the floor of any user-space reaction, to compare the ECU's with. Stops
+    /// after `--count` frames, or `--idle-ms` without one; prints how many it answered.
+    Echo {
+        /// Interface, e.g. vcan0.
+        #[arg(long)]
+        iface: String,
+        /// Id to answer (standard, hex).
+        #[arg(long, value_parser = parse_std_id)]
+        rx_id: u16,
+        /// Id of the answer (standard, hex).
+        #[arg(long, value_parser = parse_std_id)]
+        tx_id: u16,
+        /// Frames to answer.
+        #[arg(long)]
+        count: u64,
+        /// Give up after this long without a frame (ms).
+        #[arg(long, default_value_t = 5000)]
+        idle_ms: u64,
+    },
     /// Print the worst-case bus load at the DBC's nominal cycle times.
     Busload {
         /// Bit rate (bit/s).
@@ -116,6 +137,43 @@ fn flood(iface: &str, id: u16, dlc: u8, load: f64, bitrate: f64, duration_s: f64
         100.0 * sent as f64 / dt * f64::from(can_protocol::tools::worst_case_frame_bits(u32::from(dlc))) / bitrate
     );
     Ok(true)
+}
+
+/// The shell of `canproto echo`: one blocking socket filtered to `rx_id`, a read deadline of
+/// `idle_ms`, every answer sent once (a full queue counted, never retried).
+fn echo(iface: &str, rx_id: u16, tx_id: u16, count: u64, idle_ms: u64) -> Result<bool> {
+    use socketcan::{CanFilter, CanSocket, EmbeddedFrame, Socket, SocketOptions, StandardId};
+    let sock = CanSocket::open(iface).with_context(|| format!("cannot open {iface}"))?;
+    sock.set_filters(&[CanFilter::new(u32::from(rx_id), 0x7FF)])
+        .context("set filter")?;
+    sock.set_read_timeout(std::time::Duration::from_millis(idle_ms.max(1)))
+        .context("set read timeout")?;
+    let tx = StandardId::new(tx_id).context("id beyond 11 bits")?;
+    println!("echo: ready");
+    std::io::stdout().flush()?;
+    let (mut answered, mut dropped) = (0u64, 0u64);
+    while answered + dropped < count {
+        let f = match sock.read_frame() {
+            Ok(f) => f,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                break
+            }
+            Err(e) => return Err(e).context("read"),
+        };
+        let out = socketcan::CanFrame::new(tx, f.data()).context("frame not representable")?;
+        match sock.write_frame(&out) {
+            Ok(()) => answered += 1,
+            Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => dropped += 1,
+            Err(e) => return Err(e).context("write"),
+        }
+    }
+    println!("echo: {answered} answered, {dropped} dropped on a full queue");
+    Ok(answered + dropped == count)
 }
 
 fn open_input(file: &str) -> Result<Box<dyn BufRead>> {
@@ -243,6 +301,13 @@ fn main() -> ExitCode {
             bitrate,
             duration_s,
         } => flood(&iface, id, dlc, load, bitrate, duration_s),
+        Cmd::Echo {
+            iface,
+            rx_id,
+            tx_id,
+            count,
+            idle_ms,
+        } => echo(&iface, rx_id, tx_id, count, idle_ms),
         Cmd::Busload { bitrate } => {
             let l = bus_load(bitrate);
             for m in &l.messages {

@@ -35,7 +35,8 @@ def print_summary(write):
         for key, val in data.items():
             write(f"{key}: {json.dumps(val)}")
         ecu = data.get("ecu_reaction_latency")
-        for base in ("kernel_one_way_send_to_rx_timestamp", "kernel_rx_to_echo_rx_python_raw"):
+        for base in ("kernel_one_way_send_to_rx_timestamp", "kernel_rx_to_echo_rx_python_raw",
+                     "kernel_rx_to_echo_rx_native"):
             b = data.get(base)
             if ecu and b and ecu.get("p99_us") and b.get("p99_us"):
                 write(f"ECU reaction p99 / {base} p99 = {ecu['p99_us'] / b['p99_us']:.2f} "

@@ -6,6 +6,8 @@ the tier; their assertions check that the path works, not how fast (timing is no
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import time
 
@@ -16,6 +18,8 @@ from canlib.dbc import e2e_spec, message
 from canlib import rawcan
 from canlib.capture import ARTIFACTS, Candump
 from canlib.gateway import Gateway
+from canlib.rig import RT_PRIO
+from canlib.tools import binary
 from canlib.measure import COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, paced_senders, record
 from canlib.stats import summary_us
 
@@ -73,6 +77,44 @@ def test_kernel_round_trip():
     b.close()
     record("kernel_one_way_send_to_rx_timestamp", summary_us(one_way))
     record("kernel_rx_to_echo_rx_python_raw", summary_us(echo))
+
+
+def test_native_echo_round_trip():
+    """The floor of any user-space reaction on this bus, to set the ECU's beside: `canproto
+    echo` (Rust, one blocking socket, no processing; at the ECU's SCHED_FIFO priority when run
+    as root with chrt) answers each frame, one every ~1 ms as the ECU's sensor frames come. The
+    latency is taken as the ECU's is: an observing socket's kernel timestamps of frame and
+    answer (candump's, for the ECU)."""
+    exe = binary("canproto")
+    if exe is None:
+        pytest.skip("target/*/canproto not built (cargo build --release -p can-protocol)")
+    rt = ["chrt", "-f", str(RT_PRIO)] if RT_PRIO > 0 and shutil.which("chrt") and os.geteuid() == 0 else []
+    n = 2000
+    obs = rawcan.open_raw("vcan0", filters=[(0x7F2, 0x7FF), (0x7F3, 0x7FF)], timestamps=True)
+    a = rawcan.open_raw("vcan0", filters=[(0x7F3, 0x7FF)])
+    a.settimeout(2.0)
+    obs.settimeout(2.0)
+    p = subprocess.Popen(rt + [str(exe), "echo", "--iface", "vcan0", "--rx-id", "7F2", "--tx-id", "7F3",
+                               "--count", str(n)], stdout=subprocess.PIPE, text=True)
+    lat = []
+    try:
+        assert p.stdout.readline().strip() == "echo: ready"
+        for i in range(n):
+            a.send(rawcan.pack(0x7F2, i.to_bytes(4, "little")))
+            fid, data = rawcan.unpack(a.recv(16))
+            assert fid == 0x7F3 and int.from_bytes(data, "little") == i
+            (f1, _, t1), (f2, _, t2) = rawcan.recv_ts(obs), rawcan.recv_ts(obs)
+            assert (f1, f2) == (0x7F2, 0x7F3)
+            lat.append(t2 - t1)
+            time.sleep(0.001)
+        out = p.communicate(timeout=10)[0]
+    finally:
+        if p.poll() is None:
+            p.kill()
+        a.close()
+        obs.close()
+    assert p.returncode == 0, out
+    record("kernel_rx_to_echo_rx_native", {**summary_us(lat), "sched_fifo": bool(rt)})
 
 
 def test_cangw_forwards_and_modifies(artifact_dir):
