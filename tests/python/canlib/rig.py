@@ -427,11 +427,21 @@ class Analysis:
         return min(cands) if cands else None
 
     def rejected_between(self, t0: float, t1: float) -> int | None:
-        before = [s["RejectedFrames"] for f, s in self.ecu_status if f.t < t0]
-        after = [s["RejectedFrames"] for f, s in self.ecu_status if f.t <= t1]
-        if not before or not after:
+        """Frames the ECU rejected in [t0, t1], from EcuStatus.RejectedFrames (a count modulo
+        256 per process): the steps between consecutive status frames of one ECU process, and
+        a restarted process's first value (it counts from 0). None without a status before t0."""
+        starts = [a for a, _b in self.ecu_alive()]
+        def proc(t):  # the latest process started by t (its final status comes after its signal)  # noqa: E306
+            return sum(1 for a in starts if a <= t)
+        st = [(f.t, proc(f.t), s["RejectedFrames"]) for f, s in self.ecu_status if f.t <= t1]
+        prev = [x for x in st if x[0] < t0]
+        if not prev:
             return None
-        return (after[-1] - before[-1]) % 256
+        total, (_, p_last, v_last) = 0, prev[-1]
+        for _t, p, v in (x for x in st if x[0] >= t0):
+            total += (v - v_last) % 256 if p == p_last else v
+            p_last, v_last = p, v
+        return total
 
     def ecu_active_after(self, t: float):
         return self.first(self.ecu_status, lambda s: s["EcuState"] == ECU_STATE["ACTIVE"], t)
