@@ -103,9 +103,11 @@ def test_native_echo_round_trip():
             a.send(rawcan.pack(0x7F2, i.to_bytes(4, "little")))
             fid, data = rawcan.unpack(a.recv(16))
             assert fid == 0x7F3 and int.from_bytes(data, "little") == i
-            (f1, _, t1), (f2, _, t2) = rawcan.recv_ts(obs), rawcan.recv_ts(obs)
-            assert (f1, f2) == (0x7F2, 0x7F3)
-            lat.append(t2 - t1)
+            # by id: with two CPUs the answer can reach this socket before the frame it answers
+            # (delivery to sockets runs on the sender's CPU); the stamps are taken before that
+            seen = dict((fid, t) for fid, _, t in (rawcan.recv_ts(obs), rawcan.recv_ts(obs)))
+            assert set(seen) == {0x7F2, 0x7F3}, seen
+            lat.append(seen[0x7F3] - seen[0x7F2])
             time.sleep(0.001)
         out = p.communicate(timeout=10)[0]
     finally:
