@@ -79,7 +79,8 @@ def _started(rig: Rig):
 
 
 def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect: bool, note: str = "",
-           expect_plant_timeout: bool = False, allow_exit: dict | None = None) -> dict:
+           expect_plant_timeout: bool = False, allow_exit: dict | None = None,
+           detect_before: float | None = None) -> dict:
     an = Analysis(rig)
     problems = []
     # 1. no command from an invalid or stale frame
@@ -105,7 +106,9 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
                 problems.append(f"SAFE after {safe_ms:.1f} ms (via {via}), allowed {allowed * 1e3:.0f} ms")
     # detection
     t_det = an.ecu_first_detect(t_fault0)
-    detected = t_det is not None and t_det <= t_fault1 + 1.0
+    # (detect_before: a detection only counts before then, e.g. before a restarted ECU's first
+    # frame, whose INIT status is no detection by the ECU that was killed)
+    detected = t_det is not None and (t_det < detect_before if detect_before is not None else t_det <= t_fault1 + 1.0)
     if expect_detect and not detected:
         problems.append("fault not detected by the ECU")
     det_ms = (t_det - t_fault0) * 1e3 if detected else None
@@ -346,7 +349,7 @@ def test_ecu_killed(artifact_dir):
         rig.sleep(0.5)
     t1 = _restarted_on_bus(rig, t0)
     row = _judge(rig, "ECU killed (SIGKILL), restarted", t0, t1, expect_detect=False, expect_plant_timeout=True,
-                 allow_exit={"ecu": (-signal.SIGKILL,)})
+                 allow_exit={"ecu": (-signal.SIGKILL,)}, detect_before=t1)
     assert row["passed"], row["note"]
 
 
