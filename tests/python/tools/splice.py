@@ -17,8 +17,9 @@ receive times on SRC of the affected frames) or "error <json>".
   {"op": "counter_stuck", "ms": T}           counter frozen, CRC recomputed by can-gw
   {"op": "set_signal", "count": N, "signal": NAME, "value": V}  signal bits set, CRC recomputed
   {"op": "dlc", "count": N, "dlc": L}        frames cut to L bytes
-  {"op": "counter_jump", "count": N}         the next N frames' counters + 8 (half the range:
-                                             top counter bit flipped, CRC recomputed by can-gw)
+  {"op": "counter_jump", "by": 8, "count": N}  the next N frames' counters + 8 (half the
+                                             range, the only "by": top counter bit flipped, CRC
+                                             recomputed by can-gw)
   {"op": "delay", "ms": D, "jitter_ms": J, "for_ms": T}   tc netem on DST for this id
                                              (needs vcan echo=1, as the VM sets up)
 """
