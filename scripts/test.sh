@@ -62,7 +62,8 @@ if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
                 tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py)
-    run "vcan tier ($(tests/vm/run.sh --which 2>/dev/null || echo vm))" \
+    WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
+    run "vcan tier ($WHERE)" \
         tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
     # The fault matrix and the real-time closed loop (asserted within 10 % of in-process) need
     # real time: in the VM they run in the steady-clock VM (tests/vm/run.sh --steady-clock), whose
@@ -70,7 +71,7 @@ if [[ $NO_VM -eq 0 ]]; then
     # again first: the latency test's kernel round trips must come from the same run.
     RT_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
               tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
-    if [[ "$(tests/vm/run.sh --which 2>/dev/null || echo vm)" == vm ]]; then
+    if [[ "$WHERE" == vm ]]; then
         run "vcan tier, steady-clock VM (fault matrix, real-time closed loop)" \
             tests/vm/run.sh --steady-clock -- "$PY" -m pytest "${RT_TESTS[@]}"
     else

@@ -237,8 +237,8 @@ pub async fn run_lockstep<T: CanTx + CanRx>(
 mod tests {
     use super::*;
     use can_protocol::{
-        AppMessage, BusConfig, Command, EcuMode, InprocBus, PlantState, PlantStatus, Sender,
-        SensorSample,
+        AppMessage, BusConfig, Command, EcuMode, InprocBus, PlantState, PlantStatus, Receiver,
+        Sender, SensorSample,
     };
     use embedded_can::Frame as _;
 
@@ -262,6 +262,7 @@ mod tests {
         let (_stop_tx, stop_rx) = watch::channel(false);
         let ecu = tokio::spawn(async move {
             let mut tx = Sender::<Command>::new();
+            let mut rx_sensor = Receiver::<SensorSample>::new();
             let mut answered = 0u32;
             let mut last_status = None;
             loop {
@@ -269,11 +270,11 @@ mod tests {
                 match ecu_ep.recv_until(deadline).await.unwrap() {
                     None => break,
                     Some(rx) if rx.frame.raw_id() == SensorSample::SPEC.id => {
-                        let counter = rx.frame.data()[1] & 0x0F;
+                        let counter = rx_sensor.receive_frame(&rx.frame, rx.t_us).check.counter;
                         let f = tx
                             .encode(&Command {
                                 mode: EcuMode::Active,
-                                sensor_counter_echo: counter,
+                                sensor_counter_echo: counter.unwrap(),
                                 v: 100.0,
                             })
                             .unwrap();
@@ -344,15 +345,16 @@ mod tests {
     ) -> tokio::task::JoinHandle<(u32, Option<f64>)> {
         tokio::spawn(async move {
             let mut tx = Sender::<Command>::new();
+            let mut rx_sensor = Receiver::<SensorSample>::new();
             let (mut seen, mut first) = (0u32, None);
             loop {
                 let deadline = Instant::now() + Duration::from_millis(300);
                 match ep.recv_until(deadline).await.unwrap() {
                     None => break,
                     Some(rx) if rx.frame.raw_id() == SensorSample::SPEC.id => {
-                        if first.is_none() {
-                            first = SensorSample::decode_unchecked(rx.frame.data())
-                                .map(|s| s.position_m);
+                        let r = rx_sensor.receive_frame(&rx.frame, rx.t_us);
+                        if seen == 0 {
+                            first = r.value.map(|s| s.position_m);
                         }
                         seen += 1;
                         let mode = if seen > init_frames {
@@ -360,10 +362,9 @@ mod tests {
                         } else {
                             EcuMode::Init
                         };
-                        let counter = rx.frame.data()[1] & 0x0F;
                         let cmd = Command {
                             mode,
-                            sensor_counter_echo: counter,
+                            sensor_counter_echo: r.check.counter.unwrap(),
                             v: 0.0,
                         };
                         let _ = ep.try_send(&tx.encode(&cmd).unwrap());

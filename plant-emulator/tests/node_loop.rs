@@ -59,8 +59,8 @@ fn closed_loop(gain_n_per_mps: f64) -> f64 {
             if f.raw_id() != SensorSample::SPEC.id {
                 continue;
             }
-            let counter = f.data()[1] & 0x0F;
-            let s = rx.receive(f.data(), now).value.unwrap();
+            let r = rx.receive(f.data(), now);
+            let (counter, s) = (r.check.counter.unwrap(), r.value.unwrap());
             // crude skyhook on the differentiated encoder
             let vel = (s.position_m - prev_pos) / 1e-3;
             prev_pos = s.position_m;

@@ -15,6 +15,7 @@ injected with raw sockets.
 
 from __future__ import annotations
 
+import bisect
 import json
 import os
 import re
@@ -98,6 +99,11 @@ RT_PRIO = int(os.environ.get("CANTEST_RT_PRIO", "50"))
 # stalls do not show in guest time. There the nodes run in real time and the ECU runs car.toml's
 # own supervision values (only the SCHED_FIFO priority is set, as on a deployed ECU).
 STEADY_CLOCK = bool(os.environ.get("VMTEST_ICOUNT"))
+
+
+def fifo_prefix(prio: int) -> list[str]:
+    """`chrt -f prio` to put before a command, or nothing when prio is 0 or chrt is missing."""
+    return ["chrt", "-f", str(prio)] if prio > 0 and shutil.which("chrt") else []
 
 
 def ecu_config(out_dir: Path) -> Path:
@@ -241,7 +247,7 @@ class Rig:
 
     def start_plant(self):
         exe = binary("plant-emulator")
-        rt = ["chrt", "-f", str(max(1, RT_PRIO - 5))] if RT_PRIO > 0 and shutil.which("chrt") else []
+        rt = fifo_prefix(max(1, RT_PRIO - 5) if RT_PRIO > 0 else 0)
         self.plant = Node("plant", [*rt, exe, "--can", PLANT_IF, "--scenario", scenario_path(), "--timing", self.timing],
                           self.dir / "plant.log")
         self.event("plant started")
@@ -430,10 +436,10 @@ class Analysis:
         """Frames the ECU rejected in [t0, t1], from EcuStatus.RejectedFrames (a count modulo
         256 per process): the steps between consecutive status frames of one ECU process, and
         a restarted process's first value (it counts from 0). None without a status before t0."""
+        # which process sent a status: the latest started by then (its final status comes
+        # after the signal that ended its interval)
         starts = [a for a, _b in self.ecu_alive()]
-        def proc(t):  # the latest process started by t (its final status comes after its signal)  # noqa: E306
-            return sum(1 for a in starts if a <= t)
-        st = [(f.t, proc(f.t), s["RejectedFrames"]) for f, s in self.ecu_status if f.t <= t1]
+        st = [(f.t, bisect.bisect_right(starts, f.t), s["RejectedFrames"]) for f, s in self.ecu_status if f.t <= t1]
         prev = [x for x in st if x[0] < t0]
         if not prev:
             return None

@@ -23,7 +23,7 @@ import pytest
 from canlib.capture import ARTIFACTS, Candump
 from canlib.dbc import REPO_ROOT, message
 from canlib.measure import record
-from canlib.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, ecu_config, missing_prerequisites
+from canlib.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, ecu_config, fifo_prefix, missing_prerequisites
 from canlib.tools import binary
 
 SCENARIO = REPO_ROOT / "scenarios" / "road1-dead-zone.toml"
@@ -50,7 +50,7 @@ def run_nodes(out, timing: str):
     ecu_timing = ["--timing", "lockstep"] if timing == "lockstep" else []
     ecu = subprocess.Popen([binary("ecu"), "--can", ECU_IF, "--config", str(ecu_config(out)), *ecu_timing],
                            stdout=ecu_log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
-    rt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
+    rt = fifo_prefix(RT_PRIO - 5)
     # In real time the car stands still until the ECU is ACTIVE (the ECU goes SAFE while no
     # sensor frame comes, then needs M good frames): started together, the road ran its first
     # 30-40 ms with no commands and the ECU took over a moving car, a kick of 0.3 m/s^2.
@@ -88,6 +88,11 @@ def compare(row_v: dict, row_i: dict) -> dict:
     return cmp
 
 
+def assert_within_tolerance(cmp: dict, res: dict):
+    worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
+    assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
+
+
 def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
     out = ARTIFACTS / "vcan" / "test_closed_loop"
     vcan, _frames = run_nodes(out, "lockstep")
@@ -98,8 +103,7 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
            "plant_timeout_cycles": node["timeout_cycles"], "plant_inactive_cycles": node["inactive_cycles"],
            "commands_accepted": node["commands_accepted"]}
     record("closed_loop_road1_dead_zone_vcan0_lockstep_vs_inproc", res)
-    worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
-    assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
+    assert_within_tolerance(cmp, res)
 
 
 def test_realtime_closed_loop(inproc):
@@ -110,8 +114,8 @@ def test_realtime_closed_loop(inproc):
     measured) the metrics are asserted within 10 %; in the default VM, whose guest clock runs
     on through the emulator's multi-ms stalls, it asserts that both ran the whole road and the
     ECU answered. The figures go to the tier's summary."""
-    name = "test_closed_loop_realtime" + ("_steady_clock" if STEADY_CLOCK else "")
-    rep, frames = run_nodes(ARTIFACTS / "vcan" / name, "realtime")
+    where = "_steady_clock" if STEADY_CLOCK else ""
+    rep, frames = run_nodes(ARTIFACTS / "vcan" / f"test_closed_loop_realtime{where}", "realtime")
     shell, node, row_v = rep["shell"], rep["summary"]["node"], rep["summary"]["row"]
     cmp = compare(row_v, inproc["metrics"])
     rel = {m: round(c["rel"], 4) for m, c in cmp.items()}
@@ -122,8 +126,7 @@ def test_realtime_closed_loop(inproc):
            "plant_timeout_cycles": node["timeout_cycles"], "plant_inactive_cycles": node["inactive_cycles"],
            "rms_accel_vcan0": row_v["rms_accel_mps2"], "rms_accel_inproc": inproc["metrics"]["rms_accel"],
            "rel_to_inproc": rel}
-    record(f"closed_loop_road1_dead_zone_vcan0_realtime{'_steady_clock' if STEADY_CLOCK else ''}_vs_inproc", res)
+    record(f"closed_loop_road1_dead_zone_vcan0_realtime{where}_vs_inproc", res)
     assert shell["cycles"] == 15000 and node["commands_accepted"] > 0, res
     if STEADY_CLOCK:
-        worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
-        assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
+        assert_within_tolerance(cmp, res)

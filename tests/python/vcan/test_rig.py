@@ -46,7 +46,7 @@ import pytest
 from canlib.capture import ARTIFACTS, Candump
 from canlib.dbc import REPO_ROOT, message
 from canlib.measure import record
-from canlib.rig import ECU_IF, ECU_MODE, PLANT_STATE, RT_PRIO, VM_MAX_FRAME_AGE_US
+from canlib.rig import ECU_IF, ECU_MODE, PLANT_STATE, RT_PRIO, VM_MAX_FRAME_AGE_US, fifo_prefix
 from canlib.tools import binary
 
 CALIBRATION = REPO_ROOT / "rig-bridge" / "config" / "sim-bench.toml"
@@ -145,8 +145,7 @@ def wait_for(log: Path, needle: str, proc: subprocess.Popen, timeout: float):
 
 
 def bridge_argv(case: str, out: Path, timeout_ms: int) -> list[str]:
-    chrt = ["chrt", "-f", str(RT_PRIO - 5)] if RT_PRIO > 5 else []
-    return [*chrt, str(binary("rig-bridge")), "--can", ECU_IF, "--calibration", str(CALIBRATION),
+    return [*fifo_prefix(RT_PRIO - 5), str(binary("rig-bridge")), "--can", ECU_IF, "--calibration", str(CALIBRATION),
             "--bench", "sim", "--road", ROAD, "--actuator", {"passive": "ideal", "dead-zone-inverse": "dead-zone"}.get(case, case),
             "--timing", "lockstep", "--lockstep-timeout-ms", str(timeout_ms),
             "--lockstep-start-wait-ms", str(0 if case == "passive" else START_WAIT_S * 1000),

@@ -7,7 +7,6 @@ the tier; their assertions check that the path works, not how fast (timing is no
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import time
 
@@ -18,7 +17,7 @@ from canlib.dbc import e2e_spec, message
 from canlib import rawcan
 from canlib.capture import ARTIFACTS, Candump
 from canlib.gateway import Gateway
-from canlib.rig import RT_PRIO
+from canlib.rig import RT_PRIO, fifo_prefix
 from canlib.tools import binary
 from canlib.measure import COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, paced_senders, record
 from canlib.stats import summary_us
@@ -88,7 +87,7 @@ def test_native_echo_round_trip():
     exe = binary("canproto")
     if exe is None:
         pytest.skip("target/*/canproto not built (cargo build --release -p can-protocol)")
-    rt = ["chrt", "-f", str(RT_PRIO)] if RT_PRIO > 0 and shutil.which("chrt") and os.geteuid() == 0 else []
+    rt = fifo_prefix(RT_PRIO) if os.geteuid() == 0 else []
     n = 2000
     obs = rawcan.open_raw("vcan0", filters=[(0x7F2, 0x7FF), (0x7F3, 0x7FF)], timestamps=True)
     a = rawcan.open_raw("vcan0", filters=[(0x7F3, 0x7FF)])
