@@ -9,7 +9,8 @@
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
-use can_protocol::{CanFrame, CanTx, InprocBus};
+use can_transport::InprocBus;
+use crate::harness::{self, Lockstep};
 use ecu::config::{ControllerKind, EcuConfig};
 use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
 use ecu::node::EcuNode;
@@ -18,7 +19,7 @@ use plant_emulator::prelude::*;
 use serde::Serialize;
 
 /// Nominal bus period [us] (the DBC's SprungSensors cycle time).
-pub const CYCLE_US: u64 = 1000;
+pub const CYCLE_US: u64 = harness::SENSOR_CYCLE_US;
 
 /// Which controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -252,70 +253,42 @@ fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode)> {
     Ok((n, cfg, plant, ecu))
 }
 
-/// Sends an ECU node's frames; a full queue is recorded on the node (its own counter).
-fn send_ecu(ep: &mut impl CanTx, ecu: &mut EcuNode, frames: &[CanFrame]) {
-    for f in frames {
-        if ep.try_send(f).is_err() {
-            ecu.record_tx_dropped();
-        }
-    }
-}
-
-/// Stack path, lockstep, in-process bus, one thread, deterministic.
+/// Stack path, lockstep, in-process bus, one thread, deterministic ([`crate::harness`]).
 ///
-/// Cycle k: the plant integrates [k, k+1] ms with the command in force and sends the sensor
-/// frame stamped (k+1) ms; the bus transmits; the ECU checks it and answers with a command in
-/// the same call (event-driven); the bus transmits; the plant takes the command, which is in
-/// force for the next interval. That is one sample of transport delay, as on a real bus.
+/// Cycle k: the plant integrates [k, k+1] periods with the command in force and samples; the
+/// ECU answers the sensor frame (stamped (k+1) periods) in the same call; the plant takes the
+/// command, which is in force for the next interval: one sample of transport delay, as on a
+/// real bus.
 pub fn run_stack_lockstep(
     spec: &RunSpec,
     keep_trace: bool,
     progress: Option<Progress<'_>>,
 ) -> Result<RunResult> {
     let (n, _, mut plant, mut ecu) = build_nodes(spec)?;
-    let bus = InprocBus::new(can_protocol::BusConfig::lockstep());
-    let mut plant_ep = bus.endpoint("plant");
-    let mut ecu_ep = bus.endpoint("ecu");
     let mut trace = keep_trace.then(Trace::default);
-    let mut plant_tx_dropped = 0u64;
     let mut progress = progress;
     let t0 = Instant::now();
-    for k in 0..n {
-        let now = k * spec.cycle_us;
-        let out = plant.cycle(now);
-        for f in out.iter() {
-            if plant_ep.try_send(f).is_err() {
-                plant_tx_dropped += 1;
-            }
-        }
+    let run = Lockstep {
+        cycles: n,
+        cycle_us: spec.cycle_us,
+    };
+    let Ok(sent) = harness::run_lockstep(&mut plant, Some(&mut ecu), run, |k, plant| {
         if let (Some(tr), Some(o)) = (trace.as_mut(), plant.last_output()) {
             tr.push(o);
-        }
-        let t_frame = now + spec.cycle_us;
-        bus.advance_to(t_frame);
-        while let Some(rx) = ecu_ep.try_recv() {
-            let o = ecu.on_frame(&rx);
-            send_ecu(&mut ecu_ep, &mut ecu, o.as_slice());
-        }
-        let o = ecu.on_tick(t_frame);
-        send_ecu(&mut ecu_ep, &mut ecu, o.as_slice());
-        bus.flush();
-        while let Some(rx) = plant_ep.try_recv() {
-            plant.on_frame(&rx);
         }
         if let Some(p) = progress.as_mut() {
             if k.is_multiple_of(500) {
                 p(k, n);
             }
         }
-    }
+    });
     let wall_s = t0.elapsed().as_secs_f64();
     let metrics = plant.sim().metrics();
     Ok(RunResult {
         metrics: metrics.row(),
         extras: metrics.extras(),
         ecu: Some(ecu_summary(&ecu)),
-        plant: Some(plant_summary(&plant, bus.wire_frames(), plant_tx_dropped)),
+        plant: Some(plant_summary(&plant, sent.wire_frames, sent.plant.dropped)),
         realtime: None,
         sim_s: n as f64 * spec.cycle_us as f64 * 1e-6,
         wall_s,
@@ -463,7 +436,7 @@ pub fn run_stack_realtime(
     let (trace, plant_rep, ecu_rep) = rt.block_on(async move {
         let (plant, ecu) = (plant_ref, ecu_ref);
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        let epoch = tokio::time::Instant::now();
+        let epoch = std::time::Instant::now();
         let now_us = move || epoch.elapsed().as_micros() as u64;
         let mut trace = keep_trace.then(Trace::default);
         let mut on_cycle = |p: &PlantNode| {
@@ -506,17 +479,17 @@ pub fn run_stack_realtime(
         }
         let (p, e) = match bus {
             RealtimeBus::Inproc => {
-                let bus = InprocBus::new(can_protocol::BusConfig::realtime());
+                let bus = InprocBus::new(can_transport::BusConfig::realtime());
                 go!(bus.endpoint("plant"), bus.endpoint("ecu"))
             }
             RealtimeBus::SocketCan(iface) => {
-                let plant_io = can_protocol::SocketCanTransport::open_with_epoch(
+                let plant_io = can_transport::SocketCanTransport::open_with_epoch(
                     iface,
                     &[CmdMsg::SPEC.can_id()],
                     epoch,
                 )
                 .map_err(|e| anyhow!("plant socket on {iface}: {e}"))?;
-                let ecu_io = can_protocol::SocketCanTransport::open_with_epoch(
+                let ecu_io = can_transport::SocketCanTransport::open_with_epoch(
                     iface,
                     &[SensorSample::SPEC.can_id()],
                     epoch,

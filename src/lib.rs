@@ -5,9 +5,13 @@
 
 pub mod cli;
 pub mod closed_loop;
-pub mod paper;
+pub mod harness;
 pub mod plot;
 pub mod report;
 pub mod spec;
 pub mod sweep;
+pub mod table5;
 pub mod tables;
+
+/// The paper's reference tables (one module, in the plant emulator's crate).
+pub use plant_emulator::paper;

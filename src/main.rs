@@ -155,8 +155,8 @@ fn write_outputs(out: &Path, spec: &RunSpec, r: &RunResult) -> Result<()> {
 fn cmd_tables(a: &TablesArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
     if a.rig {
-        let rows = rig_bridge::table5::run_default().context("Table 5 with the simulated bench")?;
-        println!("{}", rig_bridge::table5::format_rows(&rows));
+        let rows = suspension::table5::run_default().context("Table 5 with the simulated bench")?;
+        println!("{}", suspension::table5::format_rows(&rows));
         eprintln!(
             "tables --rig finished in {:.1} s",
             t0.elapsed().as_secs_f64()

@@ -9,8 +9,7 @@ use plant_emulator::scenario::Scenario;
 use crate::cli::{ActuatorArg, ControllerArg, ParamsArg, PathArg, RoadArg, RunArgs};
 use crate::closed_loop::{ControllerChoice, PathChoice, RunSpec};
 
-/// Length of the paper's records [s] (road 1 runs 15 s, paper-notes).
-pub const PAPER_RECORD_S: f64 = 15.0;
+pub use plant_emulator::passive::PAPER_RECORD_S;
 
 /// The CLI name of a road.
 pub fn road_name(r: &RoadArg) -> String {

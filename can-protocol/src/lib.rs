@@ -1,4 +1,9 @@
-//! Suspension CAN protocol: the contract of `dbc/suspension.dbc` in Rust.
+//! Suspension CAN protocol core: the contract of `dbc/suspension.dbc` in Rust.
+//!
+//! `#![no_std]` without alloc and without I/O: messages, the spec table, frames, E2E and the
+//! typed views depend on embedded-can, crc and bitvec only, so the same codec can run on a
+//! microcontroller. Transports live in `can-transport`, logs and the `canproto` command in
+//! `can-tools`.
 //!
 //! # Public API
 //! - [`messages`]: generated per-message structs (`messages::SprungSensors`, ...) with raw
@@ -20,15 +25,6 @@
 //! - [`e2e`]: [`e2e_crc`], [`E2eSender`], pure [`E2eChecker`] (`check(data, now_us) ->
 //!   CheckResult`, `status(now_us)`, `since_last_good_us(now_us)`), [`Verdict`],
 //!   [`MessageStatus`], [`CheckerConfig`].
-//! - [`transport`]: [`CanTx`] (`try_send`, never blocks, `TxError::QueueFull`), [`CanRx`]
-//!   (`recv_until(deadline) -> Result<Option<RxFrame>, RxError>`), [`TxStats`].
-//! - [`inproc`]: [`InprocBus`] / [`Endpoint`] (implements `CanTx`, `CanRx` and
-//!   `embedded_can::nb::Can`), [`FaultConfig`], [`BusConfig`] (lockstep or realtime clock).
-//! - [`socketcan_transport`]: [`SocketCanTransport::open`]`(ifname, &[Id])` (kernel filters,
-//!   SO_TIMESTAMPNS receive timestamps, ENOBUFS -> `QueueFull`), [`OpenError`].
-//! - [`candump`]: `candump -L` [`candump::LogReader`], [`candump::LogWriter`],
-//!   [`candump::parse_line`], [`candump::format_line`], errors naming the line.
-//! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
 //!
 //! # E2E
 //! AUTOSAR E2E profile 1 style: CRC-8/SAE-J1850 (`crc::CRC_8_SAE_J1850`, check value 0x4B on
@@ -48,30 +44,8 @@
 //! the E2E attributes. build.rs therefore parses the same DBC with can-dbc and generates f64
 //! accessors that go through dbc-codegen's raw setters, raw ranges, and the spec tables.
 //!
-//! # `canproto` (interfaces used by the Python cantools cross-check)
-//! `cargo run --release -p can-protocol --bin canproto -- <command>`
-//! - `decode FILE|- [--json]`: reads a `candump -L` log. Without `--json`: the log line, the
-//!   message name and `Signal=value` pairs, then `[e2e]`. With `--json`, one object per frame:
-//!   `{"timestamp": <float s>, "channel": "<iface>", "id": <int>, "message": "<name>"|null,
-//!   "signals": {"<Signal>": <number>, ...}, "labels": {"<Signal>": "<VAL_ label>", ...},
-//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id"}`.
-//!   `signals` holds every signal including `Crc` and `AliveCounter`; unscaled signals are JSON
-//!   integers (enumerations as their number), scaled ones floats rounded to the signal's
-//!   resolution; a frame of the wrong length has `{}`. E2E is judged per (channel, message) in
-//!   file order with the default [`CheckerConfig`] and the log's timestamps. A malformed line
-//!   prints `canproto decode: FILE: line N: <what>` on stderr, decoding continues, exit status 2.
-//! - `encode [FILE|-] [--protect] [--channel vcan0]`: reads JSON lines
-//!   `{"message": "<name>", "signals": {"<Signal>": <number or VAL_ label>, ...},
-//!   "timestamp": <s, optional>, "channel": "<iface>, optional"}` and writes a `candump -L` log
-//!   to stdout. Physical values are rounded to the nearest step; a value outside the DBC range,
-//!   an unknown message or signal, or a missing signal is an error naming the line (stderr,
-//!   exit 2, other lines still written). Without `--protect` every signal, `Crc` and
-//!   `AliveCounter` included, must be given and is written as is; with `--protect` the CRC is
-//!   computed and `AliveCounter`, if absent, counts 0, 1, .. per (channel, message). A line
-//!   without a timestamp is 1 ms after the previous line (the first at 0).
-//! - `busload [--bitrate 500000]`: per-message worst-case frame bits
-//!   (`8s + 47 + floor((34 + 8s - 1) / 4)`) and the total load at the nominal cycle times;
-//!   exit status 2 if above 50 %.
+// Unit tests use std (Vec, format!); the library itself is no_std and allocates nothing.
+#![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
 
 /// Messages generated from `dbc/suspension.dbc`: dbc-codegen 0.4 structs (raw accessors,
@@ -84,15 +58,9 @@ pub mod messages {
     include!(concat!(env!("OUT_DIR"), "/messages_ext.rs"));
 }
 
-pub mod candump;
 pub mod e2e;
 pub mod frame;
-pub mod inproc;
-pub mod precise_timer;
-pub mod socketcan_transport;
 pub mod spec;
-pub mod tools;
-pub mod transport;
 pub mod views;
 
 pub use e2e::{
@@ -100,12 +68,7 @@ pub use e2e::{
     Verdict,
 };
 pub use frame::{CanFrame, RxFrame};
-pub use inproc::{
-    BusClock, BusConfig, Endpoint, EndpointId, EndpointStats, FaultConfig, InprocBus,
-};
-pub use socketcan_transport::{OpenError, SocketCanTransport, SocketStats};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
-pub use transport::{CanRx, CanTx, RxError, TxError, TxStats};
 pub use views::{
     AppMessage, Command, EcuMode, EcuStats, EcuStatus, PlantState, PlantStatus, Received, Receiver,
     Sender, SensorSample, UnsprungMonitor,

@@ -5,7 +5,7 @@
 //! ecu --check-config FILE                     validate a configuration and exit
 //! ```
 use anyhow::{bail, Context, Result};
-use can_protocol::socketcan_transport::SocketCanTransport;
+use can_transport::socketcan_transport::SocketCanTransport;
 use can_protocol::{AppMessage, SensorSample};
 use clap::Parser;
 use ecu::config::EcuConfig;
@@ -100,7 +100,7 @@ fn run(cli: Cli) -> Result<()> {
         .build()
         .context("cannot start the tokio runtime")?;
     rt.block_on(async move {
-        let epoch = tokio::time::Instant::now();
+        let epoch = std::time::Instant::now();
         let mut bus =
             SocketCanTransport::open_with_epoch(&iface, &[SensorSample::SPEC.can_id()], epoch)?; // OpenError names the interface and the fix
         let mut node = EcuNode::new(&cfg);

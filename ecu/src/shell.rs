@@ -13,12 +13,13 @@
 //! So the ECU follows the plant's sampling clock, and the tick only supervises. The shell
 //! wakes at [`EcuNode::next_due_us`] (a missed cycle, the SAFE deadline, a status frame) or at
 //! the next 1 ms tick, whichever is first: on SocketCAN that wait is a timerfd
-//! (`can_protocol::precise_timer`), so SAFE comes at T_safe after the last good frame, not up
+//! (`can_transport::precise_timer`), so SAFE comes at T_safe after the last good frame, not up
 //! to two tokio timer ticks later.
 //! Mode changes are logged here (the node itself is pure).
 
 use crate::node::EcuNode;
-use can_protocol::{AppMessage, CanFrame, CanRx, CanTx, Command, RxError, SensorSample, TxError};
+use can_protocol::{AppMessage, CanFrame, Command, SensorSample};
+use can_transport::{CanRx, CanTx, RxError, TxError};
 use std::future::Future;
 use std::time::Duration;
 
@@ -102,7 +103,7 @@ where
         let now = now_us();
         let wake = node.next_due_us().map_or(next_tick, |d| d.min(next_tick));
         let wait = Duration::from_micros(wake.saturating_sub(now));
-        let deadline = tokio::time::Instant::now() + wait;
+        let deadline = std::time::Instant::now() + wait;
         let rx = tokio::select! {
             biased;
             _ = &mut shutdown => break,
@@ -178,7 +179,7 @@ where
     tokio::pin!(shutdown);
     let mut virtual_us = 0u64;
     loop {
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(1);
+        let deadline = std::time::Instant::now() + Duration::from_secs(1);
         let rx = tokio::select! {
             biased;
             _ = &mut shutdown => break,

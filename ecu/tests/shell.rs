@@ -1,7 +1,8 @@
 //! The tokio shell on the in-process bus in real time against the plant node: the ECU goes
 //! ACTIVE, answers every sensor frame, and on shutdown sends a SAFE command (v = 0) and a
 //! final EcuStatus. (SocketCAN runs are in the VM tier: the host kernel has no CAN.)
-use can_protocol::{AppMessage, BusConfig, CanFrame, Command, EcuMode, EcuStatus, InprocBus};
+use can_protocol::{AppMessage, CanFrame, Command, EcuMode, EcuStatus};
+use can_transport::{BusConfig, InprocBus};
 use ecu::config::EcuConfig;
 use ecu::node::EcuNode;
 use embedded_can::Frame as _;
@@ -31,7 +32,7 @@ async fn realtime_shell_runs_and_goes_safe_on_shutdown() {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let pstop = stop.clone();
     let plant_task = tokio::spawn(async move {
-        use can_protocol::CanTx;
+        use can_transport::CanTx;
         let mut iv = tokio::time::interval(Duration::from_millis(1));
         while !pstop.load(std::sync::atomic::Ordering::Relaxed) {
             iv.tick().await;
@@ -92,7 +93,8 @@ async fn realtime_shell_runs_and_goes_safe_on_shutdown() {
 /// SAFE on the same stream (checked below on a second node).
 #[tokio::test(flavor = "current_thread")]
 async fn lockstep_shell_runs_on_the_frames_clock_not_the_wall_clock() {
-    use can_protocol::{CanTx, Sender, SensorSample};
+    use can_protocol::{Sender, SensorSample};
+    use can_transport::{CanTx};
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ecu_ep = bus.endpoint("ecu");
     let mut plant_ep = bus.endpoint("plant");

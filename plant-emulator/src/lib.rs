@@ -26,6 +26,7 @@
 pub mod actuator;
 pub mod metrics;
 pub mod node;
+pub mod paper;
 pub mod params;
 pub mod passive;
 pub mod road;

@@ -4,6 +4,7 @@
 
 use crate::actuator::ActuatorConfig;
 use crate::metrics::{RideExtras, RideRow};
+use crate::paper;
 use crate::params::QuarterCarParams;
 use crate::road::{RoadError, RoadSpec};
 use crate::sensors::SensorConfig;
@@ -11,40 +12,13 @@ use crate::sim::{QuarterCarSim, SimError};
 use serde::Serialize;
 
 /// Table 2, passive row (road 1). Peak/RMS v are not applicable (NaN).
-pub const TABLE2_PASSIVE: RideRow = RideRow {
-    peak_accel_mps2: 0.5829,
-    rms_accel_mps2: 0.2233,
-    wrms_accel_mps2: 0.1542,
-    peak_v: f64::NAN,
-    rms_v: f64::NAN,
-    peak_rsd: 0.0685,
-    peak_rtf: 0.0528,
-    rms_rtf: 0.0220,
-};
+pub const TABLE2_PASSIVE: RideRow = paper::TABLE2[0].ride_row();
 
 /// Table 3, passive row (road 2).
-pub const TABLE3_PASSIVE: RideRow = RideRow {
-    peak_accel_mps2: 0.2582,
-    rms_accel_mps2: 0.0800,
-    wrms_accel_mps2: 0.0716,
-    peak_v: f64::NAN,
-    rms_v: f64::NAN,
-    peak_rsd: 0.0147,
-    peak_rtf: 0.0656,
-    rms_rtf: 0.0168,
-};
+pub const TABLE3_PASSIVE: RideRow = paper::TABLE3[0].ride_row();
 
 /// Table 5, passive row (rig, road 3; no WRMS column in the paper).
-pub const TABLE5_PASSIVE: RideRow = RideRow {
-    peak_accel_mps2: 0.2610,
-    rms_accel_mps2: 0.1264,
-    wrms_accel_mps2: f64::NAN,
-    peak_v: f64::NAN,
-    rms_v: f64::NAN,
-    peak_rsd: 0.1977,
-    peak_rtf: 0.0656,
-    rms_rtf: 0.0437,
-};
+pub const TABLE5_PASSIVE: RideRow = paper::TABLE5[0].ride_row();
 
 /// Duration of the paper's road-1 record (paper-notes) \[s\]; also used for roads 2 and 3.
 pub const PAPER_RECORD_S: f64 = 15.0;

@@ -14,11 +14,11 @@
 //! final PlantStatus with state STOPPED.
 
 use crate::node::PlantNode;
-use can_protocol::{CanRx, CanTx, RxError, TxError, TxStats};
+use can_transport::{CanRx, CanTx, RxError, TxError, TxStats};
 use std::time::Duration;
 use thiserror::Error;
 use tokio::sync::watch;
-use tokio::time::Instant;
+use std::time::Instant;
 
 /// What a shell run did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -94,7 +94,7 @@ fn spawn_ticker(
     cycles: u64,
 ) -> tokio::sync::mpsc::UnboundedReceiver<u64> {
     let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
-    let epoch = epoch.into_std();
+    let epoch: std::time::Instant = epoch;
     std::thread::Builder::new()
         .name("plant-ticker".into())
         .spawn(move || {
@@ -236,10 +236,8 @@ pub async fn run_lockstep<T: CanTx + CanRx>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use can_protocol::{
-        AppMessage, BusConfig, Command, EcuMode, InprocBus, PlantState, PlantStatus, Receiver,
-        Sender, SensorSample,
-    };
+    use can_protocol::{AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample};
+    use can_transport::{BusConfig, InprocBus};
     use embedded_can::Frame as _;
 
     fn node(cycles_timeout_ms: u64) -> PlantNode {
@@ -340,7 +338,7 @@ mod tests {
     /// A fake ECU on `ep`: answers every SprungSensors frame, in INIT for the first
     /// `init_frames`, ACTIVE after; returns (sensor frames seen, position of the first one).
     fn fake_ecu(
-        mut ep: can_protocol::Endpoint,
+        mut ep: can_transport::Endpoint,
         init_frames: u32,
     ) -> tokio::task::JoinHandle<(u32, Option<f64>)> {
         tokio::spawn(async move {

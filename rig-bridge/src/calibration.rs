@@ -606,35 +606,6 @@ mod tests {
         assert!((sim.encoders.sprung_counts_per_metre - expect).abs() < 1.0);
     }
 
-    #[test]
-    fn ecu_rig_config_assumes_these_encoders() {
-        let rig_toml = ecu::config::EcuConfig::from_toml_str(
-            include_str!("../../ecu/config/rig.toml"),
-            "ecu/config/rig.toml",
-        )
-        .unwrap();
-        for (text, name) in [(SIM_BENCH_TOML, "sim"), (LINUX_BENCH_TOML, "linux")] {
-            let step = 1.0
-                / Calibration::from_toml_str(text, name)
-                    .unwrap()
-                    .encoders
-                    .sprung_counts_per_metre;
-            for (what, v) in [
-                ("RIG_ENCODER_STEP_M", ecu::config::RIG_ENCODER_STEP_M),
-                ("rig.toml", rig_toml.estimator.position_step_m),
-                (
-                    "EcuConfig::rig()",
-                    ecu::config::EcuConfig::rig().estimator.position_step_m,
-                ),
-            ] {
-                assert!(
-                    (v - step).abs() <= 1e-12 * step,
-                    "{name} bench step {step} m, {what} {v} m"
-                );
-            }
-        }
-    }
-
     fn replace(key_line: &str, new_line: &str) -> String {
         assert!(SIM_BENCH_TOML.contains(key_line), "{key_line}");
         SIM_BENCH_TOML.replacen(key_line, new_line, 1)

@@ -17,4 +17,3 @@ pub mod road_servo;
 pub mod safety;
 pub mod shell;
 pub mod sim;
-pub mod table5;

@@ -238,7 +238,7 @@ async fn run<B: Bench>(
     on_cycle: &mut dyn FnMut(&mut B, &rig_bridge::node::Actuation),
 ) -> Result<(RunSummary, u32)> {
     let cmd_id = can_protocol::messages::ActuatorCommand::SPEC.can_id();
-    let mut transport = can_protocol::SocketCanTransport::open(iface, &[cmd_id])
+    let mut transport = can_transport::SocketCanTransport::open(iface, &[cmd_id])
         .with_context(|| format!("opening CAN interface {iface}"))?;
     let mut node = BridgeNode::new(cal, CYCLE_US, road);
     let reset = Arc::new(AtomicBool::new(false));

@@ -17,10 +17,11 @@
 use crate::bench::{Bench, BenchDrive};
 use crate::node::{Actuation, BridgeNode};
 use can_protocol::AppMessage as _;
-use can_protocol::{CanFrame, CanRx, CanTx, Command, TxStats};
+use can_protocol::{CanFrame, Command};
+use can_transport::{CanRx, CanTx, TxStats};
 use std::future::Future;
 use std::time::Duration;
-use tokio::time::Instant;
+use std::time::Instant;
 
 /// Why the shell stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -198,7 +199,7 @@ where
         tokio::select! {
             biased;
             _ = &mut shutdown => { s.reason = StopReason::Signal; break 'run; }
-            _ = tokio::time::sleep_until(next) => {}
+            _ = tokio::time::sleep_until(next.into()) => {}
         }
         let t = now_us(Instant::now());
         if reset_estop() {

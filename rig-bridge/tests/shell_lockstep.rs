@@ -2,10 +2,8 @@
 //! waits for the command answering each sensor frame, applies it in the same cycle, never hangs
 //! without an ECU, and stops with the motor off and a final PlantStatus STOPPED.
 
-use can_protocol::{
-    AppMessage, BusConfig, CanRx, CanTx, Command, EcuMode, InprocBus, PlantState, PlantStatus,
-    Receiver, Sender, SensorSample,
-};
+use can_protocol::{AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample};
+use can_transport::{BusConfig, CanRx, CanTx, InprocBus};
 use embedded_can::Frame as _;
 use rig_bridge::bench::Bench as _;
 use rig_bridge::calibration::Calibration;
@@ -13,7 +11,7 @@ use rig_bridge::node::{BridgeNode, RoadPlay};
 use rig_bridge::shell::{run_lockstep, LockstepOptions, StopReason};
 use rig_bridge::sim::SimBench;
 use std::time::Duration;
-use tokio::time::Instant;
+use std::time::Instant;
 
 /// The bridge under test: the simulated bench at rest, the road plate held, 1 ms cycles.
 fn bridge() -> (BridgeNode, SimBench) {
@@ -25,7 +23,7 @@ fn bridge() -> (BridgeNode, SimBench) {
 /// A stand-in ECU task: answers every sensor frame with v = k (the k-th answer), echoing its
 /// counter; returns the number of answers and the last PlantStatus it saw.
 fn echo_ecu(
-    ep: can_protocol::Endpoint,
+    ep: can_transport::Endpoint,
     start_after: Duration,
 ) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {
     stand_in_ecu(ep, start_after, false)
@@ -34,7 +32,7 @@ fn echo_ecu(
 /// As [`echo_ecu`]; with `ignore_odd`, every other sensor frame (the 1st, 3rd, ...) goes
 /// unanswered, as a frame an ECU rejects as stale.
 fn stand_in_ecu(
-    mut ep: can_protocol::Endpoint,
+    mut ep: can_transport::Endpoint,
     start_after: Duration,
     ignore_odd: bool,
 ) -> tokio::task::JoinHandle<(u32, Option<PlantStatus>)> {

@@ -2,7 +2,8 @@
 //! node runs, and when the shutdown future completes (what SIGTERM does in the binary) the
 //! motor goes off and a final PlantStatus with state STOPPED is on the bus.
 
-use can_protocol::{AppMessage, BusConfig, InprocBus, PlantState, PlantStatus};
+use can_protocol::{AppMessage, PlantState, PlantStatus};
+use can_transport::{BusConfig, InprocBus};
 use embedded_can::Frame as _;
 use rig_bridge::calibration::Calibration;
 use rig_bridge::node::{BridgeNode, RoadPlay};

@@ -9,7 +9,8 @@
 //! On SIGINT/SIGTERM it sends a final PlantStatus with state STOPPED and exits 0.
 
 use anyhow::{bail, Context, Result};
-use can_protocol::{AppMessage, Command, SocketCanTransport};
+use can_protocol::{AppMessage, Command};
+use can_transport::{SocketCanTransport};
 use clap::{Parser, Subcommand, ValueEnum};
 use plant_emulator::node::PlantNode;
 use plant_emulator::passive::{passive_tables, render_tables};
@@ -159,7 +160,7 @@ async fn run_node(
     metrics: Option<PathBuf>,
 ) -> Result<()> {
     let mut node: PlantNode = sc.build_node()?;
-    let epoch = tokio::time::Instant::now();
+    let epoch = std::time::Instant::now();
     let mut io = SocketCanTransport::open_with_epoch(can, &[Command::SPEC.can_id()], epoch)
         .with_context(|| format!("opening CAN interface {can}"))?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);

@@ -2,8 +2,8 @@
 //! a bus, echo frames (a reaction-latency floor).
 //! See the crate docs of `can_protocol` ("canproto") for the exact formats.
 use anyhow::{Context, Result};
-use can_protocol::candump::{format_line, LogEntry, LogReader};
-use can_protocol::tools::{bus_load, parse_encode_line, signal_json, LogDecoder};
+use can_tools::candump::{format_line, LogEntry, LogReader};
+use can_tools::tools::{bus_load, parse_encode_line, signal_json, LogDecoder};
 use clap::{Parser, Subcommand};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -105,7 +105,7 @@ fn parse_std_id(s: &str) -> std::result::Result<u16, String> {
 /// frame (counted, never retried).
 fn flood(iface: &str, id: u16, dlc: u8, load: f64, bitrate: f64, duration_s: f64) -> Result<bool> {
     use socketcan::{CanSocket, EmbeddedFrame, Socket, StandardId};
-    let sched = can_protocol::tools::FloodSchedule::for_load(load, bitrate, dlc, duration_s)
+    let sched = can_tools::tools::FloodSchedule::for_load(load, bitrate, dlc, duration_s)
         .context("--load, --bitrate and --duration-s must be positive, --dlc at most 8")?;
     let sock = CanSocket::open(iface).with_context(|| format!("cannot open {iface}"))?;
     let sid = StandardId::new(id).context("id beyond 11 bits")?;
@@ -134,7 +134,7 @@ fn flood(iface: &str, id: u16, dlc: u8, load: f64, bitrate: f64, duration_s: f64
     println!(
         "flood: {sent} frames sent ({dropped} dropped on a full queue) in {dt:.3} s = {:.0} frames/s, {:.1} % of {bitrate:.0} bit/s",
         sent as f64 / dt,
-        100.0 * sent as f64 / dt * f64::from(can_protocol::tools::worst_case_frame_bits(u32::from(dlc))) / bitrate
+        100.0 * sent as f64 / dt * f64::from(can_tools::tools::worst_case_frame_bits(u32::from(dlc))) / bitrate
     );
     Ok(true)
 }

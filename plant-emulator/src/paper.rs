@@ -1,5 +1,8 @@
-//! The paper's published figures (Tables 2, 3 and 5), used only as reference values to
-//! print beside ours. Nothing in the stack reads them to compute a result.
+//! The paper's published figures (Tables 2, 3 and 5), the one place they are written, used
+//! only as reference values to print and test beside ours. Nothing in the stack reads them to
+//! compute a result.
+
+use crate::metrics::RideRow;
 
 /// One row of the paper's summary tables; `None` where the paper prints a dash
 /// or does not report the column.
@@ -151,6 +154,31 @@ pub const TABLE5: [PaperRow; 3] = [
         false,
     ),
 ];
+
+impl PaperRow {
+    /// The row in the metrics' layout, NaN where the paper has no value.
+    pub const fn ride_row(&self) -> RideRow {
+        RideRow {
+            peak_accel_mps2: self.peak_accel,
+            rms_accel_mps2: self.rms_accel,
+            wrms_accel_mps2: match self.wrms_accel {
+                Some(v) => v,
+                None => f64::NAN,
+            },
+            peak_v: match self.peak_v {
+                Some(v) => v,
+                None => f64::NAN,
+            },
+            rms_v: match self.rms_v {
+                Some(v) => v,
+                None => f64::NAN,
+            },
+            peak_rsd: self.peak_rsd,
+            peak_rtf: self.peak_rtf,
+            rms_rtf: self.rms_rtf,
+        }
+    }
+}
 
 /// Looks a row up by its label.
 pub fn find(table: &[PaperRow], label: &str) -> Option<PaperRow> {

@@ -1,13 +1,16 @@
-//! Closed-loop harness: plant-emulator's `PlantNode` and the `EcuNode` exchanging real frames
-//! (E2E, supervisor, estimator) in lockstep at 1 kHz, no sockets.
+//! Closed-loop cases for the cross-crate tests: plant-emulator's `PlantNode` and the `EcuNode`
+//! exchanging real frames (E2E, supervisor, estimator) through the one lockstep harness.
 #![allow(dead_code)]
 
-use can_protocol::RxFrame;
 use ecu::config::EcuConfig;
 use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
 use ecu::node::{EcuNode, NodeCounters};
 use plant_emulator::node::{PlantNode, PlantNodeConfig};
 use plant_emulator::prelude::*;
+use suspension::harness::{self, Lockstep, SENSOR_CYCLE_US};
+
+/// The loop period [s] (the DBC's sensor cycle).
+pub const DT_S: f64 = SENSOR_CYCLE_US as f64 * 1e-6;
 
 /// A closed-loop case.
 #[derive(Clone)]
@@ -39,13 +42,16 @@ impl Case {
         self.duration_s = duration_s;
         self
     }
+    fn cycles(&self) -> u64 {
+        Lockstep::for_duration(self.duration_s, SENSOR_CYCLE_US).cycles
+    }
     fn sim(&self, sensors: SensorConfig) -> QuarterCarSim {
         QuarterCarSim::new(
             self.params,
             self.actuator.build().unwrap(),
             self.road.build(None).unwrap(),
             sensors,
-            1e-3 / DEFAULT_SUBSTEPS as f64,
+            DT_S / DEFAULT_SUBSTEPS as f64,
         )
         .unwrap()
     }
@@ -57,34 +63,13 @@ pub struct StackResult {
     pub transitions: u32,
 }
 
-/// Plant node and ECU node over frames, lockstep.
+/// Plant node and ECU node over the in-process bus, lockstep ([`suspension::harness`]).
 pub fn run_stack(cfg: &EcuConfig, case: &Case) -> StackResult {
     let mut plant = PlantNode::new(case.sim(case.sensors), PlantNodeConfig::default());
     let mut ecu = EcuNode::new(cfg);
-    let n = (case.duration_s * 1000.0).round() as u64;
-    for k in 0..n {
-        let now = k * 1000;
-        let t_rx = now + 1000;
-        let frames = plant.cycle(now);
-        for f in frames.iter() {
-            let out = ecu.on_frame(&RxFrame {
-                frame: *f,
-                t_us: t_rx,
-            });
-            for c in &out {
-                plant.on_frame(&RxFrame {
-                    frame: *c,
-                    t_us: t_rx,
-                });
-            }
-        }
-        for c in &ecu.on_tick(t_rx) {
-            plant.on_frame(&RxFrame {
-                frame: *c,
-                t_us: t_rx,
-            });
-        }
-    }
+    let run = Lockstep::for_duration(case.duration_s, SENSOR_CYCLE_US);
+    let Ok(sent) = harness::run_lockstep(&mut plant, Some(&mut ecu), run, |_, _| {});
+    assert_eq!(sent.plant.dropped + sent.ecu.dropped, 0, "no frame dropped");
     StackResult {
         row: plant.sim().metrics().row(),
         counters: *ecu.counters(),
@@ -95,8 +80,8 @@ pub fn run_stack(cfg: &EcuConfig, case: &Case) -> StackResult {
 /// v = 0 on the same plant and road.
 pub fn run_passive(case: &Case) -> RideRow {
     let mut sim = case.sim(case.sensors);
-    for _ in 0..(case.duration_s * 1000.0).round() as u64 {
-        sim.step(0.0, 1e-3);
+    for _ in 0..case.cycles() {
+        sim.step(0.0, DT_S);
     }
     sim.metrics().row()
 }
@@ -109,8 +94,8 @@ pub fn run_ideal(case: &Case) -> RideRow {
         law: |t: f64, x: &State, p: f64| law.v_and_p_dot(t, x[0], x[1], p),
         z: law.p0(),
     };
-    for _ in 0..(case.duration_s * 1000.0).round() as u64 {
-        sim.step_with_controller(&mut c, 1e-3);
+    for _ in 0..case.cycles() {
+        sim.step_with_controller(&mut c, DT_S);
     }
     sim.metrics().row()
 }

@@ -1,9 +1,9 @@
 //! Development probe: Table 5 rows of the simulated bench with knobs from the environment
 //! (`W` observer pole, `DUR` record [s], `CPM` encoder counts/m, `NOISE` accel density, `VOLTAGE=1` plain
 //! H-bridge, `KE` back-EMF constant, `TABLE=1` print the formatted table).
-//! `cargo run --release -p rig-bridge --example table5_probe`
+//! `cargo run --release --example table5_probe`
 use rig_bridge::calibration::{ActuatorModel, DriveMode};
-use rig_bridge::table5::{format_rows, rig_ecu_config, run, run_with_actuator, Case, Options};
+use suspension::table5::{format_rows, rig_ecu_config, run, run_with_actuator, Case, Options};
 
 fn env(k: &str) -> Option<f64> {
     std::env::var(k).ok().and_then(|v| v.parse().ok())
@@ -73,7 +73,7 @@ fn main() {
             r.ours.rms_v,
             r.peak_motor_current_a,
             r.motor_off_cycles,
-            100.0 * rig_bridge::table5::rms_reduction(&p, &r)
+            100.0 * suspension::table5::rms_reduction(&p, &r)
         );
     }
 }

@@ -2,8 +2,9 @@
 //! SocketCAN ([`crate::socketcan_transport::SocketCanTransport`]), the in-process bus
 //! ([`crate::inproc::Endpoint`]) or a test fake.
 
-use crate::frame::{CanFrame, RxFrame};
+use can_protocol::frame::{CanFrame, RxFrame};
 use std::future::Future;
+use std::time::Instant;
 use thiserror::Error;
 
 /// Transmit error.
@@ -38,12 +39,13 @@ pub trait CanTx {
     fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError>;
 }
 
-/// Async receive with a deadline.
+/// Async receive with a deadline on the monotonic clock (`std::time::Instant`), whatever
+/// runtime or timer the transport waits with.
 pub trait CanRx {
     /// The next received frame, or `Ok(None)` once `deadline` has passed without one.
     fn recv_until(
         &mut self,
-        deadline: tokio::time::Instant,
+        deadline: Instant,
     ) -> impl Future<Output = Result<Option<RxFrame>, RxError>> + Send;
 }
 

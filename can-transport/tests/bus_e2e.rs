@@ -1,6 +1,7 @@
 //! The in-process bus and the E2E layer together: a lockstep driver with injected faults, and
 //! a tokio shell that is generic over the transport.
 use can_protocol::*;
+use can_transport::*;
 use embedded_can::Frame as _;
 
 #[test]
@@ -96,7 +97,7 @@ fn run(faults: FaultConfig) -> (u64, u64, u64, EndpointStats) {
 /// A shell generic over any transport, as the ECU and plant shells are.
 async fn echo_once<T: CanTx + CanRx>(
     t: &mut T,
-    deadline: tokio::time::Instant,
+    deadline: std::time::Instant,
 ) -> Result<bool, RxError> {
     match t.recv_until(deadline).await? {
         Some(rx) => {
@@ -114,14 +115,14 @@ async fn generic_shell_on_the_realtime_bus() {
     let mut a = bus.endpoint("a");
     let mut b = bus.endpoint("b");
     let h = tokio::spawn(async move {
-        let d = tokio::time::Instant::now() + std::time::Duration::from_millis(10);
+        let d = std::time::Instant::now() + std::time::Duration::from_millis(10);
         echo_once(&mut b, d).await.unwrap()
     });
     tokio::time::sleep(std::time::Duration::from_millis(1)).await;
     a.try_send(&CanFrame::new_standard(0x42, &[1, 2]).unwrap())
         .unwrap();
     assert!(h.await.unwrap());
-    let d = tokio::time::Instant::now() + std::time::Duration::from_millis(10);
+    let d = std::time::Instant::now() + std::time::Duration::from_millis(10);
     let r = a.recv_until(d).await.unwrap().unwrap();
     assert_eq!(r.frame.data(), &[2, 3]);
     assert!(r.t_us >= 1000);
@@ -129,6 +130,6 @@ async fn generic_shell_on_the_realtime_bus() {
     fn _compiles(
         t: &mut SocketCanTransport,
     ) -> impl std::future::Future<Output = Result<bool, RxError>> + Send + '_ {
-        echo_once(t, tokio::time::Instant::now())
+        echo_once(t, std::time::Instant::now())
     }
 }

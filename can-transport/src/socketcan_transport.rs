@@ -18,7 +18,7 @@
 //! The host machines of this project have no CAN in the kernel: `open` then fails with
 //! [`OpenError::NoCanSupport`] (errno 97) or [`OpenError::NoSuchInterface`] (errno 19).
 
-use crate::frame::{id_parts, CanFrame, RxFrame};
+use can_protocol::frame::{id_parts, CanFrame, RxFrame};
 use crate::precise_timer::PreciseTimer;
 use crate::transport::{CanRx, CanTx, RxError, TxError};
 use embedded_can::{Frame as _, Id};
@@ -101,7 +101,7 @@ impl SocketCanTransport {
     /// Open `ifname`, receiving only `ids` (all frames if empty); `t_us` counts from now.
     /// Must be called inside a tokio runtime (an error otherwise).
     pub fn open(ifname: &str, ids: &[Id]) -> Result<Self, OpenError> {
-        Self::open_with_epoch(ifname, ids, tokio::time::Instant::now())
+        Self::open_with_epoch(ifname, ids, std::time::Instant::now())
     }
 
     /// Like [`open`](Self::open) with an explicit time base for `t_us` (share the shell's).
@@ -109,7 +109,7 @@ impl SocketCanTransport {
     pub fn open_with_epoch(
         ifname: &str,
         ids: &[Id],
-        epoch: tokio::time::Instant,
+        epoch: std::time::Instant,
     ) -> Result<Self, OpenError> {
         if tokio::runtime::Handle::try_current().is_err() {
             let source = std::io::Error::other("must be called from within a tokio runtime");
@@ -147,7 +147,7 @@ impl SocketCanTransport {
         Ok(Self {
             sock,
             ifname: ifname.into(),
-            epoch,
+            epoch: tokio::time::Instant::from_std(epoch),
             kernel_timestamps,
             timer: PreciseTimer::new().ok(),
             stats: SocketStats::default(),
@@ -269,8 +269,9 @@ impl SocketCanTransport {
 impl CanRx for SocketCanTransport {
     async fn recv_until(
         &mut self,
-        deadline: tokio::time::Instant,
+        deadline: std::time::Instant,
     ) -> Result<Option<RxFrame>, RxError> {
+        let deadline = tokio::time::Instant::from_std(deadline);
         loop {
             let Some((f, wall)) = self.read_until(deadline).await? else {
                 return Ok(None);
@@ -319,7 +320,7 @@ mod tests {
             eprintln!("SKIPPED vcan_round_trip_with_filters: CAN_TEST_IFACE is not set (host kernel has no CAN; runs in the VM tier)");
             return;
         };
-        use crate::views::{AppMessage, Command, SensorSample};
+        use can_protocol::views::{AppMessage, Command, SensorSample};
         let std_id = |id: u32| u16::try_from(id).expect("11-bit id");
         let (wanted, other) = (std_id(SensorSample::SPEC.id), std_id(Command::SPEC.id));
         let mut tx = SocketCanTransport::open(&ifname, &[]).expect("open tx");
@@ -329,7 +330,7 @@ mod tests {
             .unwrap();
         tx.try_send(&CanFrame::new_standard(wanted, &[2, 3]).unwrap())
             .unwrap();
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+        let deadline = std::time::Instant::now() + Duration::from_secs(2);
         let got = rx
             .recv_until(deadline)
             .await
@@ -342,7 +343,7 @@ mod tests {
         );
         assert_eq!(got.frame.data(), &[2, 3]);
         let none = rx
-            .recv_until(tokio::time::Instant::now() + Duration::from_millis(50))
+            .recv_until(std::time::Instant::now() + Duration::from_millis(50))
             .await
             .unwrap();
         assert!(none.is_none());

@@ -4,7 +4,7 @@
 //! Acceptance (issue 7): RMS sprung-acceleration cut against passive >= 90 % with the
 //! dead-zone and with the hysteresis. The threshold is a floor and is never loosened.
 
-use rig_bridge::table5::{rig_ecu_config, rms_reduction, run, Case, Options, Row};
+use suspension::table5::{rig_ecu_config, rms_reduction, run, Case, Options, Row};
 use std::sync::OnceLock;
 
 fn rows() -> &'static Vec<Row> {
@@ -103,7 +103,7 @@ fn the_bench_stays_inside_its_limits_and_every_command_is_accepted() {
 #[test]
 fn the_inverse_with_bounds_20_percent_off_keeps_85_percent() {
     use ecu::config::CompensationKind;
-    use rig_bridge::table5::run_case;
+    use suspension::table5::run_case;
     let opts = Options::default();
     for scale in [0.8, 1.2] {
         let mut cfg = rig_ecu_config(&opts.calibration)
@@ -120,6 +120,30 @@ fn the_inverse_with_bounds_20_percent_off_keeps_85_percent() {
             c >= 0.85,
             "bounds x{scale}: RMS cut {:.1} % < 85 %",
             100.0 * c
+        );
+    }
+}
+
+/// The ECU's shipped rig configuration and the bench's shipped calibrations describe the same
+/// encoder: the estimator's position step is one sprung-encoder count.
+#[test]
+fn ecu_rig_toml_position_step_is_one_bench_encoder_count() {
+    use rig_bridge::calibration::{Calibration, LINUX_BENCH_TOML, SIM_BENCH_TOML};
+    let rig = ecu::config::EcuConfig::from_toml_str(
+        include_str!("../ecu/config/rig.toml"),
+        "ecu/config/rig.toml",
+    )
+    .expect("ecu/config/rig.toml parses");
+    for (text, name) in [(SIM_BENCH_TOML, "sim-bench.toml"), (LINUX_BENCH_TOML, "linux-bench.toml")] {
+        let counts_per_m = Calibration::from_toml_str(text, name)
+            .expect("bundled calibration parses")
+            .encoders
+            .sprung_counts_per_metre;
+        let step = 1.0 / counts_per_m;
+        let v = rig.estimator.position_step_m;
+        assert!(
+            (v - step).abs() <= 1e-12 * step,
+            "{name}: one count is {step} m, ecu/config/rig.toml says {v} m"
         );
     }
 }

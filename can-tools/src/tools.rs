@@ -1,11 +1,11 @@
 //! Table-driven decoding/encoding of any DBC message and the bus-load figure, used by the
 //! `canproto` binary (and usable by tests and tools). Everything is driven by
-//! [`crate::messages::ALL_SPECS`]; nothing here knows a particular message.
+//! [`can_protocol::messages::ALL_SPECS`]; nothing here knows a particular message.
 
 use crate::candump::LogEntry;
-use crate::e2e::{protect, E2eChecker};
-use crate::frame::CanFrame;
-use crate::spec::{spec_by_id, spec_by_name, MessageSpec, SignalSpec};
+use can_protocol::e2e::{protect, E2eChecker};
+use can_protocol::frame::CanFrame;
+use can_protocol::spec::{spec_by_id, spec_by_name, MessageSpec, SignalSpec};
 use embedded_can::Frame as _;
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
@@ -79,7 +79,7 @@ pub struct DecodedEntry {
     pub message: Option<&'static MessageSpec>,
     /// Signals (empty if unknown id or wrong length).
     pub signals: Vec<SignalValue>,
-    /// `ok`, a [`crate::Verdict::kind`], or `unknown_id` for ids not in the DBC.
+    /// `ok`, a [`can_protocol::Verdict::kind`], or `unknown_id` for ids not in the DBC.
     pub e2e: &'static str,
 }
 
@@ -327,7 +327,7 @@ pub struct BusLoad {
 
 /// Compute the worst-case load of all cyclic messages of the DBC on a `bitrate` bus.
 pub fn bus_load(bitrate: f64) -> BusLoad {
-    let messages: Vec<MessageLoad> = crate::messages::ALL_SPECS
+    let messages: Vec<MessageLoad> = can_protocol::messages::ALL_SPECS
         .iter()
         .filter(|s| s.cycle_time_ms > 0)
         .map(|&spec| {
@@ -358,7 +358,7 @@ mod tests {
         assert_eq!(worst_case_frame_bits(8), 135);
         assert_eq!(worst_case_frame_bits(0), 55);
         let l = bus_load(500_000.0);
-        assert_eq!(l.messages.len(), crate::messages::ALL_SPECS.len());
+        assert_eq!(l.messages.len(), can_protocol::messages::ALL_SPECS.len());
         println!("worst-case bus load {:.2} % of 500 kbit/s", l.percent);
         assert!(l.percent <= 50.0, "{}", l.percent);
         assert!(l.percent > 1.0);
@@ -401,7 +401,7 @@ mod tests {
         assert_eq!(r.to_frame(Some(3)).unwrap().data(), e.frame.data());
         let r = parse_encode_line(r#"{"message": "ActuatorCommand", "signals": {"Crc": 1, "AliveCounter": 2, "EcuMode": "SAFE", "SensorCounterEcho": 4, "ControlInput": 0.0031}}"#).unwrap();
         let f = r.to_frame(None).unwrap();
-        let m = crate::messages::ActuatorCommand::try_from(f.data()).unwrap();
+        let m = can_protocol::messages::ActuatorCommand::try_from(f.data()).unwrap();
         assert_eq!(
             (
                 m.crc_raw_val(),

@@ -4,7 +4,7 @@
 //! (`123#R5` with a length). CAN FD lines (`123##...`) are rejected with an error. The format is
 //! what can-utils' `candump -L` / `canplayer` and python-can's `CanutilsLogReader/Writer` use.
 
-use crate::frame::{id_parts, make_id, CanFrame};
+use can_protocol::frame::{id_parts, make_id, CanFrame};
 use embedded_can::Frame as _;
 use std::io::{BufRead, Write};
 use thiserror::Error;

@@ -25,7 +25,7 @@
 //!
 //! Async receivers are woken through a per-endpoint `tokio::sync::Notify`.
 
-use crate::frame::{CanFrame, RxFrame};
+use can_protocol::frame::{CanFrame, RxFrame};
 use crate::transport::{CanRx, CanTx, RxError, TxError};
 use embedded_can::{Frame as _, Id};
 use rand::{Rng, SeedableRng};
@@ -499,8 +499,9 @@ impl CanTx for Endpoint {
 impl CanRx for Endpoint {
     async fn recv_until(
         &mut self,
-        deadline: tokio::time::Instant,
+        deadline: std::time::Instant,
     ) -> Result<Option<RxFrame>, RxError> {
+        let deadline = tokio::time::Instant::from_std(deadline);
         loop {
             let notify = self.notify.clone();
             let notified = notify.notified();
@@ -726,14 +727,14 @@ mod tests {
         });
         let t0 = tokio::time::Instant::now();
         let none = b
-            .recv_until(t0 + std::time::Duration::from_millis(2))
+            .recv_until(t0.into_std() + std::time::Duration::from_millis(2))
             .await
             .unwrap();
         assert!(none.is_none());
         assert!(t0.elapsed() >= std::time::Duration::from_millis(2));
         a.try_send(&f(0x10, 1)).unwrap();
         let r = b
-            .recv_until(t0 + std::time::Duration::from_millis(100))
+            .recv_until(t0.into_std() + std::time::Duration::from_millis(100))
             .await
             .unwrap()
             .unwrap();
@@ -747,7 +748,7 @@ mod tests {
         });
         b.set_faults(FaultConfig::none());
         let r = b
-            .recv_until(tokio::time::Instant::now() + std::time::Duration::from_millis(50))
+            .recv_until(std::time::Instant::now() + std::time::Duration::from_millis(50))
             .await
             .unwrap()
             .unwrap();

@@ -7,17 +7,19 @@
 //! and the motor mapping) and the bench integrates the cycle. The metrics are the simulated
 //! bench's ground truth (every sub-step), the v column is the input the bridge applied.
 
-use crate::bench::Bench;
-use crate::calibration::{ActuatorModel, Calibration};
-use crate::node::{BridgeNode, RoadPlay};
-use crate::sim::SimBench;
-use can_protocol::{BusConfig, CanFrame, CanTx, InprocBus, RxFrame};
+use crate::harness::{self, Lockstep, PlantSide};
+use can_protocol::{CanFrame, RxFrame};
+use ecu::config::{CompensationKind, EcuConfig};
+use ecu::node::EcuNode;
 use plant_emulator::metrics::RideRow;
+use plant_emulator::paper;
 use plant_emulator::params::QuarterCarParams;
 use plant_emulator::road::RoadSpec;
-
-/// Bus period [us].
-pub const CYCLE_US: u64 = 1000;
+use rig_bridge::bench::{Bench, BenchError};
+use rig_bridge::calibration::{ActuatorModel, Calibration};
+use rig_bridge::node::{BridgeNode, RoadPlay};
+use rig_bridge::safety::RigState;
+use rig_bridge::sim::SimBench;
 
 /// A row of Table 5.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,38 +55,22 @@ impl Case {
     }
     /// The ECU's actuator compensation for this row: the dead-zone inverse for
     /// [`Case::DeadZoneInverse`] only.
-    pub fn compensation(self) -> ecu::config::CompensationKind {
+    pub fn compensation(self) -> CompensationKind {
         match self {
-            Case::DeadZoneInverse => ecu::config::CompensationKind::DeadZoneInverse,
-            _ => ecu::config::CompensationKind::None,
+            Case::DeadZoneInverse => CompensationKind::DeadZoneInverse,
+            _ => CompensationKind::None,
         }
     }
     /// The paper's Table 5 row (WRMS is not in Table 5: NaN; v is NaN for passive). The
     /// compensated row is shown against the paper's dead-zone row.
     pub fn paper(self) -> RideRow {
-        match self {
-            Case::Passive => plant_emulator::passive::TABLE5_PASSIVE,
-            Case::DeadZone | Case::DeadZoneInverse => RideRow {
-                peak_accel_mps2: 0.0025,
-                rms_accel_mps2: 0.0014,
-                wrms_accel_mps2: f64::NAN,
-                peak_v: 8.8204,
-                rms_v: 4.2591,
-                peak_rsd: 0.6746,
-                peak_rtf: 0.1352,
-                rms_rtf: 0.0146,
-            },
-            Case::Hysteresis => RideRow {
-                peak_accel_mps2: 0.0048,
-                rms_accel_mps2: 0.0016,
-                wrms_accel_mps2: f64::NAN,
-                peak_v: 6.6845,
-                rms_v: 2.5092,
-                peak_rsd: 0.6746,
-                peak_rtf: 0.1354,
-                rms_rtf: 0.0146,
-            },
-        }
+        let label = match self {
+            Case::DeadZoneInverse => Case::DeadZone.label(),
+            c => c.label(),
+        };
+        paper::find(&paper::TABLE5, label)
+            .expect("every case but the inverse is a row of the paper's Table 5")
+            .ride_row()
     }
     fn actuator(self) -> ActuatorModel {
         match self {
@@ -115,14 +101,6 @@ pub struct Row {
     pub peak_road_error_m: f64,
 }
 
-/// The ECU side of the loop: anything that answers frames (the `ecu` crate's node).
-pub trait EcuPeer {
-    /// A received frame; push the frames to send into `out`.
-    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>);
-    /// Periodic tick at `now_us`; push the frames to send into `out`.
-    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>);
-}
-
 /// Options of a Table 5 run.
 #[derive(Debug, Clone)]
 pub struct Options {
@@ -149,7 +127,7 @@ impl Default for Options {
 pub enum Table5Error {
     /// The bench could not be built.
     #[error("simulated bench: {0}")]
-    Bench(#[from] crate::bench::BenchError),
+    Bench(#[from] BenchError),
     /// The road could not be built.
     #[error("road: {0}")]
     Road(String),
@@ -158,11 +136,53 @@ pub enum Table5Error {
     Ecu(String),
 }
 
+/// The simulated bench behind the rig bridge's node: the plant side of the loop.
+///
+/// Per cycle the bridge samples the bench at the cycle's start and sends the sensor frame
+/// stamped then; after the ECU's answer it applies the command (through the emulated dead-zone
+/// or hysteresis, the safety rules and the motor mapping) and the bench integrates the cycle.
+struct SimRig {
+    bench: SimBench,
+    node: BridgeNode,
+    seen_cmd: bool,
+    motor_off_cycles: u64,
+    peak_motor_current_a: f64,
+    peak_road_error_m: f64,
+}
+
+impl PlantSide for SimRig {
+    type Error = BenchError;
+    fn sense(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<u64, BenchError> {
+        let sample = self.bench.sample()?;
+        out.extend(self.node.sense(now_us, &sample).iter());
+        Ok(now_us)
+    }
+    fn on_frame(&mut self, rx: &RxFrame) {
+        self.node.on_frame(rx);
+    }
+    fn actuate(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<(), BenchError> {
+        let (act, frames) = self.node.actuate(now_us);
+        out.extend(frames.iter());
+        self.seen_cmd |= act.verdict.state == RigState::Running;
+        if self.seen_cmd && !act.verdict.motor_enabled {
+            self.motor_off_cycles += 1;
+        }
+        self.bench.apply(&act.drive)?;
+        self.bench.note_command(act.v_applied);
+        self.bench.advance();
+        self.peak_motor_current_a = self
+            .peak_motor_current_a
+            .max(self.bench.truth().motor_current_a.abs());
+        self.peak_road_error_m = self.peak_road_error_m.max(act.servo.error_m.abs());
+        Ok(())
+    }
+}
+
 /// Runs one row with the given ECU (None = passive).
 pub fn run_case(
     case: Case,
     opts: &Options,
-    ecu: Option<&mut dyn EcuPeer>,
+    ecu: Option<&mut EcuNode>,
 ) -> Result<Row, Table5Error> {
     run_with_actuator(case, case.actuator(), opts, ecu)
 }
@@ -173,7 +193,7 @@ pub fn run_with_actuator(
     case: Case,
     actuator: ActuatorModel,
     opts: &Options,
-    mut ecu: Option<&mut dyn EcuPeer>,
+    ecu: Option<&mut EcuNode>,
 ) -> Result<Row, Table5Error> {
     let mut cal = opts.calibration.clone();
     cal.actuator_model = actuator;
@@ -181,55 +201,18 @@ pub fn run_with_actuator(
         .road
         .build(None)
         .map_err(|e| Table5Error::Road(e.to_string()))?;
-    let mut bench = SimBench::new(QuarterCarParams::rig(), &cal, CYCLE_US as f64 * 1e-6)?;
-    let mut node = BridgeNode::new(cal, CYCLE_US, RoadPlay::Profile(road));
-    let bus = InprocBus::new(BusConfig::lockstep());
-    let mut plant_ep = bus.endpoint("rig-bridge");
-    let mut ecu_ep = bus.endpoint("ecu");
-    let n = (opts.duration_s * 1e6 / CYCLE_US as f64).round() as u64;
-    let mut out = Vec::with_capacity(8);
-    let mut motor_off_cycles = 0;
-    let mut seen_cmd = false;
-    let mut peak_i: f64 = 0.0;
-    let mut peak_e: f64 = 0.0;
-    for k in 0..n {
-        let now = k * CYCLE_US;
-        let sample = bench.sample()?;
-        for f in node.sense(now, &sample).iter() {
-            let _ = plant_ep.try_send(f);
-        }
-        bus.advance_to(now);
-        if let Some(ecu) = ecu.as_deref_mut() {
-            out.clear();
-            while let Some(rx) = ecu_ep.try_recv() {
-                ecu.on_frame(&rx, &mut out);
-            }
-            ecu.on_tick(now, &mut out);
-            for f in &out {
-                let _ = ecu_ep.try_send(f);
-            }
-            bus.flush();
-        } else {
-            while ecu_ep.try_recv().is_some() {}
-        }
-        while let Some(rx) = plant_ep.try_recv() {
-            node.on_frame(&rx);
-        }
-        let (act, frames) = node.actuate(now);
-        for f in frames.iter() {
-            let _ = plant_ep.try_send(f);
-        }
-        seen_cmd |= act.verdict.state == crate::safety::RigState::Running;
-        if seen_cmd && !act.verdict.motor_enabled {
-            motor_off_cycles += 1;
-        }
-        bench.apply(&act.drive)?;
-        bench.note_command(act.v_applied);
-        bench.advance();
-        peak_i = peak_i.max(bench.truth().motor_current_a.abs());
-        peak_e = peak_e.max(act.servo.error_m.abs());
-    }
-    let mut ours = bench.metrics().row();
+    let cycle_us = harness::SENSOR_CYCLE_US;
+    let mut rig = SimRig {
+        bench: SimBench::new(QuarterCarParams::rig(), &cal, cycle_us as f64 * 1e-6)?,
+        node: BridgeNode::new(cal, cycle_us, RoadPlay::Profile(road)),
+        seen_cmd: false,
+        motor_off_cycles: 0,
+        peak_motor_current_a: 0.0,
+        peak_road_error_m: 0.0,
+    };
+    let run = Lockstep::for_duration(opts.duration_s, cycle_us);
+    harness::run_lockstep(&mut rig, ecu, run, |_, _| {})?;
+    let mut ours = rig.bench.metrics().row();
     if case == Case::Passive {
         ours.peak_v = f64::NAN;
         ours.rms_v = f64::NAN;
@@ -238,10 +221,10 @@ pub fn run_with_actuator(
         case,
         ours,
         paper: case.paper(),
-        rejected_commands: node.rejected_commands(),
-        motor_off_cycles,
-        peak_motor_current_a: peak_i,
-        peak_road_error_m: peak_e,
+        rejected_commands: rig.node.rejected_commands(),
+        motor_off_cycles: rig.motor_off_cycles,
+        peak_motor_current_a: rig.peak_motor_current_a,
+        peak_road_error_m: rig.peak_road_error_m,
     })
 }
 
@@ -250,20 +233,11 @@ pub fn rms_reduction(passive: &Row, row: &Row) -> f64 {
     1.0 - row.ours.rms_accel_mps2 / passive.ours.rms_accel_mps2
 }
 
-impl EcuPeer for ecu::node::EcuNode {
-    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>) {
-        out.extend_from_slice(ecu::node::EcuNode::on_frame(self, rx).as_slice());
-    }
-    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>) {
-        out.extend_from_slice(ecu::node::EcuNode::on_tick(self, now_us).as_slice());
-    }
-}
-
 /// The ECU configuration of the table: the `ecu` crate's rig preset (Section 6: m_s0 = 2,
 /// k_s0 = 800, b_s0 = 6, S = 2, w from `EcuConfig::rig()`), with its estimator told the
 /// bench's encoder step `1 / sprung_counts_per_metre` (39 um for the 10-bit encoders).
-pub fn rig_ecu_config(cal: &Calibration) -> ecu::config::EcuConfig {
-    let mut cfg = ecu::config::EcuConfig::rig();
+pub fn rig_ecu_config(cal: &Calibration) -> EcuConfig {
+    let mut cfg = EcuConfig::rig();
     cfg.estimator.position_step_m = 1.0 / cal.encoders.sprung_counts_per_metre;
     cfg
 }
@@ -273,7 +247,7 @@ pub fn rig_ecu_config(cal: &Calibration) -> ecu::config::EcuConfig {
 /// fresh ECU per row. Each row's `[actuator_compensation] kind` is the case's
 /// ([`Case::compensation`]); its parameters are `ecu_cfg`'s (Section 6's dead-zone when it
 /// has no table).
-pub fn run(opts: &Options, ecu_cfg: &ecu::config::EcuConfig) -> Result<Vec<Row>, Table5Error> {
+pub fn run(opts: &Options, ecu_cfg: &EcuConfig) -> Result<Vec<Row>, Table5Error> {
     let mut rows = Vec::with_capacity(Case::ALL.len());
     for case in Case::ALL {
         let cfg = ecu_cfg.with_compensation_kind(case.compensation());
@@ -282,7 +256,7 @@ pub fn run(opts: &Options, ecu_cfg: &ecu::config::EcuConfig) -> Result<Vec<Row>,
         let row = if case == Case::Passive {
             run_case(case, opts, None)?
         } else {
-            let mut node = ecu::node::EcuNode::new(&cfg);
+            let mut node = EcuNode::new(&cfg);
             run_case(case, opts, Some(&mut node))?
         };
         rows.push(row);

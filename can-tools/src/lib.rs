@@ -1,0 +1,35 @@
+//! Tools around the suspension CAN protocol: `candump -L` logs, table-driven decode and encode
+//! of any DBC message, the bus-load figure, and the `canproto` command.
+//!
+//! - [`candump`]: `candump -L` [`candump::LogReader`], [`candump::LogWriter`],
+//!   [`candump::parse_line`], [`candump::format_line`], errors naming the line.
+//! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
+//!
+//! # `canproto` (interfaces used by the Python cantools cross-check)
+//! `cargo run --release -p can-tools --bin canproto -- <command>`
+//! - `decode FILE|- [--json]`: reads a `candump -L` log. Without `--json`: the log line, the
+//!   message name and `Signal=value` pairs, then `[e2e]`. With `--json`, one object per frame:
+//!   `{"timestamp": <float s>, "channel": "<iface>", "id": <int>, "message": "<name>"|null,
+//!   "signals": {"<Signal>": <number>, ...}, "labels": {"<Signal>": "<VAL_ label>", ...},
+//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id"}`.
+//!   `signals` holds every signal including `Crc` and `AliveCounter`; unscaled signals are JSON
+//!   integers (enumerations as their number), scaled ones floats rounded to the signal's
+//!   resolution; a frame of the wrong length has `{}`. E2E is judged per (channel, message) in
+//!   file order with the default [`can_protocol::CheckerConfig`] and the log's timestamps. A malformed line
+//!   prints `canproto decode: FILE: line N: <what>` on stderr, decoding continues, exit status 2.
+//! - `encode [FILE|-] [--protect] [--channel vcan0]`: reads JSON lines
+//!   `{"message": "<name>", "signals": {"<Signal>": <number or VAL_ label>, ...},
+//!   "timestamp": <s, optional>, "channel": "<iface>, optional"}` and writes a `candump -L` log
+//!   to stdout. Physical values are rounded to the nearest step; a value outside the DBC range,
+//!   an unknown message or signal, or a missing signal is an error naming the line (stderr,
+//!   exit 2, other lines still written). Without `--protect` every signal, `Crc` and
+//!   `AliveCounter` included, must be given and is written as is; with `--protect` the CRC is
+//!   computed and `AliveCounter`, if absent, counts 0, 1, .. per (channel, message). A line
+//!   without a timestamp is 1 ms after the previous line (the first at 0).
+//! - `busload [--bitrate 500000]`: per-message worst-case frame bits
+//!   (`8s + 47 + floor((34 + 8s - 1) / 4)`) and the total load at the nominal cycle times;
+//!   exit status 2 if above 50 %.
+#![deny(missing_docs)]
+
+pub mod candump;
+pub mod tools;
