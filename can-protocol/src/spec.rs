@@ -162,7 +162,7 @@ pub fn phys_to_raw(
     if !value.is_finite() {
         return Err(SignalError::NonFinite { signal, value });
     }
-    let raw = ((value - offset) / factor).round();
+    let raw = libm::round((value - offset) / factor); // f64::round needs std
     if raw < raw_min as f64 || raw > raw_max as f64 {
         return Err(SignalError::OutOfRange { signal, value });
     }
@@ -182,7 +182,7 @@ pub fn phys_to_raw_saturating(
     if !value.is_finite() {
         return Err(SignalError::NonFinite { signal, value });
     }
-    let raw = ((value - offset) / factor).round();
+    let raw = libm::round((value - offset) / factor); // f64::round needs std
     if raw < raw_min as f64 {
         Ok((raw_min, true))
     } else if raw > raw_max as f64 {

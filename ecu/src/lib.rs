@@ -53,6 +53,7 @@ pub mod controller;
 pub mod core;
 pub mod estimator;
 pub mod node;
+#[cfg(feature = "shell")]
 pub mod shell;
 pub mod stability;
 pub mod supervisor;

@@ -32,6 +32,7 @@ pub mod passive;
 pub mod road;
 pub mod scenario;
 pub mod sensors;
+#[cfg(feature = "shell")]
 pub mod shell;
 pub mod sim;
 pub mod trace;

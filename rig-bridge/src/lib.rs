@@ -11,9 +11,11 @@
 pub mod bench;
 pub mod calibration;
 pub mod drive;
+#[cfg(feature = "shell")]
 pub mod linux;
 pub mod node;
 pub mod road_servo;
 pub mod safety;
+#[cfg(feature = "shell")]
 pub mod shell;
 pub mod sim;
