@@ -33,6 +33,53 @@ fn attr_int(dbc: &Dbc, id: MessageId, name: &str) -> i64 {
     }
 }
 
+fn attr_str(dbc: &Dbc, id: MessageId, name: &str) -> String {
+    match dbc.resolved_message_attribute(id, name) {
+        Some(AttributeValue::String(s)) => s.clone(),
+        Some(other) => panic!("attribute {name} of message {id:?} is not a string: {other:?}"),
+        None => panic!("attribute {name} of message {id:?} is neither set nor defaulted"),
+    }
+}
+
+/// A network-level (`BA_ "name" value;`) integer attribute. Defaults are not used: every
+/// CRC parameter must be stated explicitly.
+fn network_int(dbc: &Dbc, name: &str, range: std::ops::RangeInclusive<i64>) -> i64 {
+    let v = dbc
+        .attribute_values_database
+        .iter()
+        .find(|a| a.name == name)
+        .unwrap_or_else(|| panic!("dbc: network attribute {name} is not set (BA_ \"{name}\" <value>;)"));
+    let v = match &v.value {
+        AttributeValue::Uint(u) => i64::try_from(*u).unwrap_or(i64::MAX),
+        AttributeValue::Int(i) => *i,
+        other => panic!("dbc: network attribute {name} is not an integer: {other:?}"),
+    };
+    assert!(
+        range.contains(&v),
+        "dbc: network attribute {name} = {v} outside {range:?}"
+    );
+    v
+}
+
+/// The E2E signal a message attribute names, checked for what the E2E code relies on.
+fn e2e_signal(m: &can_dbc::Message, attr: &str, name: &str) -> Option<usize> {
+    if name.is_empty() {
+        return None;
+    }
+    let i = m
+        .signals
+        .iter()
+        .position(|s| s.name == name)
+        .unwrap_or_else(|| panic!("{}: {attr} names {name:?}, which is not a signal of it", m.name));
+    let s = &m.signals[i];
+    assert!(
+        s.byte_order == ByteOrder::LittleEndian && s.value_type == ValueType::Unsigned,
+        "{}: {attr} signal {name} must be unsigned Intel",
+        m.name
+    );
+    Some(i)
+}
+
 fn num(v: &can_dbc::NumericValue) -> f64 {
     match v {
         can_dbc::NumericValue::Uint(u) => *u as f64,
@@ -165,37 +212,58 @@ fn generate(dbc: &Dbc) -> String {
             "E2EDataId of {} out of range",
             m.name
         );
-        let counter_idx = m.signals.iter().position(|s| s.name == "AliveCounter");
-        let crc_idx = m.signals.iter().position(|s| s.name == "Crc");
-        if data_id != 0 {
-            // The E2E profile fixes the CRC in byte 0 and the counter in the low nibble of byte 1:
-            // check that the DBC agrees instead of trusting it.
-            let crc = &m.signals
-                [crc_idx.unwrap_or_else(|| panic!("{}: E2E message without Crc", m.name))];
-            assert!(
-                crc.start_bit == 0 && crc.size == 8 && crc.byte_order == ByteOrder::LittleEndian,
-                "{}: Crc must be byte 0",
-                m.name
-            );
-            let ctr = &m.signals[counter_idx
-                .unwrap_or_else(|| panic!("{}: E2E message without AliveCounter", m.name))];
-            assert!(
-                ctr.start_bit == 8 && ctr.size == 4 && ctr.byte_order == ByteOrder::LittleEndian,
-                "{}: AliveCounter must be the low nibble of byte 1",
-                m.name
-            );
-        } else {
-            assert!(
-                crc_idx.is_none(),
-                "{}: Crc signal but E2EDataId = 0",
-                m.name
-            );
+        let crc_idx = e2e_signal(m, "E2ECrcSignal", &attr_str(dbc, m.id, "E2ECrcSignal"));
+        let counter_idx =
+            e2e_signal(m, "E2ECounterSignal", &attr_str(dbc, m.id, "E2ECounterSignal"));
+        let max_counter_errors = attr_int(dbc, m.id, "E2EMaxCounterErrors");
+        let ok_frames_to_recover = attr_int(dbc, m.id, "E2EOkFramesToRecover");
+        for (name, v) in [
+            ("E2EMaxCounterErrors", max_counter_errors),
+            ("E2EOkFramesToRecover", ok_frames_to_recover),
+        ] {
+            assert!((0..=255).contains(&v), "{}: {name} = {v} outside 0..=255", m.name);
+        }
+        match (data_id != 0, crc_idx) {
+            (true, Some(i)) => {
+                // The CRC is one whole byte; every other byte is covered by it.
+                let crc = &m.signals[i];
+                assert!(
+                    crc.size == 8 && crc.start_bit % 8 == 0,
+                    "{}: E2ECrcSignal {} must be 8 bits on a byte boundary (the CRC is 8 bits wide), not {}|{}",
+                    m.name,
+                    crc.name,
+                    crc.start_bit,
+                    crc.size
+                );
+                assert!(
+                    counter_idx.is_some(),
+                    "{}: E2EDataId set but no E2ECounterSignal",
+                    m.name
+                );
+            }
+            (true, None) => panic!("{}: E2EDataId set but no E2ECrcSignal", m.name),
+            (false, Some(_)) => panic!("{}: E2ECrcSignal set but E2EDataId = 0", m.name),
+            (false, None) => {}
         }
         if let Some(i) = counter_idx {
-            assert_eq!(
-                m.signals[i].size, 4,
-                "{}: AliveCounter must be 4 bits",
+            let ctr = &m.signals[i];
+            assert!(
+                (1..=8).contains(&ctr.size),
+                "{}: E2ECounterSignal {} must be 1..=8 bits, not {}",
+                m.name,
+                ctr.name,
+                ctr.size
+            );
+            assert!(
+                Some(i) != crc_idx,
+                "{}: E2ECounterSignal and E2ECrcSignal name the same signal",
                 m.name
+            );
+            assert!(
+                (1..(1i64 << ctr.size)).contains(&max_delta),
+                "{}: E2EMaxDeltaCounter {max_delta} must be below the counter's modulus {}",
+                m.name,
+                1u32 << ctr.size
             );
         }
 
@@ -334,6 +402,8 @@ fn generate(dbc: &Dbc) -> String {
         writeln!(o, "    e2e_data_id: {data_id},").unwrap();
         writeln!(o, "    timeout_ms: {timeout},").unwrap();
         writeln!(o, "    max_delta_counter: {max_delta},").unwrap();
+        writeln!(o, "    max_counter_errors: {max_counter_errors},").unwrap();
+        writeln!(o, "    ok_frames_to_recover: {ok_frames_to_recover},").unwrap();
         writeln!(o, "    counter_signal: {},", opt(counter_idx)).unwrap();
         writeln!(o, "    crc_signal: {},", opt(crc_idx)).unwrap();
         writeln!(o, "    signals: &[").unwrap();
@@ -437,6 +507,7 @@ fn generate(dbc: &Dbc) -> String {
         codegen_setters.join(", ")
     )
     .unwrap();
+    generate_crc(dbc, &mut o);
     writeln!(o, "/// Every message of the DBC, in DBC order.").unwrap();
     writeln!(
         o,
@@ -445,4 +516,22 @@ fn generate(dbc: &Dbc) -> String {
     )
     .unwrap();
     o
+}
+
+/// The E2E CRC algorithm from the network attributes `E2ECrcPoly`, `E2ECrcInit`,
+/// `E2ECrcXorOut`, `E2ECrcRefIn`, `E2ECrcRefOut` and `E2ECrcCheck`. The width is 8 (every CRC
+/// signal is checked to be 8 bits). The check value is verified at compile time by the crc
+/// crate itself; the residue is derived from the check value the same way.
+fn generate_crc(dbc: &Dbc, o: &mut String) {
+    let poly = network_int(dbc, "E2ECrcPoly", 0..=255);
+    let init = network_int(dbc, "E2ECrcInit", 0..=255);
+    let xorout = network_int(dbc, "E2ECrcXorOut", 0..=255);
+    let refin = network_int(dbc, "E2ECrcRefIn", 0..=1) == 1;
+    let refout = network_int(dbc, "E2ECrcRefOut", 0..=1) == 1;
+    let check = network_int(dbc, "E2ECrcCheck", 0..=255);
+    writeln!(o, "const E2E_CRC_PARAMETERS: crc::Algorithm<u8> = crc::Algorithm {{ width: 8, poly: {poly:#04x}, init: {init:#04x}, refin: {refin}, refout: {refout}, xorout: {xorout:#04x}, check: {check:#04x}, residue: 0x00 }};").unwrap();
+    writeln!(o, "const E2E_CRC_RESIDUE: u8 = crc::Crc::<u8>::new(&E2E_CRC_PARAMETERS).checksum(&[b'1', b'2', b'3', b'4', b'5', b'6', b'7', b'8', b'9', {check:#04x}]) ^ {xorout:#04x};").unwrap();
+    writeln!(o, "/// The E2E CRC (network attributes `E2ECrcPoly`, `E2ECrcInit`, `E2ECrcXorOut`, `E2ECrcRefIn`, `E2ECrcRefOut`, `E2ECrcCheck`).").unwrap();
+    writeln!(o, "pub const E2E_CRC_ALGORITHM: crc::Algorithm<u8> = crc::Algorithm {{ residue: E2E_CRC_RESIDUE, ..E2E_CRC_PARAMETERS }};").unwrap();
+    writeln!(o, "const _: () = assert!(crc::Crc::<u8>::new(&E2E_CRC_ALGORITHM).checksum(b\"123456789\") == {check:#04x}, \"dbc: E2ECrcCheck is not the CRC of 123456789 with E2ECrcPoly/Init/XorOut/RefIn/RefOut\");").unwrap();
 }

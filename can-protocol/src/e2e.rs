@@ -1,43 +1,62 @@
-//! E2E protection, AUTOSAR profile 1 style.
+//! E2E protection, AUTOSAR profile 1 style, parameterised by the DBC.
 //!
-//! CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF, check 0x4B) in byte 0, computed over
-//! `[data_id & 0xFF, data_id >> 8, bytes 1..DLC]`; 4-bit alive counter in the low nibble of
-//! byte 1. build.rs checks that the DBC places `Crc` and `AliveCounter` there. Messages with
-//! `E2EDataId = 0` carry only an alive counter (wherever the DBC puts it).
+//! The CRC algorithm is [`crate::messages::E2E_CRC_ALGORITHM`], generated from the DBC's
+//! network attributes `E2ECrcPoly`, `E2ECrcInit`, `E2ECrcXorOut`, `E2ECrcRefIn`,
+//! `E2ECrcRefOut` (its check value `E2ECrcCheck` is verified at compile time). The CRC lives in
+//! the byte of the signal named by the message attribute `E2ECrcSignal` and covers
+//! `[data_id & 0xFF, data_id >> 8]` followed by every other payload byte in order; the alive
+//! counter is the signal named by `E2ECounterSignal` and wraps at its bit width. Messages with
+//! `E2EDataId = 0` carry only an alive counter. Receiver tolerances (`E2EMaxDeltaCounter`,
+//! `E2EMaxCounterErrors`, `E2EOkFramesToRecover`, `E2ETimeoutMs`) are message attributes too.
 //!
 //! The receiver side is [`E2eChecker`]: pure (told `now_us`, reads no clock), configured by the
 //! generated [`MessageSpec`].
 
 use crate::spec::MessageSpec;
-use crc::{Crc, CRC_8_SAE_J1850};
+use crc::Crc;
 
-/// The CRC engine (table-driven, const).
-pub const CRC8: Crc<u8> = Crc::<u8>::new(&CRC_8_SAE_J1850);
+/// The CRC engine (table-driven, const), for the DBC's algorithm.
+pub const CRC8: Crc<u8> = Crc::<u8>::new(&crate::messages::E2E_CRC_ALGORITHM);
 
-/// CRC over data id (low byte, high byte) and `payload[1..]`.
+/// CRC over data id (low byte, high byte) and every byte of `payload` except `crc_byte`.
 #[inline]
-pub fn e2e_crc(data_id: u16, payload: &[u8]) -> u8 {
+pub fn e2e_crc(data_id: u16, crc_byte: usize, payload: &[u8]) -> u8 {
     let mut d = CRC8.digest();
     d.update(&data_id.to_le_bytes());
-    if payload.len() > 1 {
-        d.update(&payload[1..]);
+    let (head, tail) = payload.split_at(crc_byte.min(payload.len()));
+    d.update(head);
+    if let Some((_, rest)) = tail.split_first() {
+        d.update(rest);
     }
     d.finalize()
 }
 
-/// Write counter (raw value through the generated setter) and CRC (byte 0) into `payload`.
-/// `payload` must have the message's DLC; returns `false` otherwise.
+/// The CRC `payload` should carry, or `None` if the message has no CRC.
+#[inline]
+pub fn spec_crc(spec: &MessageSpec, payload: &[u8]) -> Option<u8> {
+    if !spec.has_crc() {
+        return None;
+    }
+    spec.crc_byte()
+        .map(|b| e2e_crc(spec.e2e_data_id, b, payload))
+}
+
+/// Write counter (raw value through the generated setter, wrapped to its width) and CRC (its
+/// byte) into `payload`. `payload` must have the message's DLC; returns `false` otherwise.
 pub fn protect(spec: &MessageSpec, payload: &mut [u8], counter: u8) -> bool {
     if payload.len() != usize::from(spec.dlc) {
         return false;
     }
-    if let Some(i) = spec.counter_signal {
-        if !(spec.signals[i].set_raw)(payload, i64::from(counter & 0x0F)) {
+    if let Some(s) = spec.counter_signal.and_then(|i| spec.signals.get(i)) {
+        if !(s.set_raw)(payload, i64::from(counter & spec.counter_mask())) {
             return false;
         }
     }
-    if spec.has_crc() {
-        payload[0] = e2e_crc(spec.e2e_data_id, payload);
+    if let (Some(crc), Some(b)) = (spec_crc(spec, payload), spec.crc_byte()) {
+        match payload.get_mut(b) {
+            Some(slot) => *slot = crc,
+            None => return false,
+        }
     }
     true
 }
@@ -58,7 +77,8 @@ pub enum Verdict {
     CrcError,
     /// Same counter as the last accepted frame.
     Repeated,
-    /// Counter advanced by more than `max_delta_counter` (mod 16), `by` = 2..15.
+    /// Counter advanced by more than `max_delta_counter` (modulo the counter's range), `by` =
+    /// `max_delta_counter + 1 ..= counter_mask`.
     CounterJump {
         /// Counter increment (mod 16).
         by: u8,
@@ -102,6 +122,18 @@ pub enum MessageStatus {
     TimedOut,
 }
 
+impl MessageStatus {
+    /// Short machine name: `no_data`, `valid`, `invalid`, `timed_out`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            MessageStatus::NoData => "no_data",
+            MessageStatus::Valid => "valid",
+            MessageStatus::Invalid => "invalid",
+            MessageStatus::TimedOut => "timed_out",
+        }
+    }
+}
+
 /// Receiver tolerances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CheckerConfig {
@@ -114,11 +146,12 @@ pub struct CheckerConfig {
 }
 
 impl CheckerConfig {
-    /// Defaults for a message: 2 tolerated counter errors, 2 frames to recover, DBC timeout.
+    /// Defaults for a message, from its DBC attributes `E2EMaxCounterErrors`,
+    /// `E2EOkFramesToRecover` and `E2ETimeoutMs`.
     pub fn for_spec(spec: &MessageSpec) -> Self {
         Self {
-            max_counter_errors: 2,
-            ok_frames_to_recover: 2,
+            max_counter_errors: spec.max_counter_errors,
+            ok_frames_to_recover: spec.ok_frames_to_recover,
             timeout_us: u64::from(spec.timeout_ms) * 1000,
         }
     }
@@ -246,14 +279,19 @@ impl E2eChecker {
                 None,
             );
         }
-        if spec.has_crc() && data.first().copied() != Some(e2e_crc(spec.e2e_data_id, data)) {
-            self.stats.crc_errors += 1;
-            return reject(self, Verdict::CrcError, None);
+        if spec.has_crc() {
+            let got = spec.crc_byte().and_then(|b| data.get(b)).copied();
+            if got.is_none() || got != spec_crc(spec, data) {
+                self.stats.crc_errors += 1;
+                return reject(self, Verdict::CrcError, None);
+            }
         }
+        let mask = spec.counter_mask();
         let counter = spec
             .counter_signal
-            .and_then(|i| (spec.signals[i].get_raw)(data))
-            .map(|c| (c & 0x0F) as u8);
+            .and_then(|i| spec.signals.get(i))
+            .and_then(|s| (s.get_raw)(data))
+            .map(|c| (c as u8) & mask);
         // Range check before any state changes: a bad frame is rejected whole.
         for s in spec.signals.iter().filter(|s| s.needs_range_check) {
             match (s.get_raw)(data) {
@@ -270,7 +308,7 @@ impl E2eChecker {
         let timed_out = self.status(now_us) == MessageStatus::TimedOut;
         let seq = match (counter, self.last_counter) {
             (Some(c), Some(last)) => {
-                let by = c.wrapping_sub(last) & 0x0F;
+                let by = c.wrapping_sub(last) & mask;
                 if by == 0 {
                     Verdict::Repeated
                 } else if !timed_out && by > spec.max_delta_counter.max(1) {
@@ -351,16 +389,17 @@ impl E2eSender {
     pub fn next_counter(&self) -> u8 {
         self.counter
     }
-    /// Advance the counter without sending (e.g. after encoding with [`protect`]).
+    /// Advance the counter without sending (e.g. after encoding with [`protect`]); it wraps at
+    /// the counter signal's width.
     pub fn advance(&mut self) {
-        self.counter = (self.counter + 1) & 0x0F;
+        self.counter = self.counter.wrapping_add(1) & self.spec.counter_mask();
     }
     /// Protect `payload` (counter + CRC) and advance the counter; returns the counter used,
     /// or `None` (counter not advanced) if `payload` has the wrong length.
     pub fn protect(&mut self, payload: &mut [u8]) -> Option<u8> {
         let c = self.counter;
         if protect(self.spec, payload, c) {
-            self.counter = (c + 1) & 0x0F;
+            self.advance();
             Some(c)
         } else {
             None
@@ -375,8 +414,29 @@ mod tests {
     use crate::views::{AppMessage, Command, EcuMode, SensorSample};
 
     #[test]
-    fn crc_check_value() {
+    fn crc_is_sae_j1850_with_check_value_0x4b() {
         assert_eq!(CRC8.checksum(b"123456789"), 0x4B);
+        assert_eq!(crate::messages::E2E_CRC_ALGORITHM, crc::CRC_8_SAE_J1850);
+    }
+
+    #[test]
+    fn crc_position_and_counter_width_come_from_the_spec() {
+        for spec in crate::messages::ALL_SPECS {
+            if let Some(i) = spec.counter_signal {
+                let s = &spec.signals[i];
+                assert_eq!(u32::from(spec.counter_mask()), (1u32 << s.size) - 1);
+            }
+            if spec.has_crc() {
+                let b = spec.crc_byte().unwrap();
+                let mut p = [0u8; 8];
+                let p = &mut p[..usize::from(spec.dlc)];
+                assert!(protect(spec, p, 1));
+                assert_eq!(p[b], e2e_crc(spec.e2e_data_id, b, p));
+                // Flipping the CRC byte's own bits changes only that byte: the CRC excludes it.
+                p[b] ^= 0xFF;
+                assert_eq!(p[b] ^ 0xFF, e2e_crc(spec.e2e_data_id, b, p), "{}", spec.name);
+            }
+        }
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //!   when out of range) and `set_*_phys_saturating()` (clamps) setters, `*_RAW_MIN/MAX`,
 //!   `SPEC: &MessageSpec`, and `messages::ALL_SPECS`.
 //! - [`spec`]: [`MessageSpec`] / [`SignalSpec`] tables (id, DLC, cycle time, E2E data id,
-//!   timeout, max delta counter; per-signal scaling, raw range, VAL_ labels, type-erased raw
+//!   timeout, max delta counter, counter-error tolerance and recovery, CRC and counter signal;
+//!   per-signal scaling, raw range, VAL_ labels, type-erased raw
 //!   get/set), [`spec_by_id`], [`spec_by_name`].
 //! - [`frame`]: [`CanFrame`] (Copy, id + dlc + `[u8; 8]`, implements `embedded_can::Frame`),
 //!   [`RxFrame`] `{ frame, t_us }`.
@@ -17,7 +18,7 @@
 //!   fails only on NaN/inf, sets counter + CRC) and [`Receiver<T>`]
 //!   (`receive(&[u8], now_us) -> Received<T>` = check result + `Option<T>` that is `Some` only
 //!   for an accepted frame).
-//! - [`e2e`]: [`e2e_crc`], [`E2eSender`], pure [`E2eChecker`] (`check(data, now_us) ->
+//! - [`e2e`]: [`e2e_crc`], [`e2e::spec_crc`], [`E2eSender`], pure [`E2eChecker`] (`check(data, now_us) ->
 //!   CheckResult`, `status(now_us)`, `since_last_good_us(now_us)`), [`Verdict`],
 //!   [`MessageStatus`], [`CheckerConfig`].
 //! - [`transport`]: [`CanTx`] (`try_send`, never blocks, `TxError::QueueFull`), [`CanRx`]
@@ -31,16 +32,21 @@
 //! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
 //!
 //! # E2E
-//! AUTOSAR E2E profile 1 style: CRC-8/SAE-J1850 (`crc::CRC_8_SAE_J1850`, check value 0x4B on
-//! "123456789") in byte 0 over `[data_id lo, data_id hi, bytes 1..DLC]`, 4-bit alive counter in
-//! the low nibble of byte 1. The receiver ([`E2eChecker`]) classifies every frame as
-//! [`Verdict`] `Ok | WrongLength | CrcError | Repeated | CounterJump{by} | OutOfRange{signal}`
-//! (checked in that order; an out-of-range frame changes no state). Repeated and jumped frames
-//! are rejected; after a jump the checker resynchronises on the received counter. More than
-//! `max_counter_errors` consecutive counter errors make the stream `Invalid` until
-//! `ok_frames_to_recover` in-sequence frames; `TimedOut` when the last accepted frame is older
-//! than the DBC's `E2ETimeoutMs`; the first new counter after a timeout resynchronises (a
-//! repeated counter never does: a sender stuck past the timeout stays rejected).
+//! AUTOSAR E2E profile 1 style, every parameter from DBC attributes (the network comment only
+//! explains them): the CRC algorithm [`messages::E2E_CRC_ALGORITHM`] from `E2ECrcPoly`,
+//! `E2ECrcInit`, `E2ECrcXorOut`, `E2ECrcRefIn`, `E2ECrcRefOut` (CRC-8/SAE-J1850; `E2ECrcCheck`
+//! = 0x4B on "123456789" is checked at compile time); per message the CRC signal
+//! (`E2ECrcSignal`, one byte, covering `[data_id lo, data_id hi]` and every other payload byte)
+//! and the alive counter (`E2ECounterSignal`, wraps at its width). The receiver
+//! ([`E2eChecker`]) classifies every frame as [`Verdict`] `Ok | WrongLength | CrcError |
+//! Repeated | CounterJump{by} | OutOfRange{signal}` (checked in that order; an out-of-range
+//! frame changes no state). Repeated and jumped frames are rejected; after a jump the checker
+//! resynchronises on the received counter. More than `E2EMaxCounterErrors` consecutive counter
+//! errors make the stream `Invalid` until `E2EOkFramesToRecover` in-sequence frames (rejected
+//! meanwhile, verdict `Ok`); `TimedOut` when the last accepted frame is older than
+//! `E2ETimeoutMs`; the first new counter after a timeout resynchronises (a repeated counter
+//! never does: a sender stuck past the timeout stays rejected). A frame is accepted when its
+//! verdict is `Ok` and the stream is not recovering from `Invalid`.
 //!
 //! # Why a build.rs extension
 //! dbc-codegen 0.4 scales in `f32` and truncates in its setters; the issue requires
@@ -54,7 +60,11 @@
 //!   message name and `Signal=value` pairs, then `[e2e]`. With `--json`, one object per frame:
 //!   `{"timestamp": <float s>, "channel": "<iface>", "id": <int>, "message": "<name>"|null,
 //!   "signals": {"<Signal>": <number>, ...}, "labels": {"<Signal>": "<VAL_ label>", ...},
-//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id"}`.
+//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id",
+//!   "accepted": <bool>, "status": "no_data"|"valid"|"invalid"|"timed_out"|null}`.
+//!   `e2e` is the frame's [`Verdict`]; `accepted` and `status` are [`CheckResult::accepted`]
+//!   and [`CheckResult::status`] (the stream after this frame; `false` and `null` for an
+//!   unknown id).
 //!   `signals` holds every signal including `Crc` and `AliveCounter`; unscaled signals are JSON
 //!   integers (enumerations as their number), scaled ones floats rounded to the signal's
 //!   resolution; a frame of the wrong length has `{}`. E2E is judged per (channel, message) in

@@ -108,18 +108,37 @@ pub struct MessageSpec {
     pub timeout_ms: u32,
     /// `E2EMaxDeltaCounter`: largest counter increment that is still in sequence.
     pub max_delta_counter: u8,
-    /// Index of the `AliveCounter` signal in `signals`.
+    /// `E2EMaxCounterErrors`: consecutive counter errors the receiver tolerates (each rejected).
+    pub max_counter_errors: u8,
+    /// `E2EOkFramesToRecover`: consecutive in-sequence frames that end the `Invalid` state.
+    pub ok_frames_to_recover: u8,
+    /// Index in `signals` of the alive counter named by `E2ECounterSignal` (unsigned Intel,
+    /// 1..=8 bits; build.rs checks).
     pub counter_signal: Option<usize>,
-    /// Index of the `Crc` signal in `signals`.
+    /// Index in `signals` of the CRC named by `E2ECrcSignal` (one whole byte; build.rs checks).
     pub crc_signal: Option<usize>,
     /// Signals in DBC order.
     pub signals: &'static [SignalSpec],
 }
 
 impl MessageSpec {
-    /// Whether frames carry a CRC (E2EDataId != 0).
+    /// Whether frames carry a CRC (E2EDataId != 0; build.rs checks that `crc_signal` is then set).
     pub fn has_crc(&self) -> bool {
         self.e2e_data_id != 0
+    }
+    /// Payload byte holding the CRC (its signal's start bit / 8), if the message has one.
+    pub fn crc_byte(&self) -> Option<usize> {
+        let s = self.signals.get(self.crc_signal?)?;
+        usize::try_from(s.start_bit / 8).ok()
+    }
+    /// Mask of the alive counter's bits (`2^size - 1`; the counter wraps at `mask + 1`), 0 if
+    /// the message has no counter.
+    pub fn counter_mask(&self) -> u8 {
+        match self.counter_signal.and_then(|i| self.signals.get(i)) {
+            Some(s) if s.size < 8 => (1u8 << s.size) - 1,
+            Some(_) => u8::MAX,
+            None => 0,
+        }
     }
     /// The identifier as an `embedded_can::Id`.
     pub fn can_id(&self) -> embedded_can::Id {

@@ -3,7 +3,7 @@
 //! [`crate::messages::ALL_SPECS`]; nothing here knows a particular message.
 
 use crate::candump::LogEntry;
-use crate::e2e::{protect, E2eChecker};
+use crate::e2e::{protect, CheckResult, E2eChecker};
 use crate::frame::CanFrame;
 use crate::spec::{spec_by_id, spec_by_name, MessageSpec, SignalSpec};
 use embedded_can::Frame as _;
@@ -81,6 +81,8 @@ pub struct DecodedEntry {
     pub signals: Vec<SignalValue>,
     /// `ok`, a [`crate::Verdict::kind`], or `unknown_id` for ids not in the DBC.
     pub e2e: &'static str,
+    /// The checker's result (`None` for ids not in the DBC).
+    pub check: Option<CheckResult>,
 }
 
 impl LogDecoder {
@@ -95,18 +97,20 @@ impl LogDecoder {
                 message: None,
                 signals: Vec::new(),
                 e2e: "unknown_id",
+                check: None,
             };
         };
         let ch = self
             .checkers
             .entry((e.channel.clone(), spec.id, spec.extended))
             .or_insert_with(|| E2eChecker::new(spec));
-        let verdict = ch.check(e.frame.data(), e.timestamp_us).verdict;
+        let check = ch.check(e.frame.data(), e.timestamp_us);
         let signals = decode_signals(spec, e.frame.data()).unwrap_or_default();
         DecodedEntry {
             message: Some(spec),
             signals,
-            e2e: verdict.kind(),
+            e2e: check.verdict.kind(),
+            check: Some(check),
         }
     }
     /// The JSON object `canproto decode --json` prints for one entry.
@@ -131,6 +135,11 @@ impl LogDecoder {
         o.insert("signals".into(), Value::Object(signals));
         o.insert("labels".into(), Value::Object(labels));
         o.insert("e2e".into(), json!(d.e2e));
+        o.insert("accepted".into(), json!(d.check.is_some_and(|c| c.accepted)));
+        o.insert(
+            "status".into(),
+            d.check.map_or(Value::Null, |c| json!(c.status.kind())),
+        );
         Value::Object(o)
     }
 }
@@ -379,19 +388,22 @@ mod tests {
         let j = d.decode_json(&e);
         assert_eq!(j["message"], "SprungSensors");
         assert_eq!(j["e2e"], "ok");
+        assert_eq!((&j["accepted"], &j["status"]), (&json!(true), &json!("valid")));
         assert_eq!(j["signals"]["AliveCounter"], 3);
         assert_eq!(j["signals"]["SprungPosition"], 0.012346);
         assert_eq!(j["signals"]["SprungAccel"], -1.5);
         assert_eq!(j["signals"]["Crc"], 0xD4);
         // Same frame again on the same channel: repeated; on another channel: ok.
-        assert_eq!(d.decode_json(&e)["e2e"], "repeated");
+        let r = d.decode_json(&e);
+        assert_eq!((&r["e2e"], &r["accepted"]), (&json!("repeated"), &json!(false)));
         let e2 = LogEntry {
             channel: "vcan1".into(),
             ..e.clone()
         };
         assert_eq!(d.decode_json(&e2)["e2e"], "ok");
         let u = parse_line("(1.000000) vcan0 7FF#00", 1).unwrap();
-        assert_eq!(d.decode_json(&u)["message"], Value::Null);
+        let u = d.decode_json(&u);
+        assert_eq!((&u["message"], &u["status"]), (&Value::Null, &Value::Null));
 
         let r = parse_encode_line(r#"{"message": "SprungSensors", "signals": {"SprungPosition": 0.012346, "SprungAccel": -1.5}}"#).unwrap();
         assert!(matches!(

@@ -1,6 +1,7 @@
 //! The DBC itself, checked through can-dbc (not by eye): every signal has a unit, a real range
 //! and a comment; no two signals of a message overlap; every message fits its DLC and has a
-//! cycle time; E2E messages put Crc and AliveCounter where the profile says.
+//! cycle time; E2E messages name a one-byte CRC signal and a counter signal, and the CRC
+//! parameters are network attributes.
 use can_dbc::{AttributeValue, ByteOrder, Comment, Dbc, NumericValue};
 
 fn dbc() -> Dbc {
@@ -120,21 +121,50 @@ fn cycle_times_and_e2e_attributes() {
             m.name
         );
         let data_id = int_attr(&d, m, "E2EDataId");
-        let ctr = m.signals.iter().find(|s| s.name == "AliveCounter");
+        let named = |attr: &str| match d.resolved_message_attribute(m.id, attr) {
+            Some(AttributeValue::String(s)) if s.is_empty() => None,
+            Some(AttributeValue::String(s)) => Some(
+                m.signals
+                    .iter()
+                    .find(|sig| sig.name == *s)
+                    .unwrap_or_else(|| panic!("{}: {attr} {s:?} is not a signal", m.name)),
+            ),
+            other => panic!("{}: {attr} = {other:?}", m.name),
+        };
+        let ctr = named("E2ECounterSignal");
+        let crc = named("E2ECrcSignal");
         if let Some(c) = ctr {
-            assert_eq!(c.size, 4, "{}", m.name);
+            assert!((1..=8).contains(&c.size), "{}", m.name);
+            assert!(
+                int_attr(&d, m, "E2EMaxDeltaCounter") < 1 << c.size,
+                "{}",
+                m.name
+            );
         }
-        if data_id != 0 {
-            let ctr = ctr.unwrap_or_else(|| panic!("{}: E2E message without AliveCounter", m.name));
-            let crc = m.signals.iter().find(|s| s.name == "Crc").expect("Crc");
-            assert_eq!((crc.start_bit, crc.size), (0, 8), "{}", m.name);
-            assert_eq!((ctr.start_bit, ctr.size), (8, 4), "{}", m.name);
+        assert_eq!(data_id != 0, crc.is_some(), "{}: E2EDataId vs E2ECrcSignal", m.name);
+        if let Some(crc) = crc {
+            assert!(ctr.is_some(), "{}: E2E message without counter", m.name);
+            assert_eq!((crc.start_bit % 8, crc.size), (0, 8), "{}", m.name);
             assert!(
                 int_attr(&d, m, "E2ETimeoutMs") > 0,
                 "{}: E2E message without timeout",
                 m.name
             );
         }
+    }
+    // The CRC parameters are stated as network attributes, not left to defaults.
+    for name in [
+        "E2ECrcPoly",
+        "E2ECrcInit",
+        "E2ECrcXorOut",
+        "E2ECrcRefIn",
+        "E2ECrcRefOut",
+        "E2ECrcCheck",
+    ] {
+        assert!(
+            d.attribute_values_database.iter().any(|a| a.name == name),
+            "network attribute {name} not set"
+        );
     }
     // Sensor and command frames are protected, with distinct data ids.
     let ids: Vec<i64> = ["SprungSensors", "ActuatorCommand"]

@@ -124,7 +124,8 @@ proptest! {
                     prop_assert!(wrong_length);
                 }
                 if res.accepted && spec.has_crc() {
-                    prop_assert_eq!(data[0], e2e_crc(spec.e2e_data_id, data));
+                    let b = spec.crc_byte().unwrap();
+                    prop_assert_eq!(data[b], e2e_crc(spec.e2e_data_id, b, data));
                 }
                 let _ = ch.status(*now);
                 let _ = ch.since_last_good_us(*now);

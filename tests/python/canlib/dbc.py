@@ -1,9 +1,14 @@
-"""The project's DBC loaded with cantools, plus the E2E profile described in its top comment."""
+"""The project's DBC loaded with cantools, plus the E2E profile its attributes define.
+
+Every E2E parameter is a DBC attribute (the network comment only explains them): the CRC
+algorithm from the network attributes E2ECrcPoly / E2ECrcInit / E2ECrcXorOut / E2ECrcRefIn /
+E2ECrcRefOut (checked against E2ECrcCheck on b"123456789" at import), and per message the CRC
+and counter signals (E2ECrcSignal, E2ECounterSignal) and the receiver tolerances."""
 
 from __future__ import annotations
 
 import dataclasses
-import re
+import math
 from pathlib import Path
 
 import cantools
@@ -12,6 +17,10 @@ REPO_ROOT = Path(__file__).resolve().parents[3]
 DBC_PATH = REPO_ROOT / "dbc" / "suspension.dbc"
 
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)
+
+
+class DbcError(RuntimeError):
+    """The DBC lacks an E2E attribute or states inconsistent ones."""
 
 
 def message(name_or_id):
@@ -26,38 +35,91 @@ def _attr(msg, name):
     attrs = msg.dbc.attributes if msg.dbc else {}
     if name in attrs:
         return attrs[name].value
-    definition = DB.dbc.attribute_definitions[name]
-    return definition.default_value
+    definitions = DB.dbc.attribute_definitions
+    if name not in definitions:
+        raise DbcError(f"{DBC_PATH}: no attribute definition {name}")
+    return definitions[name].default_value
 
 
-def _network_comment() -> str:
-    """The DBC's network comment (`CM_ "...";` without an object); cantools drops it."""
-    m = re.search(r'^CM_\s+"((?:[^"\\]|\\.)*)"\s*;', DBC_PATH.read_text(encoding="latin-1"), re.M)
-    return m.group(1) if m else ""
+def _network_attr(name: str) -> int:
+    """A network attribute that must be set explicitly (defaults are not used)."""
+    attrs = DB.dbc.attributes
+    if name not in attrs:
+        raise DbcError(f'{DBC_PATH}: network attribute {name} is not set (BA_ "{name}" <value>;)')
+    return int(attrs[name].value)
 
 
-def _crc_parameters():
-    """CRC polynomial / init / xorout as stated in the DBC's network comment."""
-    comment = _network_comment()
-    poly = re.search(r"poly 0x([0-9A-Fa-f]+)", comment)
-    init = re.search(r"init 0x([0-9A-Fa-f]+)", comment)
-    xorout = re.search(r"xorout 0x([0-9A-Fa-f]+)", comment)
-    if not (poly and init and xorout):
-        raise RuntimeError(f"{DBC_PATH}: network comment does not state the CRC parameters")
-    return int(poly.group(1), 16), int(init.group(1), 16), int(xorout.group(1), 16)
+def _reflect(value: int, width: int) -> int:
+    return int(f"{value:0{width}b}"[::-1], 2)
 
 
-CRC_POLY, CRC_INIT, CRC_XOROUT = _crc_parameters()
+@dataclasses.dataclass(frozen=True)
+class Crc8:
+    """A CRC-8 in the Rocksoft model (as the crc crate's `Algorithm`)."""
+
+    poly: int
+    init: int
+    xorout: int
+    refin: bool
+    refout: bool
+    check: int
+
+    def __call__(self, data: bytes) -> int:
+        crc = self.init
+        for b in data:
+            crc ^= _reflect(b, 8) if self.refin else b
+            for _ in range(8):
+                crc = ((crc << 1) ^ self.poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        if self.refout:
+            crc = _reflect(crc, 8)
+        return crc ^ self.xorout
 
 
-def crc8_j1850(data: bytes) -> int:
-    """CRC-8 (poly/init/xorout from the DBC comment: SAE-J1850, check 0x4B on b"123456789")."""
-    crc = CRC_INIT
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ CRC_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ CRC_XOROUT
+CRC8 = Crc8(
+    poly=_network_attr("E2ECrcPoly"),
+    init=_network_attr("E2ECrcInit"),
+    xorout=_network_attr("E2ECrcXorOut"),
+    refin=_network_attr("E2ECrcRefIn") == 1,
+    refout=_network_attr("E2ECrcRefOut") == 1,
+    check=_network_attr("E2ECrcCheck"),
+)
+if CRC8(b"123456789") != CRC8.check:
+    raise DbcError(f"{DBC_PATH}: E2ECrcCheck {CRC8.check:#04x} is not the CRC of b'123456789' "
+                   f"({CRC8(b'123456789'):#04x}) with the E2ECrc* parameters")
+CRC_POLY, CRC_INIT, CRC_XOROUT = CRC8.poly, CRC8.init, CRC8.xorout
+
+
+def bit_range(sig) -> tuple[int, int]:
+    """Raw integers the signal's bits can hold."""
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
+
+
+def raw_range(sig) -> tuple[int, int]:
+    """Raw range allowed by the DBC's physical [min|max], clipped to the bits: the rule of
+    can-protocol's build.rs (`raw_range`), so both receivers reject the same raw values."""
+    bmin, bmax = bit_range(sig)
+    pmin, pmax = sig.minimum or 0.0, sig.maximum or 0.0
+    if pmin == 0.0 and pmax == 0.0:
+        return bmin, bmax
+    a, b = (pmin - sig.offset) / sig.scale, (pmax - sig.offset) / sig.scale
+    lo, hi = min(a, b), max(a, b)
+    return max(math.ceil(lo - 1e-6), bmin), min(math.floor(hi + 1e-6), bmax)
+
+
+def _e2e_signal(msg, attr: str):
+    """The signal a message attribute names (None if empty), checked as build.rs does."""
+    name = _attr(msg, attr)
+    if not name:
+        return None
+    try:
+        sig = msg.get_signal_by_name(name)
+    except KeyError:
+        raise DbcError(f"{msg.name}: {attr} names {name!r}, which is not a signal of it") from None
+    if sig.is_signed or sig.byte_order != "little_endian":
+        raise DbcError(f"{msg.name}: {attr} signal {name} must be unsigned Intel")
+    return sig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,50 +133,80 @@ class E2E:
     cycle_ms: int
     timeout_ms: int
     max_delta_counter: int
+    max_counter_errors: int
+    ok_frames_to_recover: int
+    crc_signal: str | None
+    counter_signal: str | None
+    crc_byte: int | None
+    counter_bits: int
 
     @property
     def protected(self) -> bool:
         return self.data_id > 0
 
-    def crc(self, data: bytes) -> int:
-        """CRC over [data id lo, data id hi, bytes 1..DLC-1]."""
-        return crc8_j1850(bytes([self.data_id & 0xFF, self.data_id >> 8]) + bytes(data[1 : self.dlc]))
-
     @property
     def has_counter(self) -> bool:
-        return any(s.name == "AliveCounter" for s in message(self.name).signals)
+        return self.counter_signal is not None
+
+    @property
+    def counter_mask(self) -> int:
+        """Mask of the counter's bits (it wraps at mask + 1); 0 without a counter."""
+        return (1 << self.counter_bits) - 1
+
+    def crc(self, data: bytes) -> int:
+        """CRC over [data id lo, data id hi] and every payload byte except the CRC's own."""
+        data = bytes(data[: self.dlc])
+        rest = data[: self.crc_byte] + data[self.crc_byte + 1 :]
+        return CRC8(bytes([self.data_id & 0xFF, self.data_id >> 8]) + rest)
 
     def counter(self, data: bytes):
         """The alive counter of a frame (decoded through the DBC), None if it has none."""
         if not self.has_counter:
             return None
-        return message(self.name).decode(data, decode_choices=False)["AliveCounter"]
+        return message(self.name).decode(data, decode_choices=False, scaling=False)[self.counter_signal]
 
     def encode(self, signals: dict, counter: int) -> bytes:
         """Encode physical signals with cantools, set the alive counter, then the CRC."""
         msg = message(self.name)
         values = dict(signals)
         if self.has_counter:
-            values["AliveCounter"] = counter & 0x0F
+            values[self.counter_signal] = counter & self.counter_mask
         if self.protected:
-            values.setdefault("Crc", 0)
+            values.setdefault(self.crc_signal, 0)
         data = bytearray(msg.encode(values, scaling=True, strict=True))
         if self.protected:
-            data[0] = self.crc(data)
+            data[self.crc_byte] = self.crc(data)
         return bytes(data)
 
     def crc_ok(self, data: bytes) -> bool:
-        return not self.protected or (len(data) == self.dlc and data[0] == self.crc(data))
+        return not self.protected or (len(data) == self.dlc and data[self.crc_byte] == self.crc(data))
 
 
 def e2e_spec(name_or_id) -> E2E:
     msg = message(name_or_id)
+    data_id = int(_attr(msg, "E2EDataId"))
+    crc = _e2e_signal(msg, "E2ECrcSignal")
+    counter = _e2e_signal(msg, "E2ECounterSignal")
+    if (data_id != 0) != (crc is not None):
+        raise DbcError(f"{msg.name}: E2EDataId {data_id} but E2ECrcSignal {crc.name if crc else None!r}")
+    if crc is not None and (crc.length != 8 or crc.start % 8 != 0):
+        raise DbcError(f"{msg.name}: E2ECrcSignal {crc.name} must be 8 bits on a byte boundary")
+    if crc is not None and counter is None:
+        raise DbcError(f"{msg.name}: E2EDataId set but no E2ECounterSignal")
+    if counter is not None and not 1 <= counter.length <= 8:
+        raise DbcError(f"{msg.name}: E2ECounterSignal {counter.name} must be 1..8 bits")
     return E2E(
         name=msg.name,
         frame_id=msg.frame_id,
         dlc=msg.length,
-        data_id=int(_attr(msg, "E2EDataId")),
+        data_id=data_id,
         cycle_ms=int(_attr(msg, "GenMsgCycleTime")),
         timeout_ms=int(_attr(msg, "E2ETimeoutMs")),
         max_delta_counter=int(_attr(msg, "E2EMaxDeltaCounter")),
+        max_counter_errors=int(_attr(msg, "E2EMaxCounterErrors")),
+        ok_frames_to_recover=int(_attr(msg, "E2EOkFramesToRecover")),
+        crc_signal=crc.name if crc else None,
+        counter_signal=counter.name if counter else None,
+        crc_byte=crc.start // 8 if crc else None,
+        counter_bits=counter.length if counter else 0,
     )

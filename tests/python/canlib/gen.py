@@ -29,11 +29,11 @@ def random_grid_values(name: str, rng: random.Random, counter: int) -> dict:
         lo, hi = raw_range(sig)
         values[sig.name] = rng.randint(lo, hi) * sig.scale + sig.offset
     if spec.has_counter:
-        values["AliveCounter"] = counter & 0x0F
+        values[spec.counter_signal] = counter & spec.counter_mask
     if spec.protected:
-        values["Crc"] = 0
+        values[spec.crc_signal] = 0
         data = msg.encode(values, scaling=True, strict=True)
-        values["Crc"] = spec.crc(data)
+        values[spec.crc_signal] = spec.crc(data)
     return values
 
 
@@ -49,7 +49,7 @@ def random_physical_values(name: str, rng: random.Random, counter: int) -> dict:
         else:
             values[sig.name] = rng.uniform(lo * sig.scale + sig.offset, hi * sig.scale + sig.offset)
     if spec.has_counter:
-        values["AliveCounter"] = counter & 0x0F
+        values[spec.counter_signal] = counter & spec.counter_mask
     return values
 
 

@@ -81,10 +81,11 @@ def test_canproto_encode_cantools_decode(name, canproto, tmp_path):
     sets, expected = [], []
     for i in range(N):
         values = random_physical_values(name, rng, counter=i)
-        data = bytearray(msg.encode({**values, **({"Crc": 0} if spec.protected else {})}, scaling=True, strict=True))
+        data = bytearray(msg.encode({**values, **({spec.crc_signal: 0} if spec.protected else {})}, scaling=True,
+                                    strict=True))
         if spec.protected:
-            data[0] = spec.crc(data)
-            values["Crc"] = data[0]
+            data[spec.crc_byte] = spec.crc(data)
+            values[spec.crc_signal] = data[spec.crc_byte]
         sets.append(values)
         expected.append(bytes(data))
     src = tmp_path / f"{name}.jsonl"

@@ -35,16 +35,18 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from canlib import cgw, rawcan  # noqa: E402
-from canlib.dbc import CRC_INIT, CRC_POLY, CRC_XOROUT, e2e_spec, message  # noqa: E402
+from canlib.dbc import CRC8, e2e_spec, message  # noqa: E402
 
 
 def crc_prefix_state(data_id: int) -> int:
     """CRC register after the two data-id bytes: the init value can-gw continues from."""
-    crc = CRC_INIT
+    if CRC8.refin or CRC8.refout:
+        raise ValueError("can-gw's CRC8 is not reflected; the DBC's E2ECrcRefIn/RefOut are")
+    crc = CRC8.init
     for b in (data_id & 0xFF, data_id >> 8):
         crc ^= b
         for _ in range(8):
-            crc = ((crc << 1) ^ CRC_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+            crc = ((crc << 1) ^ CRC8.poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
     return crc
 
 
@@ -78,8 +80,10 @@ class Splice:
         self.set_rule(self.plain)
         # CRC8 recomputation by can-gw over bytes 1..DLC-1 into byte 0, continuing from the
         # register state after the data id: the same CRC as the DBC's E2E profile.
-        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, crc_prefix_state(self.spec.data_id), CRC_XOROUT,
-                                  CRC_POLY) if self.spec.protected else None
+        if self.spec.protected and self.spec.crc_byte != 0:
+            raise ValueError("can-gw recomputes a CRC over one byte range: the CRC must be byte 0")
+        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, crc_prefix_state(self.spec.data_id), CRC8.xorout,
+                                  CRC8.poly) if self.spec.protected else None
 
     def set_rule(self, rule):
         """Replace the modifications of the one rule (None = drop, i.e. divert)."""
@@ -171,8 +175,8 @@ class Splice:
         elif op == "counter_stuck":
             data, _t = self.fresh_arrival()
             counter = self.spec.counter(data)
-            cmask = signal_mask(self.msg, "AliveCounter")
-            value = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, "AliveCounter": counter},
+            cmask = signal_mask(self.msg, self.spec.counter_signal)
+            value = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, self.spec.counter_signal: counter},
                                     scaling=False, strict=False)
             rule = self.modded([(cgw.CGW_MOD_AND, cgw.frame_mod(data=bytes(0xFF ^ m for m in cmask))),
                                 (cgw.CGW_MOD_OR, cgw.frame_mod(data=value))])
@@ -197,13 +201,13 @@ class Splice:
             # recomputed) is +half its range modulo the range for every counter value, so the
             # jump does not depend on which frame Python woke up after (an injected copy of the
             # last frame did: when Python woke 8 frames late, its "+8" repeated a counter).
-            cbits = self.msg.get_signal_by_name("AliveCounter").length
+            cbits = self.spec.counter_bits
             half = 1 << (cbits - 1)
             if cmd.get("by", half) != half:
                 raise ValueError(f"counter_jump: 'by' must be {half} (half the {cbits}-bit counter range)")
             if half <= self.spec.max_delta_counter:
                 raise ValueError(f"counter_jump: +{half} is within E2EMaxDeltaCounter ({self.spec.max_delta_counter})")
-            flip = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, "AliveCounter": half},
+            flip = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, self.spec.counter_signal: half},
                                    scaling=False, strict=False)
             rule = self.modded([(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(flip)))])
             affected = self.for_count(rule, cmd.get("count", 1))

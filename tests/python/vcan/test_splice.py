@@ -24,7 +24,7 @@ BEYOND = _POS.maximum + 250 * _POS.scale  # 0.2505 m: representable in the bits,
 # reports affected". EXACT lists verdict counts that must not depend on when Python woke up.
 CASES = {
     "drop3": ({"op": "drop", "count": 3}, {"missing": 3, "counter_jump": 1}),
-    "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc": 2, "counter_jump": 1}),
+    "corrupt2": ({"op": "corrupt", "count": 2, "byte": 3, "xor": 16}, {"crc_error": 2, "counter_jump": 1}),
     "jump": ({"op": "counter_jump", "by": 8}, {"counter_jump": 2}),
     # as if Python woke 5 frames late: still two jumps, the frames between step by 1
     "jump5": ({"op": "counter_jump", "by": 8, "count": 5}, {"counter_jump": 2}),
