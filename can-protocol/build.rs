@@ -6,7 +6,8 @@
 //!    is included into the same module. Why the extension exists: dbc-codegen 0.4 scales
 //!    signals in `f32` (a 2e-6 m signal loses precision well above one step) and its
 //!    physical setters truncate toward zero instead of rounding to nearest; it also ignores
-//!    custom attributes, so the E2E parameters (data id, timeout, max delta counter) and the
+//!    custom attributes, so the E2E parameters (data id, timeout, max delta counter, CRC and
+//!    counter signals, counter-error tolerance, the network-level CRC algorithm) and the
 //!    raw ranges needed by the receiver-side out-of-range check are not available from it.
 //!    The extension adds, for every signal, f64 physical getters and round-to-nearest setters
 //!    that go through dbc-codegen's raw setters, raw min/max constants, a shift-and-mask raw
@@ -48,7 +49,9 @@ fn network_int(dbc: &Dbc, name: &str, range: std::ops::RangeInclusive<i64>) -> i
         .attribute_values_database
         .iter()
         .find(|a| a.name == name)
-        .unwrap_or_else(|| panic!("dbc: network attribute {name} is not set (BA_ \"{name}\" <value>;)"));
+        .unwrap_or_else(|| {
+            panic!("dbc: network attribute {name} is not set (BA_ \"{name}\" <value>;)")
+        });
     let v = match &v.value {
         AttributeValue::Uint(u) => i64::try_from(*u).unwrap_or(i64::MAX),
         AttributeValue::Int(i) => *i,
@@ -70,7 +73,12 @@ fn e2e_signal(m: &can_dbc::Message, attr: &str, name: &str) -> Option<usize> {
         .signals
         .iter()
         .position(|s| s.name == name)
-        .unwrap_or_else(|| panic!("{}: {attr} names {name:?}, which is not a signal of it", m.name));
+        .unwrap_or_else(|| {
+            panic!(
+                "{}: {attr} names {name:?}, which is not a signal of it",
+                m.name
+            )
+        });
     let s = &m.signals[i];
     assert!(
         s.byte_order == ByteOrder::LittleEndian && s.value_type == ValueType::Unsigned,
@@ -213,15 +221,22 @@ fn generate(dbc: &Dbc) -> String {
             m.name
         );
         let crc_idx = e2e_signal(m, "E2ECrcSignal", &attr_str(dbc, m.id, "E2ECrcSignal"));
-        let counter_idx =
-            e2e_signal(m, "E2ECounterSignal", &attr_str(dbc, m.id, "E2ECounterSignal"));
+        let counter_idx = e2e_signal(
+            m,
+            "E2ECounterSignal",
+            &attr_str(dbc, m.id, "E2ECounterSignal"),
+        );
         let max_counter_errors = attr_int(dbc, m.id, "E2EMaxCounterErrors");
         let ok_frames_to_recover = attr_int(dbc, m.id, "E2EOkFramesToRecover");
         for (name, v) in [
             ("E2EMaxCounterErrors", max_counter_errors),
             ("E2EOkFramesToRecover", ok_frames_to_recover),
         ] {
-            assert!((0..=255).contains(&v), "{}: {name} = {v} outside 0..=255", m.name);
+            assert!(
+                (0..=255).contains(&v),
+                "{}: {name} = {v} outside 0..=255",
+                m.name
+            );
         }
         match (data_id != 0, crc_idx) {
             (true, Some(i)) => {

@@ -434,7 +434,12 @@ mod tests {
                 assert_eq!(p[b], e2e_crc(spec.e2e_data_id, b, p));
                 // Flipping the CRC byte's own bits changes only that byte: the CRC excludes it.
                 p[b] ^= 0xFF;
-                assert_eq!(p[b] ^ 0xFF, e2e_crc(spec.e2e_data_id, b, p), "{}", spec.name);
+                assert_eq!(
+                    p[b] ^ 0xFF,
+                    e2e_crc(spec.e2e_data_id, b, p),
+                    "{}",
+                    spec.name
+                );
             }
         }
     }

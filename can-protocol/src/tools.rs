@@ -135,7 +135,10 @@ impl LogDecoder {
         o.insert("signals".into(), Value::Object(signals));
         o.insert("labels".into(), Value::Object(labels));
         o.insert("e2e".into(), json!(d.e2e));
-        o.insert("accepted".into(), json!(d.check.is_some_and(|c| c.accepted)));
+        o.insert(
+            "accepted".into(),
+            json!(d.check.is_some_and(|c| c.accepted)),
+        );
         o.insert(
             "status".into(),
             d.check.map_or(Value::Null, |c| json!(c.status.kind())),
@@ -388,14 +391,20 @@ mod tests {
         let j = d.decode_json(&e);
         assert_eq!(j["message"], "SprungSensors");
         assert_eq!(j["e2e"], "ok");
-        assert_eq!((&j["accepted"], &j["status"]), (&json!(true), &json!("valid")));
+        assert_eq!(
+            (&j["accepted"], &j["status"]),
+            (&json!(true), &json!("valid"))
+        );
         assert_eq!(j["signals"]["AliveCounter"], 3);
         assert_eq!(j["signals"]["SprungPosition"], 0.012346);
         assert_eq!(j["signals"]["SprungAccel"], -1.5);
         assert_eq!(j["signals"]["Crc"], 0xD4);
         // Same frame again on the same channel: repeated; on another channel: ok.
         let r = d.decode_json(&e);
-        assert_eq!((&r["e2e"], &r["accepted"]), (&json!("repeated"), &json!(false)));
+        assert_eq!(
+            (&r["e2e"], &r["accepted"]),
+            (&json!("repeated"), &json!(false))
+        );
         let e2 = LogEntry {
             channel: "vcan1".into(),
             ..e.clone()

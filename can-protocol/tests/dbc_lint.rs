@@ -141,7 +141,12 @@ fn cycle_times_and_e2e_attributes() {
                 m.name
             );
         }
-        assert_eq!(data_id != 0, crc.is_some(), "{}: E2EDataId vs E2ECrcSignal", m.name);
+        assert_eq!(
+            data_id != 0,
+            crc.is_some(),
+            "{}: E2EDataId vs E2ECrcSignal",
+            m.name
+        );
         if let Some(crc) = crc {
             assert!(ctr.is_some(), "{}: E2E message without counter", m.name);
             assert_eq!((crc.start_bit % 8, crc.size), (0, 8), "{}", m.name);
