@@ -11,7 +11,11 @@
 //!   message name and `Signal=value` pairs, then `[e2e]`. With `--json`, one object per frame:
 //!   `{"timestamp": <float s>, "channel": "<iface>", "id": <int>, "message": "<name>"|null,
 //!   "signals": {"<Signal>": <number>, ...}, "labels": {"<Signal>": "<VAL_ label>", ...},
-//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id"}`.
+//!   "e2e": "ok"|"wrong_length"|"crc_error"|"repeated"|"counter_jump"|"out_of_range"|"unknown_id",
+//!   "accepted": <bool>, "status": "no_data"|"valid"|"invalid"|"timed_out"|null}`.
+//!   `e2e` is the frame's [`can_protocol::Verdict`]; `accepted` and `status` are [`can_protocol::CheckResult::accepted`]
+//!   and [`can_protocol::CheckResult::status`] (the stream after this frame; `false` and `null` for an
+//!   unknown id).
 //!   `signals` holds every signal including `Crc` and `AliveCounter`; unscaled signals are JSON
 //!   integers (enumerations as their number), scaled ones floats rounded to the signal's
 //!   resolution; a frame of the wrong length has `{}`. E2E is judged per (channel, message) in

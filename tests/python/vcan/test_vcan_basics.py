@@ -86,7 +86,7 @@ def test_native_echo_round_trip():
     answer (candump's, for the ECU)."""
     exe = binary("canproto")
     if exe is None:
-        pytest.skip("target/*/canproto not built (cargo build --release -p can-protocol)")
+        pytest.skip("target/*/canproto not built (cargo build --release -p can-tools)")
     rt = fifo_prefix(RT_PRIO) if os.geteuid() == 0 else []
     n = 2000
     obs = rawcan.open_raw("vcan0", filters=[(0x7F2, 0x7FF), (0x7F3, 0x7FF)], timestamps=True)
