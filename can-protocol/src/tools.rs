@@ -429,7 +429,7 @@ mod tests {
 /// A frame schedule against absolute time, for load generation (`canproto flood`).
 ///
 /// can-utils' `cangen` sleeps a fixed gap after each burst, so every late wake-up lowers its
-/// rate for good (measured in the emulated VM: 26-60 % of the asked load). This schedule
+/// rate for good (in the emulated VM, well below the asked load). This schedule
 /// counts from the start instead: at each wake-up the frames due by then are sent (at most
 /// `max_burst`, so a long stall does not turn into an unbounded burst), and the average rate
 /// holds whenever the sender is not starved for longer than `max_burst` frames' worth.

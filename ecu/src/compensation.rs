@@ -23,9 +23,9 @@
 //!
 //! [`JumpAdaptation`] (optional, `adapt_gain`): corrects the inverse's width on line from the
 //! step a bound error leaves in eq (23)'s measured disturbance at each sign change of the
-//! command. On rig-bridge's Table 5 (road 3, w = 100): exact 92.7 % (fixed 93.0 %), both
-//! bounds +-20 % off 87.3-87.9 % (fixed 38.7-76.4 %); a shifted centre (one bound +20 %, the
-//! other -20 %) is not corrected (77 %). See `ecu/config/rig.toml` for the whole table.
+//! command. It corrects a width error (both bounds off the same way), not a shifted centre
+//! (one bound too wide, the other too narrow). Its effect on rig-bridge's Table 5 is measured
+//! by `rig-bridge`'s `table5_probe` example (see `ecu/config/rig.toml`).
 
 /// Dead-zone inverse with a linear blend band around zero. Build with [`DeadZoneInverse::new`].
 #[derive(Debug, Clone, Copy, PartialEq)]

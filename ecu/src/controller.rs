@@ -30,8 +30,9 @@
 //!   anti-alias band, plus quantisation), and the Riccati equation is solved once at
 //!   construction. Eq (29) uses the estimate predicted `lead` into the hold interval,
 //!   `d1(t_k + lead) = h exp(A lead) x_k`. Its error transfer function has a notch at the
-//!   oscillator, so it follows the wheel hop (about 6x smaller error than the type-2 filter
-//!   at 56.7 rad/s) with less noise bandwidth elsewhere.
+//!   oscillator, so it follows the wheel hop with a smaller error than the type-2 filter
+//!   (unit test `internal_model_follows_the_wheel_hop_where_the_type_2_filter_lags`) and
+//!   less noise bandwidth elsewhere.
 
 /// Nominal plant and control parameters of LDO-SMC, with the paper's names.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,14 +1,13 @@
 //! Real-time shell: runs an [`EcuNode`] on any transport (SocketCAN, in-process bus, fake).
 //!
-//! Event-driven, chosen by measured latency: the command is computed and sent in the same
-//! wake-up as the sensor frame that triggered it, with a 1 ms watchdog tick between frames.
-//! - Measured (tests/shell.rs, in-process bus in real time, debug build): receive stamp to
-//!   `try_send` 4.7 us mean, 19 us max; the node cycle itself is 0.29 us (criterion bench).
-//! - A time-triggered 1 kHz loop free-runs against the plant's sampling clock, so the command
-//!   reaches the actuator 0 to 1 ms after its sample (0.5 ms on average, drifting). Closed-loop
-//!   cost of that delay on road 1, dead-zone, default sensors (`examples/study.rs delay=`):
-//!   cut 94.1 % with no delay, 93.5 % at 0.5 ms, 91.2 % at 0.75 ms; the paper's printed
-//!   observer diverges with a one-sample delay (paper-notes).
+//! Event-driven: the command is computed and sent in the same wake-up as the sensor frame
+//! that triggered it, with a 1 ms watchdog tick between frames.
+//! - The receive-to-send latency is measured by this shell ([`ShellReport`], `tests/shell.rs`)
+//!   and the node cycle by the crate's criterion bench.
+//! - A time-triggered 1 kHz loop would free-run against the plant's sampling clock, so the
+//!   command would reach the actuator 0 to 1 ms after its sample, drifting. That delay costs
+//!   ride quality (`examples/study.rs delay=` measures it), and the paper's printed observer
+//!   diverges with a one-sample delay unless eq (32) is fed the applied command.
 //!
 //! So the ECU follows the plant's sampling clock, and the tick only supervises. The shell
 //! wakes at [`EcuNode::next_due_us`] (a missed cycle, the SAFE deadline, a status frame) or at
@@ -229,9 +228,9 @@ pub fn setup_realtime(priority: u8, lock_memory: bool) -> Vec<String> {
 
 /// Back to normal scheduling (SCHED_OTHER) for the calling thread, once the control loop is
 /// over and SAFE is on the bus. What follows (flushing the log writer's thread, which runs at
-/// normal priority) must not hold the CPU at real-time priority: measured on one CPU (the
-/// steady-clock VM), the shutdown handshake with the log thread spun at SCHED_FIFO for 1.5 s and
-/// held off every lower-priority real-time task (the plant's 1 kHz loop) until its timeout.
+/// normal priority) must not hold the CPU at real-time priority: on one CPU, a shutdown
+/// handshake with the log thread spinning at SCHED_FIFO holds off every lower-priority
+/// real-time task (the plant's 1 kHz loop) until its timeout.
 /// Returns a warning if the call failed.
 pub fn leave_realtime() -> Option<String> {
     set_scheduler(libc::SCHED_OTHER, 0)

@@ -202,7 +202,7 @@ pub enum SimError {
 
 /// Default RK4 sub-steps per 1 ms bus cycle (h = 500 us). The test
 /// `halving_the_step_changes_every_metric_less_than_half_percent` checks 2 vs 4 (every metric
-/// changes < 0.5 %; measured worst 0.08 %, RMS accel on the sampled path). A stiff controller on the ideal path (e.g. LDO-SMC with
+/// changes < 0.5 %). A stiff controller on the ideal path (e.g. LDO-SMC with
 /// a 900 rad/s observer) should pass a smaller sub-step to [`QuarterCarSim::new`] and check
 /// convergence itself.
 pub const DEFAULT_SUBSTEPS: u32 = 2;

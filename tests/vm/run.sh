@@ -13,8 +13,7 @@
 # --steady-clock (VM only): one vCPU whose clock counts emulated instructions (qemu -icount
 # shift=1,sleep=off: 2 ns each, a 500 MIPS machine; idle time is skipped), so guest time does not
 # run on while the host leaves the emulator waiting. Real-time code then meets its deadlines in
-# guest time (measured: 0 plant deadline misses in 15,000 cycles, against hundreds in the default
-# two-vCPU VM), at the price of one slow CPU. Sets VMTEST_ICOUNT in the job's environment.
+# guest time (see tests/vm/README.md), at the price of one slow CPU. Sets VMTEST_ICOUNT in the job's environment.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 MODE="${VMTEST_MODE:-auto}"

@@ -75,17 +75,17 @@ def missing_prerequisites() -> str | None:
     return None
 
 
-# The emulated VM (qemu TCG) runs the ECU 10x+ slower than a real ECU: kernel receive stamp to
-# processing takes 0.5-2 ms there under load, so car.toml's max_frame_age_us = 500 (sized for a
-# real ECU) rejects clean frames as stale. The tier runs car.toml with that key (and the slack below) raised to
+# The emulated VM (qemu TCG) runs the ECU many times slower than a real ECU: kernel receive
+# stamp to processing can exceed car.toml's max_frame_age_us (sized for a real ECU) under load,
+# which then rejects clean frames as stale. The tier runs car.toml with that key (and the slack below) raised to
 # VM_MAX_FRAME_AGE_US: still far below T_safe (5 ms), which, like the plant's 10 ms command
 # timeout, is unchanged. CANTEST_ECU_CONFIG=<file> runs another config (e.g. car.toml itself on
 # a real machine).
 VM_MAX_FRAME_AGE_US = 2000
 # Likewise the missed-cycle slack (a cycle counts as missed at period + slack after the last
-# good frame): the lockstep plant's frames reach the ECU 1-3 ms apart in the VM, and with
-# car.toml's 500 us the ECU flapped ACTIVE <-> DEGRADED about 60 times a second on a clean
-# stream (measured: 100 transitions in 1.5 s). Raised to the largest value the config accepts,
+# good frame): the lockstep plant's frames reach the ECU irregularly in the VM, and with
+# car.toml's slack the ECU flaps ACTIVE <-> DEGRADED on a clean stream. Raised to the largest
+# value the config accepts,
 # one period; T_safe and the K held cycles are unchanged, so SAFE and the hold limit are judged
 # as on a car.
 VM_DEADLINE_SLACK_US = 1000
@@ -127,8 +127,8 @@ def ecu_config(out_dir: Path) -> Path:
 class Node:
     """A node process whose stdout/stderr go to a local temporary file (tmpfs in the VM),
     appended to `log` (the artifact) when it stops: a write to the VM's 9p artifact share is a
-    synchronous round trip through qemu's main loop, which stalls the whole guest (measured:
-    bus-wide silences of 5-10 ms in the fault tier while the ECU logged transitions there)."""
+    synchronous round trip through qemu's main loop, which stalls the whole guest (bus-wide
+    silences in the fault tier while the ECU logged transitions there)."""
 
     def __init__(self, name: str, argv: list[str], log: Path):
         self.name, self.argv = name, [str(a) for a in argv]

@@ -9,17 +9,17 @@ RMS sprung acceleration within 10 % of the in-process row of the same actuator, 
 of both nodes, and for hysteresis and for the dead-zone with the ECU's dead-zone inverse
 ("Dead-zone + inverse": rig.toml's [actuator_compensation] switched on, as the in-process row)
 the RMS cut against passive >= 90 % (issue 7's floor). The dead-zone cut of the law alone is
-printed and recorded, not asserted (56 % in-process, a known shortfall).
+printed and recorded, not asserted (a known shortfall, as in-process).
 Passive is the bridge alone on vcan0 (no ECU: motor off), compared the same way. The bridge
 starts first and holds its bench at rest until the ECU answers (--lockstep-start-wait-ms).
 
-Timing: real time cannot hold 1 kHz inside the emulated VM (measured for the bridge: 5,000
-deadline misses in 5,000 cycles; plant-emulator: 731 of 15,000 in test_closed_loop.py), so
+Timing: real time cannot hold 1 kHz inside the emulated VM (the bridge and plant-emulator
+miss their deadlines there; tests/vm/README.md), so
 both nodes run in lockstep, as the closed loop of issue 6 does: the bridge sends sensor frame
 k+1 once the ECU's answer to frame k arrived (at most LOCKSTEP_TIMEOUT_MS, counted), and the
 ECU runs `--timing lockstep`, its supervisor on the bridge's clock (one period per sensor frame).
-With the ECU on the wall clock instead, the VM's stalls sent it SAFE 5-70 times a run (stale
-frames past max_frame_age_us, gaps past T_safe) and the RMS ended 4-20x the in-process one; the
+With the ECU on the wall clock instead, the VM's stalls send it SAFE several times a run (stale
+frames past max_frame_age_us, gaps past T_safe) and the RMS ends far from the in-process one; the
 ECU's real-time supervision is what the fault matrix tests.
 
 ECU config: ecu/config/rig.toml (Section 6's values) with two keys set for this run, as the
