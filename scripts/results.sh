@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 T_START=$SECONDS
-cargo build --release --bins -q
+cargo build --release -q -p suspension -p can-protocol --bins
 BIN="${CARGO_TARGET_DIR:-target}/release"
 S="$BIN/suspension"
 W=$(mktemp -d)
