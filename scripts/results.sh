@@ -131,7 +131,10 @@ p(f"- Table 5's dead-zone with the paper's law on the ideal path (continuous tim
 p(f"  `run --params rig --road rig-3 --actuator dead-zone --path ideal`): RMS {rig_ideal['ldo-smc']:.4f} against passive "
   f"{rig_ideal['passive']:.4f} m/s^2, a {100 * (1 - rig_ideal['ldo-smc'] / rig_ideal['passive']):.1f} % cut, so the")
 p("  shortfall of the law alone is the law on the Table 4 model, not the bus (`rig-bridge/README.md`).")
-p("- Road 1 against accelerometer noise density: the section *What the sensors cost* below.")
+p("- The paper's own hysteresis row on road 2 evidently used another random road than its passive row")
+p("  (the calibrated road reproduces the passive row), which is why Table 3's hysteresis ratios are far from 1.")
+p("- Road 1 against accelerometer noise density: the section *What the sensors cost* below; very smooth")
+p("  roads (ISO A) against the controller's noise floor: the ISO A cells of `sweep --full` below.")
 PY
 {
   echo
