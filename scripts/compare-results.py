@@ -24,6 +24,17 @@ def numbers(line: str) -> list[float]:
     return [float(m.replace(",", "")) for m in NUM.findall(line)]
 
 
+def split_timing(line: str) -> tuple[str, str]:
+    """(figures part, timing part): clauses (split at ';' and '|') that name a wall-clock time
+    go to the timing part; a table row whose first cell names one is timing as a whole."""
+    parts = re.split(r"(?<=[;|])", line)
+    if line.lstrip().startswith("|") and len(parts) > 2 and TIMING.search(parts[1]):
+        return "", line
+    fig = "".join(p for p in parts if not TIMING.search(p))
+    tim = "".join(p for p in parts if TIMING.search(p))
+    return fig, tim
+
+
 def skeleton(line: str) -> str:
     return NUM.sub("#", line).strip()
 
@@ -54,15 +65,14 @@ def main() -> int:
             only += [f"- {old[i]}" for i in range(i1, i2)] + [f"+ {new[j]}" for j in range(j1, j2)]
             continue
         for i, j in pairs:
-            lo, ln = numbers(old[i]), numbers(new[j])
+            (fo, to), (fn, tn) = split_timing(old[i]), split_timing(new[j])
+            if numbers(to) != numbers(tn):
+                timing.append((i + 1, j + 1, old[i], new[j]))
+            lo, ln = numbers(fo), numbers(fn)
             if not lo and not ln:
                 continue
-            if TIMING.search(old[i]) or TIMING.search(new[j]):
-                if lo != ln:
-                    timing.append((i + 1, j + 1, old[i], new[j]))
-                continue
             n_cmp += 1
-            if len(lo) != len(ln) or skeleton(old[i]) != skeleton(new[j]) or any(
+            if len(lo) != len(ln) or skeleton(fo) != skeleton(fn) or any(
                 differs(x, y, a.tol) for x, y in zip(lo, ln)
             ):
                 n_diff += 1
