@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 T_START=$SECONDS
-cargo build --release -q -p suspension -p can-protocol --bins
+cargo build --release -q -p suspension -p can-tools --bins
 BIN="${CARGO_TARGET_DIR:-target}/release"
 S="$BIN/suspension"
 W=$(mktemp -d)
@@ -178,7 +178,7 @@ PY
   done
   echo '```'
   echo
-  echo '## Bus load: `cargo run --release -p can-protocol --bin canproto -- busload`'
+  echo '## Bus load: `cargo run --release -p can-tools --bin canproto -- busload`'
   echo
   echo '```'
   cat "$W/busload.txt"
