@@ -33,7 +33,7 @@ def canproto():
     if exe is None and not (REPO_ROOT / "can-tools" / "src" / "bin" / "canproto.rs").exists():
         pytest.skip("can-protocol has no canproto binary yet (can-protocol/src/bin/canproto.rs)")
     if exe is None:
-        pytest.fail("canproto binary not built: cargo build --release -p can-protocol --bin canproto")
+        pytest.fail("canproto binary not built: cargo build --release -p can-tools --bin canproto")
     return exe
 
 

@@ -29,7 +29,7 @@ CHANNEL = "vcan0"
 def canproto():
     exe = binary("canproto")
     if exe is None:
-        pytest.fail("canproto binary not built: cargo build --release -p can-protocol --bin canproto")
+        pytest.fail("canproto binary not built: cargo build --release -p can-tools --bin canproto")
     return exe
 
 
