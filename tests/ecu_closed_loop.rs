@@ -196,7 +196,7 @@ fn position_only_differentiator_is_far_worse_than_the_shipped_estimator() {
 fn rig_config_on_the_rig_plant() {
     let cfg = EcuConfig::load(std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/config/rig.toml"
+        "/ecu/config/rig.toml"
     )))
     .unwrap();
     for act in [

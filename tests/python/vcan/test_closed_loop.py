@@ -1,6 +1,6 @@
 """Issue 6, Show: the closed loop over vcan0 (plant-emulator and ecu as separate processes) on
-road 1 with the dead zone, against the in-process lockstep run of the same scenario, within 10 %
-(relative to it) on every metric.
+road 1 with the dead zone, against the in-process lockstep run of the same scenario, on every
+metric: within 0.5 % in lockstep (deterministic: measured equal), within 10 % in real time.
 
 - Lockstep (`test_closed_loop_road1_dead_zone_vcan0_vs_inproc`, any VM): the plant waits for
   the ECU's answer to each sensor frame (at most the scenario's lockstep_timeout_ms), and the
@@ -28,7 +28,10 @@ from canlib.tools import binary
 
 SCENARIO = REPO_ROOT / "scenarios" / "road1-dead-zone.toml"
 METRICS = ("rms_accel", "wrms_accel", "peak_accel", "rms_rtf", "peak_rsd", "rms_v")
-TOLERANCE = 0.10
+# Relative to the in-process lockstep run. Lockstep over vcan0 is deterministic (measured: every
+# metric equal, goal equal); real time is not (measured within 0.75 % in the steady-clock VM).
+LOCKSTEP_TOLERANCE = 0.005
+REALTIME_TOLERANCE = 0.10
 HOLD_MS = 30_000
 
 
@@ -88,9 +91,9 @@ def compare(row_v: dict, row_i: dict) -> dict:
     return cmp
 
 
-def assert_within_tolerance(cmp: dict, res: dict):
-    worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > TOLERANCE}
-    assert not worst, f"metrics beyond {TOLERANCE * 100:.0f} % of the in-process run (%): {worst}; {res}"
+def assert_within_tolerance(cmp: dict, res: dict, tolerance: float):
+    worst = {m: round(c["rel"] * 100, 2) for m, c in cmp.items() if abs(c["rel"]) > tolerance}
+    assert not worst, f"metrics beyond {tolerance * 100:.1f} % of the in-process run (%): {worst}; {res}"
 
 
 def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
@@ -103,7 +106,7 @@ def test_closed_loop_road1_dead_zone_vcan0_vs_inproc(inproc):
            "plant_timeout_cycles": node["timeout_cycles"], "plant_inactive_cycles": node["inactive_cycles"],
            "commands_accepted": node["commands_accepted"]}
     record("closed_loop_road1_dead_zone_vcan0_lockstep_vs_inproc", res)
-    assert_within_tolerance(cmp, res)
+    assert_within_tolerance(cmp, res, LOCKSTEP_TOLERANCE)
 
 
 def test_realtime_closed_loop(inproc):
@@ -129,4 +132,4 @@ def test_realtime_closed_loop(inproc):
     record(f"closed_loop_road1_dead_zone_vcan0_realtime{where}_vs_inproc", res)
     assert shell["cycles"] == 15000 and node["commands_accepted"] > 0, res
     if STEADY_CLOCK:
-        assert_within_tolerance(cmp, res)
+        assert_within_tolerance(cmp, res, REALTIME_TOLERANCE)

@@ -5,7 +5,7 @@ Per actuator (dead-zone, hysteresis): `ecu --can vcan0` with the rig config and 
 --bench sim --road rig-3 --timing lockstep --duration-s 15` (Table 5's record, road 3) on vcan0,
 a `candump -L vcan0` capture kept in tests/artifacts/vcan/test_rig/<case>/. The bridge writes
 the simulated bench's ground-truth metrics (`--metrics`, Table 5's columns); the test asserts
-RMS sprung acceleration within 10 % of the in-process row of the same actuator, a clean exit
+RMS sprung acceleration within 1 % of the in-process row of the same actuator, a clean exit
 of both nodes, and for hysteresis and for the dead-zone with the ECU's dead-zone inverse
 ("Dead-zone + inverse": rig.toml's [actuator_compensation] switched on, as the in-process row)
 the RMS cut against passive >= 90 % (issue 7's floor). The dead-zone cut of the law alone is
@@ -56,7 +56,10 @@ DURATION_S = 15.0  # Table 5's record (plant_emulator::passive::PAPER_RECORD_S),
 LOCKSTEP_RESENDS = 0  # the ECU in lockstep answers every frame; nothing to re-send
 LOCKSTEP_TIMEOUT_MS = int(os.environ.get("CANTEST_RIG_LOCKSTEP_TIMEOUT_MS", "100"))
 START_WAIT_S = 120  # the bridge's wait for the ECU's first answer (the VM loads binaries slowly)
-TOLERANCE = 0.10  # RMS sprung acceleration, relative to the in-process run
+# RMS sprung acceleration relative to the in-process lockstep row; both runs are lockstep and
+# deterministic (measured: within 0.14 % on every row, goal equal). The in-process row is read
+# from `tables --rig`, printed to 4 decimals: up to 0.33 % of the smallest row (0.0152).
+TOLERANCE = 0.01
 FLOOR = 0.90  # issue 7: RMS cut against passive
 OUT = ARTIFACTS / "vcan" / "test_rig"
 # tables --rig row labels (rig_bridge::table5::Case::label) and the bridge's --actuator names
@@ -259,6 +262,6 @@ def test_rig_table5_vcan0_vs_inproc(case, inproc):
     # candump in the VM drops frames when the run goes fast; judge the capture only when whole.
     if res["capture"]["sensor_frames"] == res["shell"]["cycles"] + res["shell"]["resends"]:
         assert res["capture"]["last_plant_state"] == "STOPPED", res["capture"]
-    assert abs(rel) <= TOLERANCE, f"RMS sprung accel over vcan0 beyond {TOLERANCE * 100:.0f} % of the in-process run: {report}"
+    assert abs(rel) <= TOLERANCE, f"RMS sprung accel over vcan0 beyond {TOLERANCE * 100:.1f} % of the in-process run: {report}"
     if case in ("hysteresis", "dead-zone-inverse"):
         assert report["rms_cut_vcan0"] >= FLOOR, f"RMS cut vs passive over vcan0 below {FLOOR * 100:.0f} %: {report}"
