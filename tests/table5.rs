@@ -33,7 +33,7 @@ fn hysteresis_cuts_rms_acceleration_by_at_least_90_percent() {
 /// gains; `[actuator_compensation] kind = "dead-zone-inverse"` with the emulated dead-zone's
 /// m = 1.8, [-3, 2], width corrected on line). It assumes the dead-zone is known.
 #[test]
-fn dead_zone_cuts_rms_acceleration_by_at_least_90_percent() {
+fn dead_zone_with_inverse_cuts_rms_acceleration_by_at_least_90_percent() {
     let c = cut(Case::DeadZoneInverse);
     assert!(
         c >= 0.90,
