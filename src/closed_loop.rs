@@ -8,9 +8,9 @@
 
 use std::time::Instant;
 
+use crate::harness::{self, Lockstep};
 use anyhow::{anyhow, bail, Context, Result};
 use can_transport::InprocBus;
-use crate::harness::{self, Lockstep};
 use ecu::config::{ControllerKind, EcuConfig};
 use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
 use ecu::node::EcuNode;

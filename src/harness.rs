@@ -86,7 +86,12 @@ impl Lockstep {
 }
 
 /// Queues `frames` on `ep`, counting each; `on_drop` runs once per frame refused.
-fn send_all(ep: &mut impl CanTx, stats: &mut SideStats, frames: &[CanFrame], mut on_drop: impl FnMut()) {
+fn send_all(
+    ep: &mut impl CanTx,
+    stats: &mut SideStats,
+    frames: &[CanFrame],
+    mut on_drop: impl FnMut(),
+) {
     for f in frames {
         match ep.try_send(f) {
             Ok(()) => stats.sent += 1,

@@ -179,11 +179,7 @@ impl PlantSide for SimRig {
 }
 
 /// Runs one row with the given ECU (None = passive).
-pub fn run_case(
-    case: Case,
-    opts: &Options,
-    ecu: Option<&mut EcuNode>,
-) -> Result<Row, Table5Error> {
+pub fn run_case(case: Case, opts: &Options, ecu: Option<&mut EcuNode>) -> Result<Row, Table5Error> {
     run_with_actuator(case, case.actuator(), opts, ecu)
 }
 

@@ -4,8 +4,8 @@
 //! Acceptance (issue 7): RMS sprung-acceleration cut against passive >= 90 % with the
 //! dead-zone and with the hysteresis. The threshold is a floor and is never loosened.
 
-use suspension::table5::{rig_ecu_config, rms_reduction, run, Case, Options, Row};
 use std::sync::OnceLock;
+use suspension::table5::{rig_ecu_config, rms_reduction, run, Case, Options, Row};
 
 fn rows() -> &'static Vec<Row> {
     static ROWS: OnceLock<Vec<Row>> = OnceLock::new();
@@ -134,7 +134,10 @@ fn ecu_rig_toml_position_step_is_one_bench_encoder_count() {
         "ecu/config/rig.toml",
     )
     .expect("ecu/config/rig.toml parses");
-    for (text, name) in [(SIM_BENCH_TOML, "sim-bench.toml"), (LINUX_BENCH_TOML, "linux-bench.toml")] {
+    for (text, name) in [
+        (SIM_BENCH_TOML, "sim-bench.toml"),
+        (LINUX_BENCH_TOML, "linux-bench.toml"),
+    ] {
         let counts_per_m = Calibration::from_toml_str(text, name)
             .expect("bundled calibration parses")
             .encoders

@@ -25,8 +25,8 @@
 //!
 //! Async receivers are woken through a per-endpoint `tokio::sync::Notify`.
 
-use can_protocol::frame::{CanFrame, RxFrame};
 use crate::transport::{CanRx, CanTx, RxError, TxError};
+use can_protocol::frame::{CanFrame, RxFrame};
 use embedded_can::{Frame as _, Id};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

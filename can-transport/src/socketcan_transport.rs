@@ -18,9 +18,9 @@
 //! The host machines of this project have no CAN in the kernel: `open` then fails with
 //! [`OpenError::NoCanSupport`] (errno 97) or [`OpenError::NoSuchInterface`] (errno 19).
 
-use can_protocol::frame::{id_parts, CanFrame, RxFrame};
 use crate::precise_timer::PreciseTimer;
 use crate::transport::{CanRx, CanTx, RxError, TxError};
+use can_protocol::frame::{id_parts, CanFrame, RxFrame};
 use embedded_can::{Frame as _, Id};
 use socketcan::{CanFilter, SocketOptions as _};
 use std::time::{Duration, SystemTime};

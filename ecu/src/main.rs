@@ -5,8 +5,8 @@
 //! ecu --check-config FILE                     validate a configuration and exit
 //! ```
 use anyhow::{bail, Context, Result};
-use can_transport::socketcan_transport::SocketCanTransport;
 use can_protocol::{AppMessage, SensorSample};
+use can_transport::socketcan_transport::SocketCanTransport;
 use clap::Parser;
 use ecu::config::EcuConfig;
 use ecu::node::EcuNode;

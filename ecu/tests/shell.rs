@@ -94,7 +94,7 @@ async fn realtime_shell_runs_and_goes_safe_on_shutdown() {
 #[tokio::test(flavor = "current_thread")]
 async fn lockstep_shell_runs_on_the_frames_clock_not_the_wall_clock() {
     use can_protocol::{Sender, SensorSample};
-    use can_transport::{CanTx};
+    use can_transport::CanTx;
     let bus = InprocBus::new(BusConfig::realtime());
     let mut ecu_ep = bus.endpoint("ecu");
     let mut plant_ep = bus.endpoint("plant");

@@ -16,9 +16,9 @@
 use crate::node::PlantNode;
 use can_transport::{CanRx, CanTx, RxError, TxError, TxStats};
 use std::time::Duration;
+use std::time::Instant;
 use thiserror::Error;
 use tokio::sync::watch;
-use std::time::Instant;
 
 /// What a shell run did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -236,7 +236,9 @@ pub async fn run_lockstep<T: CanTx + CanRx>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use can_protocol::{AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample};
+    use can_protocol::{
+        AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample,
+    };
     use can_transport::{BusConfig, InprocBus};
     use embedded_can::Frame as _;
 

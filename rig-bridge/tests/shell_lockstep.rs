@@ -2,7 +2,9 @@
 //! waits for the command answering each sensor frame, applies it in the same cycle, never hangs
 //! without an ECU, and stops with the motor off and a final PlantStatus STOPPED.
 
-use can_protocol::{AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample};
+use can_protocol::{
+    AppMessage, Command, EcuMode, PlantState, PlantStatus, Receiver, Sender, SensorSample,
+};
 use can_transport::{BusConfig, CanRx, CanTx, InprocBus};
 use embedded_can::Frame as _;
 use rig_bridge::bench::Bench as _;

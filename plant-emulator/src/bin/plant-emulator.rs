@@ -10,7 +10,7 @@
 
 use anyhow::{bail, Context, Result};
 use can_protocol::{AppMessage, Command};
-use can_transport::{SocketCanTransport};
+use can_transport::SocketCanTransport;
 use clap::{Parser, Subcommand, ValueEnum};
 use plant_emulator::node::PlantNode;
 use plant_emulator::passive::{passive_tables, render_tables};
