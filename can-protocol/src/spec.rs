@@ -130,6 +130,14 @@ impl MessageSpec {
     pub fn signal(&self, name: &str) -> Option<&'static SignalSpec> {
         self.signals.iter().find(|s| s.name == name)
     }
+    /// Nominal period, `GenMsgCycleTime`, in microseconds.
+    pub const fn cycle_time_us(&self) -> u64 {
+        self.cycle_time_ms as u64 * 1000
+    }
+    /// `E2ETimeoutMs` in microseconds; 0 = no timeout supervision.
+    pub const fn timeout_us(&self) -> u64 {
+        self.timeout_ms as u64 * 1000
+    }
 }
 
 /// Message spec by identifier.

@@ -130,9 +130,7 @@ impl EcuNode {
     /// A node from a preset (`car`, `car-as-printed`, `rig`), validated: `car-as-printed`
     /// (w = 315,000 1/s at 1 ms) is refused with [`crate::config::ConfigError::Unstable`].
     pub fn from_preset(name: &str) -> Result<Self, crate::config::ConfigError> {
-        let cfg = EcuConfig::preset(name)?;
-        cfg.validate()?;
-        Ok(Self::new(&cfg))
+        Ok(Self::new(&EcuConfig::validated_preset(name)?))
     }
 
     /// A node around an explicit core (studies, tests).
@@ -408,10 +406,10 @@ impl EcuNode {
     }
 }
 
-/// EcuStatus period (DBC GenMsgCycleTime 10 ms).
-pub const STATUS_PERIOD_US: u64 = 10_000;
-/// EcuStats period (DBC GenMsgCycleTime 100 ms).
-pub const STATS_PERIOD_US: u64 = 100_000;
+/// EcuStatus period [us] (DBC `GenMsgCycleTime`).
+pub const STATUS_PERIOD_US: u64 = EcuStatus::SPEC.cycle_time_us();
+/// EcuStats period [us] (DBC `GenMsgCycleTime`).
+pub const STATS_PERIOD_US: u64 = EcuStats::SPEC.cycle_time_us();
 
 /// If `next` is due at `now`, the following due time (phase kept; after a long gap, restarted).
 fn due(next: &mut Option<u64>, now: u64, period: u64) -> Option<u64> {

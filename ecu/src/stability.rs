@@ -215,6 +215,25 @@ pub fn max_stable_w(
     Some(lo)
 }
 
+/// Largest period [us] at which `p` is stable (bisection between 0.1 us and 1 ms), `None` if
+/// not even at 0.1 us.
+pub fn max_stable_period_us(p: &LdoSmcParams, form: ObserverForm, gr: (f64, f64)) -> Option<f64> {
+    let ok = |us: f64| check(p, form, us * 1e-6, gr).spectral_radius < 1.0;
+    let (mut lo, mut hi) = (0.1f64, 1000.0f64);
+    if !ok(lo) {
+        return None;
+    }
+    for _ in 0..40 {
+        let mid = (lo * hi).sqrt();
+        if ok(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(lo)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

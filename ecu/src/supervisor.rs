@@ -9,7 +9,8 @@
 
 use can_protocol::EcuMode;
 
-/// Supervisor tuning (validated by [`crate::config`]).
+/// Supervisor tuning (from [`crate::config`], validated there; T_safe defaults to the DBC's
+/// SprungSensors `E2ETimeoutMs`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SupervisorConfig {
     /// N: good sensor frames to leave INIT.
@@ -20,17 +21,6 @@ pub struct SupervisorConfig {
     pub t_safe_us: u64,
     /// M: consecutive good frames to leave SAFE.
     pub recover_good_frames: u32,
-}
-
-impl Default for SupervisorConfig {
-    fn default() -> Self {
-        Self {
-            init_good_frames: 10,
-            max_hold_cycles: 3,
-            t_safe_us: 5000,
-            recover_good_frames: 20,
-        }
-    }
 }
 
 /// What the node must do with a good sensor frame.

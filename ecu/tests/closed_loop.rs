@@ -206,7 +206,7 @@ fn rig_config_on_the_rig_plant() {
         let mut case = Case::road1(act).with_road(RoadSpec::from_name("rig-3", 0).unwrap(), 15.0);
         case.params = QuarterCarParams::rig();
         // the bench's encoder, as rig.toml's estimator assumes
-        case.sensors.encoder_counts_per_m = 1.0 / ecu::config::RIG_ENCODER_STEP_M;
+        case.sensors.encoder_counts_per_m = 1.0 / EcuConfig::rig().estimator.position_step_m;
         let p = run_passive(&case);
         let s = run_stack(&cfg, &case);
         let c = cut(&s.row, &p);

@@ -22,6 +22,7 @@
 //!   advanced by its increment between sub-steps (operator splitting, error O(h) in a term that
 //!   is bounded by mu2/(gamma + alpha) = 0.33 N).
 
+use config_check::{Checker, Range};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -395,34 +396,8 @@ fn two() -> f64 {
     2.0
 }
 
-/// An actuator configuration that cannot be built.
-#[derive(Debug, Error, Clone, PartialEq)]
-#[error("actuator parameter `{name}` = {value} is invalid: {allowed}")]
-pub struct ActuatorError {
-    /// Parameter name.
-    pub name: &'static str,
-    /// Offending value.
-    pub value: f64,
-    /// What is allowed.
-    pub allowed: &'static str,
-}
-
-fn check(
-    name: &'static str,
-    value: f64,
-    ok: bool,
-    allowed: &'static str,
-) -> Result<(), ActuatorError> {
-    if value.is_finite() && ok {
-        Ok(())
-    } else {
-        Err(ActuatorError {
-            name,
-            value,
-            allowed,
-        })
-    }
-}
+/// An actuator configuration that cannot be built (names the key, the value and the range).
+pub type ActuatorError = config_check::Invalid;
 
 impl ActuatorConfig {
     /// Table 1 dead-zone (m = 1.8, b_l = -3, b_r = 2), no lag, no saturation.
@@ -458,17 +433,22 @@ impl ActuatorConfig {
 
     /// Validate and build the actuator.
     pub fn build(&self) -> Result<Actuator, ActuatorError> {
+        self.build_in(&Checker::new("ActuatorConfig"))
+    }
+
+    /// [`Self::build`], errors named by `c` (file and table).
+    pub fn build_in(&self, c: &Checker<'_>) -> Result<Actuator, ActuatorError> {
         let hyst = |mu1: f64,
                     mu2: f64,
                     gamma: f64,
                     alpha: f64,
                     n: f64|
          -> Result<Hysteresis, ActuatorError> {
-            check("mu1", mu1, mu1 > 0.0, "a finite number > 0")?;
-            check("mu2", mu2, mu2 >= 0.0, "a finite number >= 0")?;
-            check("gamma", gamma, gamma > 0.0, "a finite number > 0")?;
-            check("alpha", alpha, alpha > 0.0, "a finite number > 0")?;
-            check("n", n, n >= 1.0, "a finite number >= 1")?;
+            c.f64("mu1", mu1, Range::above(0.0))?;
+            c.f64("mu2", mu2, Range::at_least(0.0))?;
+            c.f64("gamma", gamma, Range::above(0.0))?;
+            c.f64("alpha", alpha, Range::above(0.0))?;
+            c.f64("n", n, Range::at_least(1.0))?;
             Ok(Hysteresis {
                 mu1,
                 mu2,
@@ -479,9 +459,9 @@ impl ActuatorConfig {
             })
         };
         let dz = |m: f64, b_l: f64, b_r: f64| -> Result<DeadZone, ActuatorError> {
-            check("m", m, m > 0.0, "a finite number > 0")?;
-            check("b_l", b_l, b_l < 0.0, "a finite number < 0")?;
-            check("b_r", b_r, b_r > 0.0, "a finite number > 0")?;
+            c.f64("m", m, Range::above(0.0))?;
+            c.f64("b_l", b_l, Range::below(0.0))?;
+            c.f64("b_r", b_r, Range::above(0.0))?;
             Ok(DeadZone { m, b_l, b_r })
         };
         let (kind, lag_s, saturation_n) = match *self {
@@ -490,7 +470,7 @@ impl ActuatorConfig {
                 lag_s,
                 saturation_n,
             } => {
-                check("k", k, k > 0.0, "a finite number > 0")?;
+                c.f64("k", k, Range::above(0.0))?;
                 (ActuatorKind::Ideal(Ideal { k }), lag_s, saturation_n)
             }
             Self::DeadZone {
@@ -536,22 +516,9 @@ impl ActuatorConfig {
                 saturation_n,
             ),
         };
-        if let Some(tau) = lag_s {
-            check(
-                "lag_s",
-                tau,
-                tau > 0.0,
-                "a finite time constant > 0 s (omit for no lag)",
-            )?;
-        }
-        if let Some(limit) = saturation_n {
-            check(
-                "saturation_n",
-                limit,
-                limit > 0.0,
-                "a finite force limit > 0 N (omit for no saturation)",
-            )?;
-        }
+        // Absent: no lag, no saturation.
+        c.optional("lag_s", lag_s, Range::above(0.0))?;
+        c.optional("saturation_n", saturation_n, Range::above(0.0))?;
         Ok(Actuator {
             kind,
             lag_s,

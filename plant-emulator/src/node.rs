@@ -6,9 +6,9 @@
 //!   returns the frames to send: SprungSensors every cycle, PlantStatus every 10 ms,
 //!   UnsprungMonitor every 100 ms.
 //!
-//! Watchdog: without a valid command for longer than `cmd_timeout_us` (default 10 ms) the
-//! actuator produces zero force and PlantStatus says CMD_TIMEOUT. Force is applied only while
-//! the command's EcuMode is ACTIVE or DEGRADED. A second sender (a conflicting alive-counter
+//! Watchdog: without a valid command for longer than `cmd_timeout_us` (default: the DBC's
+//! ActuatorCommand `E2ETimeoutMs`) the actuator produces zero force and PlantStatus says
+//! CMD_TIMEOUT. Force is applied only while the command's EcuMode is ACTIVE or DEGRADED. A second sender (a conflicting alive-counter
 //! sequence: several CRC-valid commands with counter errors within a short window) sets
 //! FlagSpoofDetected.
 
@@ -24,16 +24,16 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantNodeConfig {
-    /// Bus period \[us\] (SprungSensors cycle, DBC: 1 ms).
+    /// Bus period \[us\]; default SprungSensors' `GenMsgCycleTime`.
     #[serde(default = "d_cycle")]
     pub cycle_us: u64,
-    /// Command watchdog timeout \[us\] (default 10 ms).
+    /// Command watchdog timeout \[us\]; default ActuatorCommand's `E2ETimeoutMs`.
     #[serde(default = "d_timeout")]
     pub cmd_timeout_us: u64,
-    /// PlantStatus period \[us\] (DBC: 10 ms).
+    /// PlantStatus period \[us\]; default its `GenMsgCycleTime`.
     #[serde(default = "d_status")]
     pub status_period_us: u64,
-    /// UnsprungMonitor period \[us\] (DBC: 100 ms).
+    /// UnsprungMonitor period \[us\]; default its `GenMsgCycleTime`.
     #[serde(default = "d_monitor")]
     pub monitor_period_us: u64,
     /// Counter conflicts (CRC-valid commands with a repeated or jumping counter) within
@@ -46,16 +46,16 @@ pub struct PlantNodeConfig {
 }
 
 fn d_cycle() -> u64 {
-    1000
+    SensorSample::SPEC.cycle_time_us()
 }
 fn d_timeout() -> u64 {
-    10_000
+    Command::SPEC.timeout_us()
 }
 fn d_status() -> u64 {
-    10_000
+    PlantStatus::SPEC.cycle_time_us()
 }
 fn d_monitor() -> u64 {
-    100_000
+    UnsprungMonitor::SPEC.cycle_time_us()
 }
 fn d_spoof_conflicts() -> u32 {
     3

@@ -25,6 +25,8 @@ use crate::params::{DamperForm, LiftOff, ParamsError, QuarterCarParams};
 use crate::road::{IsoParams, RoadError, RoadSpec, SineSweep};
 use crate::sensors::SensorConfig;
 use crate::sim::{QuarterCarSim, SimError};
+use can_protocol::{AppMessage as _, Command, SensorSample};
+use config_check::{Checker, Range};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -48,18 +50,9 @@ pub enum ScenarioError {
         /// The TOML error.
         message: String,
     },
-    /// A value is not allowed.
-    #[error("scenario {file}: key `{key}` = {value} is invalid: {allowed}")]
-    Invalid {
-        /// File.
-        file: PathBuf,
-        /// Dotted key.
-        key: String,
-        /// The value as written.
-        value: String,
-        /// What is allowed.
-        allowed: String,
-    },
+    /// A value is not allowed (names file, key, value and what is allowed).
+    #[error("scenario {0}")]
+    Invalid(#[from] config_check::Invalid),
 }
 
 /// Timing mode of the node's shell.
@@ -80,13 +73,13 @@ pub struct TimingSection {
     /// Shell timing mode.
     #[serde(default)]
     pub mode: TimingMode,
-    /// Bus period \[us\] (DBC: 1000).
+    /// Bus period \[us\]; default SprungSensors' `GenMsgCycleTime`.
     #[serde(default = "d_cycle")]
     pub cycle_us: u64,
     /// RK4 sub-steps per bus period.
     #[serde(default = "d_sub")]
     pub substeps: u32,
-    /// Command watchdog \[ms\].
+    /// Command watchdog \[ms\]; default ActuatorCommand's `E2ETimeoutMs`.
     #[serde(default = "d_cmd_timeout")]
     pub cmd_timeout_ms: u64,
     /// Lockstep: how long to wait for the answering command before advancing anyway \[ms\].
@@ -95,13 +88,13 @@ pub struct TimingSection {
 }
 
 fn d_cycle() -> u64 {
-    1000
+    SensorSample::SPEC.cycle_time_us()
 }
 fn d_sub() -> u32 {
     crate::sim::DEFAULT_SUBSTEPS
 }
 fn d_cmd_timeout() -> u64 {
-    10
+    Command::SPEC.timeout_ms.into()
 }
 fn d_lockstep_timeout() -> u64 {
     100
@@ -244,19 +237,10 @@ impl Scenario {
             file: file.clone(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        let invalid = |key: &str, value: String, allowed: &str| ScenarioError::Invalid {
-            file: file.clone(),
-            key: key.to_string(),
-            value,
-            allowed: allowed.to_string(),
-        };
-        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 1e6) {
-            return Err(invalid(
-                "duration_s",
-                raw.duration_s.to_string(),
-                "a number of seconds in (0, 1e6]",
-            ));
-        }
+        let origin = file.display().to_string();
+        let c = Checker::new(&origin);
+        let invalid = |key: &str, value: String, allowed: &str| c.invalid(key, value, allowed);
+        c.f64("duration_s", raw.duration_s, Range::open_closed(0.0, 1e6))?;
         // params
         let ps = &raw.params;
         let mut p = QuarterCarParams::preset(&ps.preset).map_err(|_| {
@@ -298,13 +282,7 @@ impl Scenario {
             }
         })?;
         // actuator
-        let actuator = raw.actuator.build().map_err(|e| {
-            invalid(
-                &format!("actuator.{}", e.name),
-                e.value.to_string(),
-                e.allowed,
-            )
-        })?;
+        let actuator = raw.actuator.build_in(&c.section("actuator"))?;
         // road
         let road = resolve_road(&raw.road, raw.seed)
             .map_err(|(key, value, allowed)| invalid(&format!("road.{key}"), value, &allowed))?;
@@ -341,34 +319,15 @@ impl Scenario {
         })?;
         // timing
         let t = &raw.timing;
-        if !(100..=100_000).contains(&t.cycle_us) {
-            return Err(invalid(
-                "timing.cycle_us",
-                t.cycle_us.to_string(),
-                "a bus period of 100..=100000 us (DBC: 1000)",
-            ));
-        }
-        if !(1..=1000).contains(&t.substeps) {
-            return Err(invalid(
-                "timing.substeps",
-                t.substeps.to_string(),
-                "1..=1000 RK4 sub-steps per bus period",
-            ));
-        }
-        if !(1..=10_000).contains(&t.cmd_timeout_ms) {
-            return Err(invalid(
-                "timing.cmd_timeout_ms",
-                t.cmd_timeout_ms.to_string(),
-                "1..=10000 ms",
-            ));
-        }
-        if !(1..=60_000).contains(&t.lockstep_timeout_ms) {
-            return Err(invalid(
-                "timing.lockstep_timeout_ms",
-                t.lockstep_timeout_ms.to_string(),
-                "1..=60000 ms",
-            ));
-        }
+        let tc = c.section("timing");
+        tc.int("cycle_us", t.cycle_us, Range::closed(100, 100_000))?;
+        tc.int("substeps", t.substeps, Range::closed(1, 1000))?;
+        tc.int("cmd_timeout_ms", t.cmd_timeout_ms, Range::closed(1, 10_000))?;
+        tc.int(
+            "lockstep_timeout_ms",
+            t.lockstep_timeout_ms,
+            Range::closed(1, 60_000),
+        )?;
         let node = PlantNodeConfig {
             cycle_us: t.cycle_us,
             cmd_timeout_us: t.cmd_timeout_ms * 1000,

@@ -15,6 +15,8 @@
 //! metres with `(counts - counts_at_start) / counts_per_metre`, so the plates must be at rest
 //! at their static equilibrium when the bridge starts (the DBC's x1 is a deviation from it).
 
+use can_protocol::{AppMessage as _, Command};
+use config_check::{Checker, Range};
 use serde::Deserialize;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -38,18 +40,9 @@ pub enum CalibrationError {
         /// The parser's message (names the key and line).
         message: String,
     },
-    /// A value outside its allowed range.
-    #[error("calibration {origin}: `{key}` = {value} is out of range; allowed: {allowed}")]
-    OutOfRange {
-        /// File name (or `<string>`).
-        origin: String,
-        /// Dotted key, e.g. `motor.armature_resistance_ohm`.
-        key: String,
-        /// The offending value, as written.
-        value: String,
-        /// The allowed range, in words.
-        allowed: String,
-    },
+    /// A value outside its allowed range (names file, key, value and range).
+    #[error(transparent)]
+    Invalid(#[from] config_check::Invalid),
 }
 
 /// Sign convention of an axis or a drive.
@@ -242,7 +235,8 @@ pub struct LimitCalibration {
     /// How long a current trip keeps the motor off [ms].
     #[serde(default = "default_trip_hold")]
     pub trip_hold_ms: u32,
-    /// No valid command for this long -> motor off [ms] (the DBC's E2ETimeoutMs, 10 ms).
+    /// No valid command for this long -> motor off [ms]; default and maximum the DBC's
+    /// ActuatorCommand `E2ETimeoutMs`.
     #[serde(default = "default_cmd_timeout")]
     pub command_timeout_ms: u32,
 }
@@ -254,7 +248,7 @@ fn default_trip_hold() -> u32 {
     100
 }
 fn default_cmd_timeout() -> u32 {
-    10
+    Command::SPEC.timeout_ms
 }
 
 /// The road plate's servo and its position loop (run by the bridge on both backends).
@@ -399,79 +393,39 @@ fn default_accel_cal() -> AccelCalibration {
     }
 }
 
-/// Collects range checks against one origin.
-struct Checker<'a> {
-    origin: &'a str,
-}
-
-impl Checker<'_> {
-    fn err(&self, key: &str, value: String, allowed: &str) -> CalibrationError {
-        CalibrationError::OutOfRange {
-            origin: self.origin.to_string(),
-            key: key.to_string(),
-            value,
-            allowed: allowed.to_string(),
-        }
-    }
-    /// lo < value <= hi (lo exclusive), finite.
-    fn open_closed(&self, key: &str, v: f64, lo: f64, hi: f64) -> Result<(), CalibrationError> {
-        if v.is_finite() && v > lo && v <= hi {
-            Ok(())
-        } else {
-            Err(self.err(
-                key,
-                format!("{v}"),
-                &format!("greater than {lo} and at most {hi}"),
-            ))
-        }
-    }
-    /// lo <= value <= hi, finite.
-    fn closed(&self, key: &str, v: f64, lo: f64, hi: f64) -> Result<(), CalibrationError> {
-        if v.is_finite() && v >= lo && v <= hi {
-            Ok(())
-        } else {
-            Err(self.err(key, format!("{v}"), &format!("from {lo} to {hi}")))
-        }
-    }
-    fn int(&self, key: &str, v: u64, lo: u64, hi: u64) -> Result<(), CalibrationError> {
-        if (lo..=hi).contains(&v) {
-            Ok(())
-        } else {
-            Err(self.err(key, format!("{v}"), &format!("integer from {lo} to {hi}")))
-        }
-    }
-
-    fn motor(&self, prefix: &str, m: &MotorCalibration) -> Result<(), CalibrationError> {
-        let k = |s: &str| format!("{prefix}.{s}");
-        self.open_closed(
-            &k("torque_constant_nm_per_a"),
-            m.torque_constant_nm_per_a,
-            0.0,
-            10.0,
-        )?;
-        self.open_closed(
-            &k("back_emf_v_s_per_rad"),
-            m.back_emf_v_s_per_rad,
-            0.0,
-            10.0,
-        )?;
-        self.open_closed(
-            &k("armature_resistance_ohm"),
-            m.armature_resistance_ohm,
-            0.0,
-            1000.0,
-        )?;
-        self.open_closed(
-            &k("armature_inductance_h"),
-            m.armature_inductance_h,
-            0.0,
-            1.0,
-        )?;
-        self.open_closed(&k("gear_ratio"), m.gear_ratio, 0.0, 1000.0)?;
-        self.open_closed(&k("gear_efficiency"), m.gear_efficiency, 0.0, 1.0)?;
-        self.open_closed(&k("pinion_radius_m"), m.pinion_radius_m, 0.0, 1.0)?;
-        Ok(())
-    }
+fn check_motor(c: &Checker<'_>, m: &MotorCalibration) -> Result<(), CalibrationError> {
+    c.f64(
+        "torque_constant_nm_per_a",
+        m.torque_constant_nm_per_a,
+        Range::open_closed(0.0, 10.0),
+    )?;
+    c.f64(
+        "back_emf_v_s_per_rad",
+        m.back_emf_v_s_per_rad,
+        Range::open_closed(0.0, 10.0),
+    )?;
+    c.f64(
+        "armature_resistance_ohm",
+        m.armature_resistance_ohm,
+        Range::open_closed(0.0, 1000.0),
+    )?;
+    c.f64(
+        "armature_inductance_h",
+        m.armature_inductance_h,
+        Range::open_closed(0.0, 1.0),
+    )?;
+    c.f64("gear_ratio", m.gear_ratio, Range::open_closed(0.0, 1000.0))?;
+    c.f64(
+        "gear_efficiency",
+        m.gear_efficiency,
+        Range::open_closed(0.0, 1.0),
+    )?;
+    c.f64(
+        "pinion_radius_m",
+        m.pinion_radius_m,
+        Range::open_closed(0.0, 1.0),
+    )?;
+    Ok(())
 }
 
 impl Calibration {
@@ -496,85 +450,93 @@ impl Calibration {
 
     /// Checks every value against its allowed range.
     pub fn validate(&self, origin: &str) -> Result<(), CalibrationError> {
-        let c = Checker { origin };
+        let top = Checker::new(origin);
         let e = &self.encoders;
+        let c = top.section("encoders");
         for (key, v) in [
-            (
-                "encoders.sprung_counts_per_metre",
-                e.sprung_counts_per_metre,
-            ),
-            (
-                "encoders.unsprung_counts_per_metre",
-                e.unsprung_counts_per_metre,
-            ),
-            ("encoders.road_counts_per_metre", e.road_counts_per_metre),
+            ("sprung_counts_per_metre", e.sprung_counts_per_metre),
+            ("unsprung_counts_per_metre", e.unsprung_counts_per_metre),
+            ("road_counts_per_metre", e.road_counts_per_metre),
         ] {
-            c.open_closed(key, v, 0.0, 1e9)?;
+            c.f64(key, v, Range::open_closed(0.0, 1e9))?;
         }
-        c.int(
-            "encoders.counts_per_rev",
-            e.counts_per_rev.into(),
-            1,
-            1 << 24,
-        )?;
-        c.closed(
-            "accelerometer.gravity_mps2",
+        c.int("counts_per_rev", e.counts_per_rev, Range::closed(1, 1 << 24))?;
+        top.section("accelerometer").f64(
+            "gravity_mps2",
             self.accelerometer.gravity_mps2,
-            0.0,
-            20.0,
+            Range::closed(0.0, 20.0),
         )?;
-        c.motor("motor", &self.motor)?;
+        check_motor(&top.section("motor"), &self.motor)?;
         let d = &self.drive;
-        c.open_closed("drive.supply_voltage_v", d.supply_voltage_v, 0.0, 60.0)?;
-        c.closed(
-            "drive.pwm_frequency_hz",
+        let c = top.section("drive");
+        c.f64(
+            "supply_voltage_v",
+            d.supply_voltage_v,
+            Range::open_closed(0.0, 60.0),
+        )?;
+        c.f64(
+            "pwm_frequency_hz",
             d.pwm_frequency_hz,
-            100.0,
-            200_000.0,
+            Range::closed(100.0, 200_000.0),
         )?;
         let l = &self.limits;
-        c.open_closed("limits.current_a", l.current_a, 0.0, 100.0)?;
-        c.open_closed("limits.voltage_v", l.voltage_v, 0.0, d.supply_voltage_v)?;
-        c.open_closed("limits.travel_m", l.travel_m, 0.0, 0.25)?;
-        if !(l.travel_rearm_fraction.is_finite()
-            && l.travel_rearm_fraction > 0.0
-            && l.travel_rearm_fraction < 1.0)
-        {
-            return Err(c.err(
-                "limits.travel_rearm_fraction",
-                format!("{}", l.travel_rearm_fraction),
-                "greater than 0 and less than 1",
-            ));
-        }
-        c.int("limits.trip_hold_ms", l.trip_hold_ms.into(), 1, 60_000)?;
+        let c = top.section("limits");
+        c.f64("current_a", l.current_a, Range::open_closed(0.0, 100.0))?;
+        c.f64(
+            "voltage_v",
+            l.voltage_v,
+            Range::open_closed(0.0, d.supply_voltage_v),
+        )?;
+        c.f64("travel_m", l.travel_m, Range::open_closed(0.0, 0.25))?;
+        c.f64(
+            "travel_rearm_fraction",
+            l.travel_rearm_fraction,
+            Range::open(0.0, 1.0),
+        )?;
+        c.int("trip_hold_ms", l.trip_hold_ms, Range::closed(1, 60_000))?;
         c.int(
-            "limits.command_timeout_ms",
-            l.command_timeout_ms.into(),
-            1,
-            10,
+            "command_timeout_ms",
+            l.command_timeout_ms,
+            Range::closed(1, Command::SPEC.timeout_ms.into()),
         )?;
         let r = &self.road_servo;
-        c.motor("road_servo.motor", &r.motor)?;
-        c.open_closed("road_servo.plate_mass_kg", r.plate_mass_kg, 0.0, 100.0)?;
-        c.open_closed("road_servo.kp_n_per_m", r.kp_n_per_m, 0.0, 1e7)?;
-        c.closed("road_servo.kd_n_s_per_m", r.kd_n_s_per_m, 0.0, 1e5)?;
-        c.open_closed(
-            "road_servo.velocity_filter_hz",
+        let c = top.section("road_servo");
+        check_motor(&c.section("motor"), &r.motor)?;
+        c.f64(
+            "plate_mass_kg",
+            r.plate_mass_kg,
+            Range::open_closed(0.0, 100.0),
+        )?;
+        c.f64("kp_n_per_m", r.kp_n_per_m, Range::open_closed(0.0, 1e7))?;
+        c.f64("kd_n_s_per_m", r.kd_n_s_per_m, Range::closed(0.0, 1e5))?;
+        c.f64(
+            "velocity_filter_hz",
             r.velocity_filter_hz,
-            0.0,
-            450.0,
+            Range::open_closed(0.0, 450.0),
         )?;
-        c.open_closed("road_servo.current_limit_a", r.current_limit_a, 0.0, 100.0)?;
+        c.f64(
+            "current_limit_a",
+            r.current_limit_a,
+            Range::open_closed(0.0, 100.0),
+        )?;
         let s = &self.sim;
-        c.closed("sim.accel_noise_density", s.accel_noise_density, 0.0, 1.0)?;
-        c.open_closed("sim.accel_bandwidth_hz", s.accel_bandwidth_hz, 0.0, 5000.0)?;
-        c.open_closed(
-            "sim.accel_scale_mps2_per_count",
-            s.accel_scale_mps2_per_count,
-            0.0,
-            1.0,
+        let c = top.section("sim");
+        c.f64(
+            "accel_noise_density",
+            s.accel_noise_density,
+            Range::closed(0.0, 1.0),
         )?;
-        c.int("sim.substeps", s.substeps.into(), 1, 1000)?;
+        c.f64(
+            "accel_bandwidth_hz",
+            s.accel_bandwidth_hz,
+            Range::open_closed(0.0, 5000.0),
+        )?;
+        c.f64(
+            "accel_scale_mps2_per_count",
+            s.accel_scale_mps2_per_count,
+            Range::open_closed(0.0, 1.0),
+        )?;
+        c.int("substeps", s.substeps, Range::closed(1, 1000))?;
         Ok(())
     }
 
@@ -620,7 +582,6 @@ mod tests {
                     .encoders
                     .sprung_counts_per_metre;
             for (what, v) in [
-                ("RIG_ENCODER_STEP_M", ecu::config::RIG_ENCODER_STEP_M),
                 ("rig.toml", rig_toml.estimator.position_step_m),
                 (
                     "EcuConfig::rig()",
@@ -651,8 +612,8 @@ mod tests {
             .to_string();
         assert!(e.contains("motor.armature_resistance_ohm"), "{e}");
         assert!(e.contains("-1"), "{e}");
-        assert!(e.contains("greater than 0"), "{e}");
-        assert!(e.contains("x.toml"), "{e}");
+        assert!(e.contains("0 < x <= 1000"), "{e}");
+        assert!(e.starts_with("x.toml: "), "{e}");
     }
 
     #[test]
@@ -660,19 +621,22 @@ mod tests {
         let t = replace("voltage_v = 12.0", "voltage_v = 30.0");
         let e = Calibration::from_toml_str(&t, "x").unwrap_err().to_string();
         assert!(
-            e.contains("limits.voltage_v") && e.contains("at most 15"),
+            e.contains("limits.voltage_v") && e.contains("0 < x <= 15"),
             "{e}"
         );
     }
 
     #[test]
-    fn command_timeout_above_ten_ms_is_refused() {
+    fn command_timeout_above_the_dbc_timeout_is_refused() {
         let t = replace("[limits]", "[limits]\ncommand_timeout_ms = 50");
         let e = Calibration::from_toml_str(&t, "x").unwrap_err().to_string();
-        assert!(
-            e.contains("limits.command_timeout_ms") && e.contains("50"),
-            "{e}"
+        assert_eq!(
+            e,
+            "x: limits.command_timeout_ms = 50: must be in 1 <= x <= 10",
+            "ActuatorCommand's E2ETimeoutMs is 10 ms"
         );
+        let c = Calibration::sim_default();
+        assert_eq!(c.limits.command_timeout_ms, Command::SPEC.timeout_ms);
     }
 
     #[test]

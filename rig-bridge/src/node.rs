@@ -24,10 +24,10 @@ use can_protocol::{
 use plant_emulator::actuator::{Actuator, ActuatorConfig, ActuatorModel as _};
 use plant_emulator::road::{Road, RoadSample};
 
-/// Period of `PlantStatus` [us] (DBC GenMsgCycleTime 10 ms).
-pub const STATUS_PERIOD_US: u64 = 10_000;
-/// Period of `UnsprungMonitor` [us] (DBC GenMsgCycleTime 100 ms).
-pub const MONITOR_PERIOD_US: u64 = 100_000;
+/// Period of `PlantStatus` [us] (DBC `GenMsgCycleTime`).
+pub const STATUS_PERIOD_US: u64 = PlantStatus::SPEC.cycle_time_us();
+/// Period of `UnsprungMonitor` [us] (DBC `GenMsgCycleTime`).
+pub const MONITOR_PERIOD_US: u64 = UnsprungMonitor::SPEC.cycle_time_us();
 
 /// Up to four frames out of one call, no heap.
 #[derive(Debug, Clone, Copy, Default)]

@@ -1,7 +1,8 @@
 //! Bench safety logic (pure, virtual time `now_us`).
 //!
 //! Rules, each reported in the PlantStatus frame:
-//! - no valid actuator command for `command_timeout_ms` (10 ms) -> motor off
+//! - no valid actuator command for `command_timeout_ms` (default: the DBC's ActuatorCommand
+//!   `E2ETimeoutMs`) -> motor off
 //!   (`FlagCmdTimeout`, state CMD_TIMEOUT); it re-enables on the next valid command;
 //! - suspension travel `|x1 - x3|` at or beyond `travel_m` -> motor off (`FlagTravelLimit`)
 //!   until the deflection is back below `travel_rearm_fraction * travel_m`;
