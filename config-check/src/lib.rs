@@ -286,7 +286,8 @@ mod tests {
 
     #[test]
     fn ranges_display_compactly() {
-        assert_eq!(Range::closed(0.001, 1e7).to_string(), "1e-3 <= x <= 1e7");
+        assert_eq!(Range::closed(0.001, 1e7).to_string(), "0.001 <= x <= 1e7");
+        assert_eq!(Range::closed(1e-6, 1e5).to_string(), "1e-6 <= x <= 1e5");
         assert_eq!(Range::open(0.0, 1.0).to_string(), "0 < x < 1");
         assert_eq!(Range::at_least(1u64).to_string(), "x >= 1");
         assert_eq!(Range::above(0.0).to_string(), "x > 0");

@@ -24,7 +24,6 @@
 
 use config_check::{Checker, Range};
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 /// The common interface of every actuator non-linearity, eq (15).
 pub trait ActuatorModel {

@@ -2,7 +2,6 @@
 //! preset or not, is read over the car preset, so a key it leaves out takes `car.toml`'s value.
 
 use super::{ConfigError, EcuConfig};
-use serde::Deserialize as _;
 
 /// A shipped configuration: name, file (the origin in errors) and text.
 #[derive(Debug, Clone, Copy)]
@@ -74,9 +73,10 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 pub fn parse(text: &str, origin: &str) -> Result<EcuConfig, ConfigError> {
     let mut base = table(CAR.text, CAR.file)?;
     merge(&mut base, table(text, origin)?);
-    EcuConfig::deserialize(base).map_err(|e| ConfigError::Parse {
+    // Without the text, toml names the table of a bad key on a second line ("in `controller`").
+    toml::Value::Table(base).try_into().map_err(|e| ConfigError::Parse {
         path: origin.to_string(),
-        message: e.to_string().trim_end().to_string(),
+        message: e.to_string().trim_end().replace('\n', " "),
     })
 }
 
