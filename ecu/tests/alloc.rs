@@ -4,20 +4,24 @@ use can_protocol::{RxFrame, Sender, SensorSample};
 use ecu::config::EcuConfig;
 use ecu::node::EcuNode;
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
-    // Count only on the measuring thread (libtest's own threads allocate meanwhile).
+    // Count only on the measuring thread, in a counter of its own (libtest's threads and the
+    // other test allocate meanwhile).
     static ON: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static ALLOCS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
 }
 
 fn count() {
     if ON.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        let _ = ALLOCS.try_with(|n| n.set(n.get() + 1));
     }
+}
+
+fn allocs() -> u64 {
+    ALLOCS.with(|n| n.get())
 }
 
 unsafe impl GlobalAlloc for Counting {
@@ -42,9 +46,9 @@ static A: Counting = Counting;
 fn steady_state_allocations(cfg: &EcuConfig) -> (u64, u64) {
     // Sanity: the counter does count on this thread.
     ON.with(|c| c.set(true));
-    let probe = ALLOCS.load(Ordering::Relaxed);
+    let probe = allocs();
     std::hint::black_box(vec![1u8; 16]);
-    assert!(ALLOCS.load(Ordering::Relaxed) > probe);
+    assert!(allocs() > probe);
     ON.with(|c| c.set(false));
     let mut node = EcuNode::new(cfg);
     let mut tx = Sender::<SensorSample>::new();
@@ -64,14 +68,14 @@ fn steady_state_allocations(cfg: &EcuConfig) -> (u64, u64) {
     for k in 0..200 {
         cycle(k, &mut node); // reach ACTIVE
     }
-    let before = ALLOCS.load(Ordering::Relaxed);
+    let before = allocs();
     ON.with(|c| c.set(true));
     for k in 200..10_200 {
         cycle(k, &mut node);
     }
     ON.with(|c| c.set(false));
     (
-        ALLOCS.load(Ordering::Relaxed) - before,
+        allocs() - before,
         node.counters().commands,
     )
 }

@@ -42,7 +42,7 @@ fn bad_configs_fail_with_a_clear_message() {
         (
             "out of range",
             "[controller]\nk1 = -5.0\n",
-            &["controller.k1", "-5", "allowed"],
+            &["bad.toml: controller.k1 = -5: must be in 0 <= x <= 10000"],
         ),
         (
             "wrong type",
