@@ -297,7 +297,9 @@ mod tests {
 
     #[test]
     fn sections_nest_and_integers_widen() {
-        let c = Checker::new("x.toml").section("road_servo").section("motor");
+        let c = Checker::new("x.toml")
+            .section("road_servo")
+            .section("motor");
         let e = c.int("n", 0u32, Range::closed(1, 5)).unwrap_err();
         assert_eq!(e.key, "road_servo.motor.n");
         assert_eq!(e.value, "0");

@@ -74,10 +74,7 @@ fn steady_state_allocations(cfg: &EcuConfig) -> (u64, u64) {
         cycle(k, &mut node);
     }
     ON.with(|c| c.set(false));
-    (
-        allocs() - before,
-        node.counters().commands,
-    )
+    (allocs() - before, node.counters().commands)
 }
 
 #[test]

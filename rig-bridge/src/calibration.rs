@@ -460,7 +460,11 @@ impl Calibration {
         ] {
             c.f64(key, v, Range::open_closed(0.0, 1e9))?;
         }
-        c.int("counts_per_rev", e.counts_per_rev, Range::closed(1, 1 << 24))?;
+        c.int(
+            "counts_per_rev",
+            e.counts_per_rev,
+            Range::closed(1, 1 << 24),
+        )?;
         top.section("accelerometer").f64(
             "gravity_mps2",
             self.accelerometer.gravity_mps2,
@@ -631,8 +635,7 @@ mod tests {
         let t = replace("[limits]", "[limits]\ncommand_timeout_ms = 50");
         let e = Calibration::from_toml_str(&t, "x").unwrap_err().to_string();
         assert_eq!(
-            e,
-            "x: limits.command_timeout_ms = 50: must be in 1 <= x <= 10",
+            e, "x: limits.command_timeout_ms = 50: must be in 1 <= x <= 10",
             "ActuatorCommand's E2ETimeoutMs is 10 ms"
         );
         let c = Calibration::sim_default();

@@ -50,11 +50,10 @@ pub fn find(name: &str) -> Result<&'static Preset, ConfigError> {
 }
 
 fn table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
-    text.parse::<toml::Table>()
-        .map_err(|e| ConfigError::Parse {
-            path: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })
+    text.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
+        path: origin.to_string(),
+        message: e.to_string().trim_end().to_string(),
+    })
 }
 
 /// `over`'s keys replace `base`'s; tables present in both are merged key by key.
@@ -74,10 +73,12 @@ pub fn parse(text: &str, origin: &str) -> Result<EcuConfig, ConfigError> {
     let mut base = table(CAR.text, CAR.file)?;
     merge(&mut base, table(text, origin)?);
     // Without the text, toml names the table of a bad key on a second line ("in `controller`").
-    toml::Value::Table(base).try_into().map_err(|e| ConfigError::Parse {
-        path: origin.to_string(),
-        message: e.to_string().trim_end().replace('\n', " "),
-    })
+    toml::Value::Table(base)
+        .try_into()
+        .map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })
 }
 
 impl EcuConfig {
@@ -201,7 +202,10 @@ mod tests {
     #[test]
     fn unknown_preset_lists_the_names() {
         let e = EcuConfig::preset("truck").unwrap_err().to_string();
-        assert!(e.contains("truck") && e.contains("car, car-as-printed, rig"), "{e}");
+        assert!(
+            e.contains("truck") && e.contains("car, car-as-printed, rig"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -57,7 +57,11 @@ impl EcuConfig {
         k.f64("S", c.s, Range::closed(0.0, 1e4))?;
         k.f64("w", c.w, Range::closed(1e-3, 1e7))?;
         k.f64("d1_lead_s", c.d1_lead_s, Range::closed(0.0, dt))?;
-        k.f64("observer_damping", c.observer_damping, Range::closed(0.05, 10.0))?;
+        k.f64(
+            "observer_damping",
+            c.observer_damping,
+            Range::closed(0.05, 10.0),
+        )?;
         let nyquist_rad_s = 0.5 * std::f64::consts::TAU / dt;
         k.f64(
             "observer_hop_rad_s",
@@ -77,7 +81,11 @@ impl EcuConfig {
         )?;
         k.f64("skyhook_c", c.skyhook_c, Range::closed(0.0, 1e6))?;
         k.f64("gain_ratio_min", c.gain_ratio_min, Range::closed(0.01, 1.0))?;
-        k.f64("gain_ratio_max", c.gain_ratio_max, Range::closed(1.0, 100.0))?;
+        k.f64(
+            "gain_ratio_max",
+            c.gain_ratio_max,
+            Range::closed(1.0, 100.0),
+        )?;
         let e = &self.estimator;
         let s = top.section("estimator");
         s.f64(
@@ -85,7 +93,11 @@ impl EcuConfig {
             e.differentiator_hz,
             Range::closed(0.1, 0.5e6 / self.period_us as f64),
         )?;
-        s.f64("position_step_m", e.position_step_m, Range::closed(0.0, 1e-2))?;
+        s.f64(
+            "position_step_m",
+            e.position_step_m,
+            Range::closed(0.0, 1e-2),
+        )?;
         s.f64(
             "accel_noise_density",
             e.accel_noise_density,
@@ -115,7 +127,11 @@ impl EcuConfig {
         )?;
         let s = &self.supervisor;
         let v = top.section("supervisor");
-        v.int("init_good_frames", s.init_good_frames, Range::closed(1, 10_000))?;
+        v.int(
+            "init_good_frames",
+            s.init_good_frames,
+            Range::closed(1, 10_000),
+        )?;
         v.int("max_hold_cycles", s.max_hold_cycles, Range::closed(0, 100))?;
         v.int(
             "t_safe_us",
