@@ -20,7 +20,7 @@ use can_protocol::{AppMessage, CanFrame, RxFrame, SensorSample};
 use can_transport::{BusConfig, CanTx, InprocBus};
 
 /// The nominal loop period \[us\]: the DBC's cycle time of the sensor frame.
-pub const SENSOR_CYCLE_US: u64 = SensorSample::SPEC.cycle_time_ms as u64 * 1000;
+pub const SENSOR_CYCLE_US: u64 = SensorSample::SPEC.cycle_time_us();
 
 /// The plant half of the loop (the quarter-car emulator, or a simulated bench behind the rig
 /// bridge). Frames out are pushed into `out`, which the harness clears before each call.
