@@ -1,5 +1,5 @@
 //! Issue 5's acceptance values, asserted on the real stack (plant node and ECU node over the
-//! in-process bus, lockstep) and on the ideal path. Thresholds are the issue's floors.
+//! in-process bus, lockstep) and on the ideal path. Each floor sits just below the value measured (given beside it, with the goal).
 use suspension::cli::ActuatorArg;
 use suspension::closed_loop::{self, ControllerChoice, PathChoice, RunResult};
 use suspension::paper::{self, PaperRow};
@@ -107,8 +107,9 @@ fn ideal_path_road1_ldo_smc_matches_table2() {
     }
 }
 
+/// Measured 1.450x (dead-zone) and 1.361x (hysteresis); goal 1.2x (issue 16).
 #[test]
-fn stack_with_noise_free_sensors_is_within_1_6x_of_ideal() {
+fn stack_with_noise_free_sensors_is_within_1_47x_of_ideal() {
     for act in [ActuatorArg::DeadZone, ActuatorArg::Hysteresis] {
         let ideal = run(
             ControllerChoice::LdoSmc,
@@ -125,13 +126,15 @@ fn stack_with_noise_free_sensors_is_within_1_6x_of_ideal() {
             Some(0.0),
         );
         let ratio = stack.metrics.rms_accel_mps2 / ideal.metrics.rms_accel_mps2;
-        assert!(ratio <= 1.6, "{act:?}: stack/ideal RMS = {ratio:.3}");
+        assert!(ratio <= 1.47, "{act:?}: stack/ideal RMS = {ratio:.3}");
     }
 }
 
+/// Road 1 measured 94.0 % / 94.0 % (dead-zone / hysteresis; goal 95 %, issue 5's floor 90 %);
+/// paper road 2, seed 1, measured 79.8 % / 80.2 % (goal 85 %).
 #[test]
-fn stack_with_default_sensors_cuts_rms_by_90pct_and_keeps_rsd_rtf_below_1() {
-    for road in ["bump-dip", "paper-road-2"] {
+fn stack_with_default_sensors_cuts_road1_by_93_5pct_road2_by_79_5pct_and_keeps_rsd_rtf_below_1() {
+    for (road, floor) in [("bump-dip", 0.935), ("paper-road-2", 0.795)] {
         let passive = run(
             ControllerChoice::Passive,
             ActuatorArg::DeadZone,
@@ -142,9 +145,12 @@ fn stack_with_default_sensors_cuts_rms_by_90pct_and_keeps_rsd_rtf_below_1() {
         for act in [ActuatorArg::DeadZone, ActuatorArg::Hysteresis] {
             let r = run(ControllerChoice::LdoSmc, act, road, PathChoice::Stack, None);
             let cut = 1.0 - r.metrics.rms_accel_mps2 / passive.metrics.rms_accel_mps2;
-            if road == "bump-dip" {
-                assert!(cut >= 0.90, "{road} {act:?}: cut {:.1} %", 100.0 * cut);
-            }
+            assert!(
+                cut >= floor,
+                "{road} {act:?}: cut {:.1} % < {:.1} %",
+                100.0 * cut,
+                100.0 * floor
+            );
             assert!(
                 r.extras.max_abs_rsd < 1.0,
                 "{road} {act:?}: |RSD| {}",

@@ -12,8 +12,9 @@ fn check_safety(r: &RideRow) {
     );
 }
 
+/// Measured 94.0 % (dead-zone) and 94.0 % (hysteresis); goal 95 % (issue 16), issue 5's floor 90 %.
 #[test]
-fn road1_default_sensors_cut_at_least_90_percent() {
+fn road1_default_sensors_cut_at_least_93_5_percent() {
     for act in [
         ActuatorConfig::paper_dead_zone(),
         ActuatorConfig::paper_hysteresis(),
@@ -26,15 +27,16 @@ fn road1_default_sensors_cut_at_least_90_percent() {
             "road 1 {act:?}: passive {:.4} stack {:.5} cut {c:.2} %",
             p.rms_accel_mps2, s.row.rms_accel_mps2
         );
-        assert!(c >= 90.0, "cut {c:.2} % < 90 %");
+        assert!(c >= 93.5, "cut {c:.2} % < 93.5 %");
         assert_eq!(s.counters.rejected_frames, 0);
         assert_eq!(s.transitions, 1, "INIT -> ACTIVE only");
         check_safety(&s.row);
     }
 }
 
+/// Measured 1.450x (dead-zone) and 1.361x (hysteresis); goal 1.2x (issue 16).
 #[test]
-fn road1_noise_free_sensors_within_1_6x_of_ideal_path() {
+fn road1_noise_free_sensors_within_1_47x_of_ideal_path() {
     for act in [
         ActuatorConfig::paper_dead_zone(),
         ActuatorConfig::paper_hysteresis(),
@@ -48,13 +50,15 @@ fn road1_noise_free_sensors_within_1_6x_of_ideal_path() {
             "noise-free {act:?}: ideal {:.5} stack {:.5} ratio {ratio:.3}",
             ideal.rms_accel_mps2, s.row.rms_accel_mps2
         );
-        assert!(ratio <= 1.6, "ratio {ratio:.3} > 1.6");
+        assert!(ratio <= 1.47, "ratio {ratio:.3} > 1.47");
         check_safety(&s.row);
     }
 }
 
+/// Mean over seeds 1-3, measured 80.6 % (dead-zone) and 81.0 % (hysteresis); goal 85 %
+/// (`paper_road_2_goal_85_percent`).
 #[test]
-fn paper_road_2_cut_and_safety() {
+fn paper_road_2_mean_cut_at_least_80_percent_and_rsd_rtf_below_1() {
     use plant_emulator::road::IsoParams;
     for act in [
         ActuatorConfig::paper_dead_zone(),
@@ -77,9 +81,7 @@ fn paper_road_2_cut_and_safety() {
         }
         let mean = cuts.iter().sum::<f64>() / cuts.len() as f64;
         println!("paper road 2 mean cut {mean:.2} %");
-        // Issue 5 asks to report this cut (goal 85 %, see `paper_road_2_goal_85_percent`);
-        // here: the active suspension must clearly beat passive.
-        assert!(mean >= 50.0, "mean cut {mean:.2} %");
+        assert!(mean >= 80.0, "mean cut {mean:.2} % < 80 %");
     }
 }
 
@@ -193,7 +195,7 @@ fn position_only_differentiator_is_far_worse_than_the_shipped_estimator() {
 /// The rig configuration (Section 6 values, `config/rig.toml`) on the rig plant and road 3,
 /// with the bench's 39 um encoder.
 #[test]
-fn rig_config_on_the_rig_plant() {
+fn rig_config_on_the_rig_plant_cuts_hysteresis_93_5_and_dead_zone_57_5_percent() {
     let cfg = EcuConfig::load(std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/ecu/config/rig.toml"
@@ -214,13 +216,12 @@ fn rig_config_on_the_rig_plant() {
             "rig {act:?}: passive {:.4} stack {:.5} cut {c:.1} % rms_v {:.2}",
             p.rms_accel_mps2, s.row.rms_accel_mps2, s.row.rms_v
         );
-        // Issue 7's floor for hysteresis; the dead-zone with the law alone is a known
-        // shortfall (58 %; rig.toml's [actuator_compensation] reaches 93 %). With the DBC's
-        // 2 um step in the estimator instead of the encoder's 39 um, hysteresis fell to 78 %.
+        // Measured: hysteresis 93.7 % (issue 7's floor 90 %), dead-zone with the law alone
+        // 58.2 % (a known shortfall, goal 90 %; rig.toml's [actuator_compensation] is the fix).
         let floor = if matches!(act, ActuatorConfig::Hysteresis { .. }) {
-            90.0
+            93.5
         } else {
-            50.0
+            57.5
         };
         assert!(c > floor, "{act:?}: cut {c:.1} % <= {floor} %");
         check_safety(&s.row);

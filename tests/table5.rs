@@ -1,8 +1,8 @@
 //! Table 5 through the stack: the `ecu` crate's EcuNode (rig preset) <-> the bridge node on
-//! the simulated bench, over the in-process bus in lockstep, road 3, 15 s.
+//! the simulated bench, through the lockstep harness, road 3, 15 s.
 //!
 //! Acceptance (issue 7): RMS sprung-acceleration cut against passive >= 90 % with the
-//! dead-zone and with the hysteresis. The threshold is a floor and is never loosened.
+//! dead-zone and with the hysteresis; each test's floor sits just below the measured value.
 
 use std::sync::OnceLock;
 use suspension::table5::{rig_ecu_config, rms_reduction, run, Case, Options, Row};
@@ -23,21 +23,23 @@ fn cut(case: Case) -> f64 {
     rms_reduction(row(Case::Passive), row(case))
 }
 
+/// Measured 93.5 %; issue 7's floor 90 %.
 #[test]
-fn hysteresis_cuts_rms_acceleration_by_at_least_90_percent() {
+fn hysteresis_cuts_rms_acceleration_by_at_least_93_percent() {
     let c = cut(Case::Hysteresis);
-    assert!(c >= 0.90, "hysteresis RMS cut {:.1} % < 90 %", 100.0 * c);
+    assert!(c >= 0.93, "hysteresis RMS cut {:.1} % < 93 %", 100.0 * c);
 }
 
 /// The dead-zone row with the ECU's dead-zone inverse after the unchanged law (Section 6's
 /// gains; `[actuator_compensation] kind = "dead-zone-inverse"` with the emulated dead-zone's
-/// m = 1.8, [-3, 2], width corrected on line). It assumes the dead-zone is known.
+/// m = 1.8, [-3, 2], width corrected on line). It assumes the dead-zone is known. Measured
+/// 92.7 %; issue 7's floor 90 %.
 #[test]
-fn dead_zone_with_inverse_cuts_rms_acceleration_by_at_least_90_percent() {
+fn dead_zone_with_inverse_cuts_rms_acceleration_by_at_least_92_5_percent() {
     let c = cut(Case::DeadZoneInverse);
     assert!(
-        c >= 0.90,
-        "dead-zone (with inverse) RMS cut {:.1} % < 90 %",
+        c >= 0.925,
+        "dead-zone (with inverse) RMS cut {:.1} % < 92.5 %",
         100.0 * c
     );
 }
@@ -101,7 +103,7 @@ fn the_bench_stays_inside_its_limits_and_every_command_is_accepted() {
 /// narrow and wide. Measured 87.9 % / 87.3 % with the on-line width correction (fixed
 /// inverse: 76.4 % / 38.7 %).
 #[test]
-fn the_inverse_with_bounds_20_percent_off_keeps_85_percent() {
+fn the_inverse_with_bounds_20_percent_off_keeps_87_percent() {
     use ecu::config::CompensationKind;
     use suspension::table5::run_case;
     let opts = Options::default();
@@ -117,8 +119,8 @@ fn the_inverse_with_bounds_20_percent_off_keeps_85_percent() {
         let c = rms_reduction(row(Case::Passive), &r);
         println!("bounds x{scale}: cut {:.1} %", 100.0 * c);
         assert!(
-            c >= 0.85,
-            "bounds x{scale}: RMS cut {:.1} % < 85 %",
+            c >= 0.87,
+            "bounds x{scale}: RMS cut {:.1} % < 87 %",
             100.0 * c
         );
     }
