@@ -56,7 +56,10 @@ def parse_tables(text):
             continue
         nums = [None if v == "-" else float(v) for v in vals]
         if label.startswith("ratio"):
-            out[table][f"{last} | {label}"] = nums
+            # "ratio stack/paper" follows the paper, stack and ideal rows of one case
+            path = label.split()[1].split("/")[0]
+            base = re.sub(r"\s*\([^)]*\)$", "", last)
+            out[table][f"{base} ({path}) | {label}"] = nums
         else:
             out[table][label] = nums; last = label
     return out
@@ -72,7 +75,10 @@ ideal_rr = {a: t2[f"{a} LDO-SMC (ideal) | ratio ideal/paper"] for a in ("Dead-zo
 ideal_other = max(abs(r[i] - 1) for r in ideal_rr.values() for i in range(3, 8))
 nf = {a: rms(f"nf-{a}.json") / rms(f"ideal-{a}.json") for a in ("dead-zone", "hysteresis")}
 sweep = [l for l in rd("sweep.txt").splitlines()[1:] if l.strip()]
-sweep_cells = [(l[:40].strip(), l[40:].split()) for l in sweep]
+# cell label, then: actuator, passive RMS, LDO RMS, cut %, max|RSD|, peak RTF, acceptance...
+SWEEP_ROW = re.compile(r"^(.*?)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(-?[\d.]+)\s+([\d.]+)\s+([\d.]+)\s+(.*)$")
+sweep_cells = [(m.group(1).strip(), ["", *m.groups()[1:7], m.group(8).split()[-1]])
+               for m in (SWEEP_ROW.match(l) for l in sweep) if m]
 acc = [float(v[4]) for _, v in sweep_cells if v[-1] != "-"]
 max_rsd = max([abs(r[5]) for t in T.values() for k, r in t.items() if "ratio" not in k and r[5] is not None]
               + [float(v[5]) for _, v in sweep_cells])

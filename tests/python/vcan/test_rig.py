@@ -26,7 +26,7 @@ ECU config: ecu/config/rig.toml (Section 6's values) with two keys set for this 
 tier does for car.toml (canlib/rig.py): max_frame_age_us raised to the tier's VM value and
 sched_fifo_priority to the tier's. T_safe, the estimator's position_step_m (checked to be the
 bench's encoder step, 1 / sprung_counts_per_metre of the calibration, as
-rig_bridge::table5::rig_ecu_config tells the in-process ECU) and every controller value are
+suspension::table5::rig_ecu_config tells the in-process ECU) and every controller value are
 rig.toml's. CANTEST_RIG_ECU_CONFIG=<file> runs another config and
 CANTEST_RIG_LOCKSTEP_TIMEOUT_MS another timeout (diagnostics).
 """
@@ -62,10 +62,10 @@ START_WAIT_S = 120  # the bridge's wait for the ECU's first answer (the VM loads
 TOLERANCE = 0.01
 FLOOR = 0.90  # issue 7: RMS cut against passive
 OUT = ARTIFACTS / "vcan" / "test_rig"
-# tables --rig row labels (rig_bridge::table5::Case::label) and the bridge's --actuator names
+# tables --rig row labels (suspension::table5::Case::label) and the bridge's --actuator names
 CASES = {"passive": "Passive", "dead-zone": "Dead-zone LDO-SMC", "hysteresis": "Hysteresis LDO-SMC",
          "dead-zone-inverse": "Dead-zone + inverse"}
-# tables --rig columns in order (rig_bridge::table5::format_rows) -> RideRow field
+# tables --rig columns in order (suspension::table5::format_rows) -> RideRow field
 COLUMNS = [("peak accel", "peak_accel_mps2"), ("RMS accel", "rms_accel_mps2"), ("peak v", "peak_v"),
            ("RMS v", "rms_v"), ("peak xi", "peak_rsd"), ("peak psi", "peak_rtf"), ("RMS psi", "rms_rtf")]
 
