@@ -2,7 +2,7 @@
 //!
 //! The paper's quarter car (eqs (1)-(10)), its non-ideal actuator (eqs (11)-(15)), the roads
 //! (eqs (45), (46)), the sensors, the ride metrics (eqs (16)-(18)) as pure code, and a sans-IO
-//! CAN node around them. Read `../shared/paper-notes.md` for the misprints the presets fix.
+//! CAN node around them. The `car` preset fixes two misprints of the paper's Table 1 ([`params`]).
 //!
 //! Quick start (the ideal-path / sampled-path physics without CAN):
 //! ```

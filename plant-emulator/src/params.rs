@@ -1,6 +1,6 @@
 //! Quarter-car parameters (Table 1, Table 4) and their presets.
 //!
-//! See `../shared/paper-notes.md` for the two misprints of Table 1 that the `car` preset fixes:
+//! Table 1 carries two misprints that the `car` preset fixes:
 //! the rattle-space limit `x_r` (0.015 m printed, 0.15 m reproduces the RSD values) and the
 //! tyre damping `b_t` (14500 N s/m printed, about 145 N s/m reproduces the passive rows).
 
