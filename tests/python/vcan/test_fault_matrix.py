@@ -142,8 +142,11 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
                 plant_ms = wall_ms
                 what = f"{plant_ms:.1f} ms"
             note = f"{note}; plant CMD_TIMEOUT after {what}" if note else f"plant CMD_TIMEOUT after {what}"
-            if plant_ms / 1e3 > T_CMD + PLANT_STATUS_PERIOD + 1e-9:
-                problems.append(f"plant CMD_TIMEOUT after {what} > {(T_CMD + PLANT_STATUS_PERIOD) * 1e3:.0f}")
+            # The plant checks its watchdog once per cycle and reports it in the next status
+            # frame: the timeout, then up to one cycle, then up to one status period.
+            bound = T_CMD + CYCLE + PLANT_STATUS_PERIOD
+            if plant_ms / 1e3 > bound + 1e-9:
+                problems.append(f"plant CMD_TIMEOUT after {what} > {bound * 1e3:.0f}")
     # 5. no crash
     allow_exit = allow_exit or {}
     for name, codes in rig.exits.items():
