@@ -76,6 +76,6 @@ pub use e2e::{
 pub use frame::{CanFrame, RxFrame};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
 pub use views::{
-    AppMessage, Command, EcuMode, EcuStats, EcuStatus, PlantState, PlantStatus, Received, Receiver,
-    Sender, SensorSample, UnsprungMonitor,
+    AppMessage, Command, EcuMode, EcuSafety, EcuStats, EcuStatus, PlantState, PlantStatus,
+    Received, Receiver, SafetyReason, Sender, SensorSample, UnsprungMonitor,
 };

@@ -84,6 +84,28 @@ enum_u8!(
     }
 );
 
+enum_u8!(
+    /// Why the ECU last entered SAFE or FAULT (VAL_ table of `EcuSafety.SafetyReason`).
+    SafetyReason {
+        /// Not in SAFE for a reason (ACTIVE, DEGRADED, INIT).
+        None = 0,
+        /// No good sensor frame within T_safe.
+        SensorTimeout = 1,
+        /// A plausibility check failed on a well-formed sensor frame.
+        ImplausibleSensor = 2,
+        /// A second sender on the sensor id.
+        SecondSender = 3,
+        /// ACTIVE/DEGRADED flapping above the allowed rate.
+        StateFlapping = 4,
+        /// The CAN controller went bus-off.
+        BusOff = 5,
+        /// Orderly stop.
+        Shutdown = 6,
+        /// Non-finite computation (FAULT).
+        NonFinite = 7,
+    }
+);
+
 fn enum_raw(v: f64) -> Option<u8> {
     u8::try_from(v as i64).ok()
 }
@@ -225,6 +247,85 @@ impl AppMessage for EcuStatus {
     }
 }
 
+/// `EcuSafety`: ECU -> all every 10 ms: the safety monitors (docs/SAFETY.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EcuSafety {
+    /// Why SAFE (or FAULT) was last entered.
+    pub reason: SafetyReason,
+    /// Encoder and accelerometer disagree (innovation test).
+    pub flag_innovation: bool,
+    /// A sensor value changed faster than the car can move.
+    pub flag_rate_of_change: bool,
+    /// The accelerometer value is frozen.
+    pub flag_frozen: bool,
+    /// The command stayed saturated too long.
+    pub flag_saturation_sustained: bool,
+    /// A second sender on the sensor id.
+    pub flag_second_sender: bool,
+    /// ACTIVE/DEGRADED flapping.
+    pub flag_flapping: bool,
+    /// CAN controller error-passive or warning.
+    pub flag_error_passive: bool,
+    /// CAN controller bus-off.
+    pub flag_bus_off: bool,
+    /// Encoder innovation statistic (saturated to the DBC range on encode).
+    pub innovation_position: f64,
+    /// Accelerometer innovation statistic (saturated to the DBC range on encode).
+    pub innovation_accel: f64,
+    /// Counter conflicts in the second-sender window.
+    pub sender_conflicts: u8,
+    /// CAN error frames since start, mod 256.
+    pub error_frames: u8,
+    /// Controller restarts since start, mod 256.
+    pub bus_restarts: u8,
+    /// Plausibility detections since start, mod 256.
+    pub plausibility_trips: u8,
+}
+
+impl AppMessage for EcuSafety {
+    const SPEC: &'static MessageSpec = m::EcuSafety::SPEC;
+    fn write_payload(&self, payload: &mut [u8]) -> Result<(), SignalError> {
+        let mut msg = m::EcuSafety::zeroed();
+        msg.set_safety_reason_phys_saturating(f64::from(u8::from(self.reason)))?;
+        msg.set_flag_innovation_phys_saturating(b(self.flag_innovation))?;
+        msg.set_flag_rate_of_change_phys_saturating(b(self.flag_rate_of_change))?;
+        msg.set_flag_frozen_phys_saturating(b(self.flag_frozen))?;
+        msg.set_flag_saturation_sustained_phys_saturating(b(self.flag_saturation_sustained))?;
+        msg.set_flag_second_sender_phys_saturating(b(self.flag_second_sender))?;
+        msg.set_flag_flapping_phys_saturating(b(self.flag_flapping))?;
+        msg.set_flag_error_passive_phys_saturating(b(self.flag_error_passive))?;
+        msg.set_flag_bus_off_phys_saturating(b(self.flag_bus_off))?;
+        msg.set_innovation_position_phys_saturating(self.innovation_position)?;
+        msg.set_innovation_accel_phys_saturating(self.innovation_accel)?;
+        msg.set_sender_conflicts_phys_saturating(f64::from(self.sender_conflicts))?;
+        msg.set_error_frames_phys_saturating(f64::from(self.error_frames))?;
+        msg.set_bus_restarts_phys_saturating(f64::from(self.bus_restarts))?;
+        msg.set_plausibility_trips_phys_saturating(f64::from(self.plausibility_trips))?;
+        copy(payload, msg.raw());
+        Ok(())
+    }
+    fn decode_unchecked(payload: &[u8]) -> Option<Self> {
+        let msg = m::EcuSafety::try_from(payload).ok()?;
+        Some(Self {
+            reason: SafetyReason::from_raw(enum_raw(msg.safety_reason_phys())?)?,
+            flag_innovation: msg.flag_innovation_phys() != 0.0,
+            flag_rate_of_change: msg.flag_rate_of_change_phys() != 0.0,
+            flag_frozen: msg.flag_frozen_phys() != 0.0,
+            flag_saturation_sustained: msg.flag_saturation_sustained_phys() != 0.0,
+            flag_second_sender: msg.flag_second_sender_phys() != 0.0,
+            flag_flapping: msg.flag_flapping_phys() != 0.0,
+            flag_error_passive: msg.flag_error_passive_phys() != 0.0,
+            flag_bus_off: msg.flag_bus_off_phys() != 0.0,
+            innovation_position: msg.innovation_position_phys(),
+            innovation_accel: msg.innovation_accel_phys(),
+            sender_conflicts: msg.sender_conflicts_phys() as u8,
+            error_frames: msg.error_frames_phys() as u8,
+            bus_restarts: msg.bus_restarts_phys() as u8,
+            plausibility_trips: msg.plausibility_trips_phys() as u8,
+        })
+    }
+}
+
 /// `EcuStats`: ECU -> all every 100 ms. Counters saturate at 65535 on encode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct EcuStats {
@@ -285,6 +386,12 @@ pub struct PlantStatus {
     pub rejected_commands: u8,
     /// Deadline misses since start, mod 256.
     pub deadline_misses: u8,
+    /// CAN controller error-passive or warning in the last period.
+    pub flag_error_passive: bool,
+    /// CAN controller bus-off.
+    pub flag_bus_off: bool,
+    /// CAN error frames since start, mod 256.
+    pub error_frames: u8,
 }
 
 impl AppMessage for PlantStatus {
@@ -302,6 +409,9 @@ impl AppMessage for PlantStatus {
         msg.set_flag_deadline_miss_phys_saturating(b(self.flag_deadline_miss))?;
         msg.set_rejected_commands_phys_saturating(f64::from(self.rejected_commands))?;
         msg.set_deadline_misses_phys_saturating(f64::from(self.deadline_misses))?;
+        msg.set_flag_error_passive_phys_saturating(b(self.flag_error_passive))?;
+        msg.set_flag_bus_off_phys_saturating(b(self.flag_bus_off))?;
+        msg.set_error_frames_phys_saturating(f64::from(self.error_frames))?;
         copy(payload, msg.raw());
         Ok(())
     }
@@ -319,6 +429,9 @@ impl AppMessage for PlantStatus {
             flag_deadline_miss: msg.flag_deadline_miss_phys() != 0.0,
             rejected_commands: msg.rejected_commands_phys() as u8,
             deadline_misses: msg.deadline_misses_phys() as u8,
+            flag_error_passive: msg.flag_error_passive_phys() != 0.0,
+            flag_bus_off: msg.flag_bus_off_phys() != 0.0,
+            error_frames: msg.error_frames_phys() as u8,
         })
     }
 }
@@ -484,6 +597,12 @@ mod tests {
                 assert_eq!(norm(&format!("{e:?}")), norm(label));
             }
         }
+        let t = val_table(m::EcuSafety::SPEC, "SafetyReason");
+        assert_eq!(t.len(), SafetyReason::ALL.len());
+        for (v, label) in t {
+            let e = SafetyReason::from_raw(v as u8).unwrap();
+            assert_eq!(norm(&format!("{e:?}")), norm(label));
+        }
         let t = val_table(m::PlantStatus::SPEC, "PlantState");
         assert_eq!(t.len(), PlantState::ALL.len());
         for (v, label) in t {
@@ -608,11 +727,36 @@ mod tests {
             flag_deadline_miss: true,
             rejected_commands: 3,
             deadline_misses: 250,
+            flag_error_passive: true,
+            flag_bus_off: false,
+            error_frames: 17,
         };
         let f = ps.encode_with_counter(1).unwrap();
         assert_eq!(
             PlantStatus::decode_unchecked(embedded_can::Frame::data(&f)),
             Some(ps)
+        );
+        let sf = EcuSafety {
+            reason: SafetyReason::SecondSender,
+            flag_innovation: true,
+            flag_rate_of_change: false,
+            flag_frozen: true,
+            flag_saturation_sustained: false,
+            flag_second_sender: true,
+            flag_flapping: false,
+            flag_error_passive: true,
+            flag_bus_off: false,
+            innovation_position: 12.5,
+            innovation_accel: 0.5,
+            sender_conflicts: 9,
+            error_frames: 200,
+            bus_restarts: 2,
+            plausibility_trips: 1,
+        };
+        let f = sf.encode_with_counter(4).unwrap();
+        assert_eq!(
+            EcuSafety::decode_unchecked(embedded_can::Frame::data(&f)),
+            Some(sf)
         );
         let es = EcuStats {
             state_transitions: 1,

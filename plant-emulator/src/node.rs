@@ -389,6 +389,9 @@ impl PlantNode {
             flag_deadline_miss: self.period_deadline_miss,
             rejected_commands: (self.stats.commands_rejected % 256) as u8,
             deadline_misses: (self.stats.deadline_misses % 256) as u8,
+            flag_error_passive: false,
+            flag_bus_off: false,
+            error_frames: 0,
         }
     }
 

@@ -440,6 +440,9 @@ impl BridgeNode {
             flag_deadline_miss: self.deadline_miss_in_period,
             rejected_commands: (self.rejected_total & 0xFF) as u8,
             deadline_misses: (self.deadline_misses & 0xFF) as u8,
+            flag_error_passive: false,
+            flag_bus_off: false,
+            error_frames: 0,
         }
     }
 
