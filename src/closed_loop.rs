@@ -148,6 +148,11 @@ pub struct EcuSummary {
     pub tx_dropped: u64,
     /// Commands saturated.
     pub saturated: u64,
+    /// Safety-monitor detections (plausibility, second sender, flapping; each holds SAFE):
+    /// a clean run's false alarms.
+    pub safety_alarms: u32,
+    /// The largest values the plausibility monitor's checks saw.
+    pub monitor_peaks: ecu::monitor::Peaks,
     /// Commands rate limited.
     pub rate_limited: u64,
     /// Final supervisor mode.
@@ -308,8 +313,15 @@ fn ecu_summary(ecu: &EcuNode) -> EcuSummary {
         tx_dropped: c.tx_dropped,
         saturated: c.saturated,
         rate_limited: c.rate_limited,
+        safety_alarms: safety_alarms(ecu),
+        monitor_peaks: *ecu.monitor().peaks(),
         final_mode: mode_name(ecu.mode()),
     }
+}
+
+/// Monitor detections of a run (plausibility, second sender, flapping): each holds SAFE.
+pub fn safety_alarms(ecu: &EcuNode) -> u32 {
+    ecu.supervisor().hold_events()
 }
 
 fn plant_summary(plant: &PlantNode, wire_frames: u64, tx_dropped: u64) -> PlantSummary {

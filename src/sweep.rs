@@ -34,6 +34,10 @@ pub struct Cell {
     pub peak_rtf: f64,
     /// Final ECU mode.
     pub final_mode: &'static str,
+    /// Safety-monitor detections in the LDO-SMC run (false alarms: the roads are clean).
+    pub safety_alarms: u32,
+    /// The plausibility monitor's peaks in the LDO-SMC run.
+    pub monitor_peaks: ecu::monitor::Peaks,
 }
 
 type Modifier = Box<dyn Fn(&mut RunSpec) + Send + Sync>;
@@ -217,6 +221,8 @@ pub fn run_sweep(full: bool, accel_noise: f64, seed: u64) -> Result<Vec<Cell>> {
             max_abs_rsd: active.extras.max_abs_rsd,
             peak_rtf: active.metrics.peak_rtf,
             final_mode: active.ecu.map(|e| e.final_mode).unwrap_or("-"),
+            safety_alarms: active.ecu.map_or(0, |e| e.safety_alarms),
+            monitor_peaks: active.ecu.map(|e| e.monitor_peaks).unwrap_or_default(),
         })
     })
 }
@@ -224,7 +230,7 @@ pub fn run_sweep(full: bool, accel_noise: f64, seed: u64) -> Result<Vec<Cell>> {
 /// The sweep as a text table.
 pub fn render(cells: &[Cell]) -> String {
     let mut s = format!(
-        "{:<40}{:>12}{:>12}{:>12}{:>9}{:>9}{:>9}  {}\n",
+        "{:<40}{:>12}{:>12}{:>12}{:>9}{:>9}{:>9}{:>8}  {}\n",
         "cell (controller parameters unchanged)",
         "actuator",
         "passive RMS",
@@ -232,6 +238,7 @@ pub fn render(cells: &[Cell]) -> String {
         "cut %",
         "max|RSD|",
         "peak RTF",
+        "alarms",
         "acceptance"
     );
     for c in cells {
@@ -243,7 +250,7 @@ pub fn render(cells: &[Cell]) -> String {
             format!(">= {ACCEPTANCE_CUT_PCT} %: FAIL")
         };
         s.push_str(&format!(
-            "{:<40}{:>12}{:>12.4}{:>12.5}{:>9.1}{:>9.3}{:>9.3}  {}\n",
+            "{:<40}{:>12}{:>12.4}{:>12.5}{:>9.1}{:>9.3}{:>9.3}{:>8}  {}\n",
             c.name,
             c.actuator,
             c.passive_rms,
@@ -251,8 +258,39 @@ pub fn render(cells: &[Cell]) -> String {
             c.cut_pct,
             c.max_abs_rsd,
             c.peak_rtf,
+            c.safety_alarms,
             verdict
         ));
     }
+    s.push_str(&render_monitor_margins(cells));
     s
+}
+
+/// The false alarms over the grid and how close its clean runs came to each plausibility
+/// threshold (the car preset's; cells with other sensors run the same monitor).
+pub fn render_monitor_margins(cells: &[Cell]) -> String {
+    let alarms: u32 = cells.iter().map(|c| c.safety_alarms).sum();
+    let max = |f: fn(&ecu::monitor::Peaks) -> f64| {
+        cells
+            .iter()
+            .map(|c| f(&c.monitor_peaks))
+            .fold(0.0, f64::max)
+    };
+    let m = ecu::config::EcuConfig::car().monitor;
+    format!(
+        "safety monitor over {} LDO-SMC runs: {alarms} false alarms; largest values seen vs the \
+         car thresholds: averaged innovation (NIS) {:.1} / {}, position rate {:.3} / {} m/s, \
+         accel step {:.2} / {} m/s^2, identical accel run {:.0} / {} frames, saturation {:.0} / {} ms\n",
+        cells.len(),
+        max(|p| p.nis_position.max(p.nis_accel)),
+        m.innovation_threshold,
+        max(|p| p.position_rate_mps),
+        m.max_position_rate_mps,
+        max(|p| p.accel_step_mps2),
+        m.max_accel_step_mps2,
+        max(|p| f64::from(p.frozen_frames)),
+        m.frozen_frames,
+        max(|p| p.saturated_us as f64 * 1e-3),
+        m.saturation_max_ms,
+    )
 }

@@ -66,6 +66,7 @@ pub mod messages {
 
 pub mod e2e;
 pub mod frame;
+pub mod sender_check;
 pub mod spec;
 pub mod views;
 
@@ -74,6 +75,7 @@ pub use e2e::{
     Verdict,
 };
 pub use frame::{CanFrame, RxFrame};
+pub use sender_check::{SecondSenderDetector, SenderCheckConfig};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
 pub use views::{
     AppMessage, Command, EcuMode, EcuSafety, EcuStats, EcuStatus, PlantState, PlantStatus,

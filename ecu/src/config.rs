@@ -16,7 +16,8 @@ pub mod validate;
 
 pub use schema::{
     ActuatorCompensationConfig, CompensationKind, ControllerConfig, ControllerKind, EcuConfig,
-    EstimatorConfig, EstimatorKind, LimitsConfig, ObserverKind, RealtimeConfig, SupervisorToml,
+    EstimatorConfig, EstimatorKind, LimitsConfig, MonitorToml, ObserverKind, RealtimeConfig,
+    SupervisorToml,
 };
 
 use std::path::Path;

@@ -80,6 +80,13 @@ impl Estimator for AnyEstimator {
             Self::Kinematic(k) => k.reinit(y),
         }
     }
+    fn innovation(&self) -> crate::estimator::Innovation {
+        match self {
+            Self::Kalman(k) => k.innovation(),
+            Self::Differentiator(d) => d.innovation(),
+            Self::Kinematic(k) => k.innovation(),
+        }
+    }
     fn name(&self) -> &'static str {
         match self {
             Self::Kalman(k) => k.name(),

@@ -24,6 +24,18 @@ pub struct Measurement {
     pub accel_mps2: f64,
 }
 
+/// Normalised innovation squared (NIS) of the last update, per measured channel: the squared
+/// difference between a measurement and its prediction over the predicted variance. A
+/// consistent sensor pair gives about 1 on average; a stuck, offset or noisy sensor gives more.
+/// `None` for a channel the estimator does not predict.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Innovation {
+    /// Encoder channel.
+    pub position_nis: Option<f64>,
+    /// Accelerometer channel.
+    pub accel_nis: Option<f64>,
+}
+
 /// A state estimator run once per ECU period.
 pub trait Estimator {
     /// Updates with the sample taken at `t_k`; `v_applied` is the command that was applied
@@ -35,6 +47,10 @@ pub trait Estimator {
     fn reinit(&mut self, y: &Measurement) -> ControllerInput;
     /// Short name for logs.
     fn name(&self) -> &'static str;
+    /// The innovation of the last [`Estimator::update`] (none by default: no prediction).
+    fn innovation(&self) -> Innovation {
+        Innovation::default()
+    }
 }
 
 /// Paper's position-only velocity: high-pass filter of the position, corner `wc` [rad/s].
@@ -148,6 +164,9 @@ pub struct Kalman {
     z: VZ,
     filtered: bool,
     kinematic: bool,
+    /// Predicted innovation variances (position, accel), steady state.
+    s_diag: [f64; 2],
+    nis: Innovation,
 }
 
 /// Matrix exponential by scaling and squaring with a Taylor series, written out because it
@@ -249,8 +268,10 @@ impl Kalman {
         // Riccati iteration (a priori covariance), Joseph form.
         let mut pm = MZ::identity() * 1e-2;
         let mut k = KZ::zeros();
+        let mut s_diag = [r[(0, 0)], r[(1, 1)]];
         for _ in 0..200_000 {
             let s = h * pm * h.transpose() + r;
+            s_diag = [s[(0, 0)], s[(1, 1)]];
             let Some(si) = s.try_inverse() else { break };
             let kn = pm * h.transpose() * si;
             let ikh = MZ::identity() - kn * h;
@@ -273,6 +294,8 @@ impl Kalman {
             z: VZ::zeros(),
             filtered,
             kinematic: m.kinematic,
+            s_diag,
+            nis: Innovation::default(),
         }
     }
 
@@ -302,6 +325,10 @@ impl Estimator for Kalman {
         let yv = Vector2::new(y.position_m, y.accel_mps2);
         let innov = yv - self.h * pred - Vector2::new(0.0, self.d_acc * v_applied);
         self.z = pred + self.k * innov;
+        self.nis = Innovation {
+            position_nis: Some(innov[0] * innov[0] / self.s_diag[0]),
+            accel_nis: Some(innov[1] * innov[1] / self.s_diag[1]),
+        };
         self.output(v_applied)
     }
     fn predict(&mut self, v_applied: f64) {
@@ -320,6 +347,9 @@ impl Estimator for Kalman {
     fn name(&self) -> &'static str {
         "kalman"
     }
+    fn innovation(&self) -> Innovation {
+        self.nis
+    }
 }
 
 /// Steady-state Kalman filter of the sprung-mass kinematics with the accelerometer as the
@@ -337,6 +367,9 @@ pub struct KinematicKalman {
     x1: f64,
     x2: f64,
     accel: f64,
+    /// Predicted variance of the position innovation [m^2], steady state.
+    s_pos: f64,
+    nis: Innovation,
 }
 
 impl KinematicKalman {
@@ -374,6 +407,8 @@ impl KinematicKalman {
             x1: 0.0,
             x2: 0.0,
             accel: 0.0,
+            s_pos: p[(0, 0)] + r,
+            nis: Innovation::default(),
         }
     }
     /// Steady-state gains (position innovation -> x1, x2).
@@ -388,6 +423,7 @@ impl Estimator for KinematicKalman {
         let x1p = self.x1 + self.dt * self.x2 + 0.5 * self.dt * self.dt * a;
         let x2p = self.x2 + self.dt * a;
         let innov = y.position_m - x1p;
+        self.nis.position_nis = Some(innov * innov / self.s_pos);
         self.x1 = x1p + self.k[0] * innov;
         self.x2 = x2p + self.k[1] * innov;
         self.accel = a;
@@ -413,6 +449,9 @@ impl Estimator for KinematicKalman {
     }
     fn name(&self) -> &'static str {
         "kinematic-kalman"
+    }
+    fn innovation(&self) -> Innovation {
+        self.nis
     }
 }
 

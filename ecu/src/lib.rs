@@ -48,6 +48,7 @@ pub mod config;
 pub mod controller;
 pub mod core;
 pub mod estimator;
+pub mod monitor;
 pub mod node;
 #[cfg(feature = "shell")]
 pub mod shell;

@@ -5,30 +5,35 @@
 //! - [`EcuNode::on_tick`]: deadline watchdog (a cycle without a good frame: hold at most K
 //!   cycles, SAFE after T_safe), EcuStatus every 10 ms, EcuStats every 100 ms.
 //!
+//! - Safety monitors (docs/SAFETY.md): every frame's E2E verdict feeds the second-sender
+//!   detector, every accepted frame the plausibility monitor; a detection holds the supervisor
+//!   in SAFE and ramps the force to zero; `EcuSafety` every 10 ms says why.
+//!
 //! A command is only ever computed from the frame that was just accepted; no heap per cycle.
 
 use crate::config::EcuConfig;
 use crate::controller::ControlOutput;
 use crate::core::EcuCore;
-use crate::estimator::Measurement;
+use crate::estimator::{Estimator as _, Measurement};
+use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, EcuStats, EcuStatus, Receiver, RxFrame, Sender,
-    SensorSample,
+    AppMessage, CanFrame, Command, EcuMode, EcuSafety, EcuStats, EcuStatus, Receiver, RxFrame,
+    SafetyReason, SecondSenderDetector, Sender, SensorSample,
 };
 use embedded_can::Frame as _;
 
-/// Up to 4 outgoing frames, no heap.
+/// Up to 8 outgoing frames, no heap.
 #[derive(Debug, Clone, Copy)]
 pub struct Outgoing {
-    frames: [CanFrame; 4],
+    frames: [CanFrame; 8],
     len: usize,
 }
 
 impl Outgoing {
     fn new() -> Self {
         Self {
-            frames: [CanFrame::zeroed(Command::SPEC.can_id(), 0); 4],
+            frames: [CanFrame::zeroed(Command::SPEC.can_id(), 0); 8],
             len: 0,
         }
     }
@@ -86,6 +91,8 @@ pub struct NodeCounters {
     pub saturated: u64,
     /// Rate-limited commands.
     pub rate_limited: u64,
+    /// Commands sent while ramping the force to zero in SAFE.
+    pub ramp_commands: u64,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -107,6 +114,14 @@ pub struct EcuNode {
     tx_cmd: Sender<Command>,
     tx_status: Sender<EcuStatus>,
     tx_stats: Sender<EcuStats>,
+    tx_safety: Sender<EcuSafety>,
+    monitor: PlausibilityMonitor,
+    sender: Option<SecondSenderDetector>,
+    /// Command decrement per frame of the SAFE ramp (`None`: a step to zero).
+    ramp_step: Option<f64>,
+    /// The ramp's current command while it runs.
+    ramp_v: Option<f64>,
+    next_safety_us: Option<u64>,
     period_us: u64,
     slack_us: u64,
     max_age_us: u64,
@@ -142,6 +157,12 @@ impl EcuNode {
             tx_cmd: Sender::new(),
             tx_status: Sender::new(),
             tx_stats: Sender::new(),
+            tx_safety: Sender::new(),
+            monitor: PlausibilityMonitor::new(cfg.monitor_settings()),
+            sender: cfg.sender_check().map(SecondSenderDetector::new),
+            ramp_step: cfg.safe_ramp_per_s().map(|r| r * cfg.dt()),
+            ramp_v: None,
+            next_safety_us: None,
             period_us: cfg.period_us,
             slack_us: cfg.supervisor.deadline_slack_us,
             max_age_us: cfg.supervisor.max_frame_age_us,
@@ -181,6 +202,37 @@ impl EcuNode {
     pub fn core(&self) -> &EcuCore {
         &self.core
     }
+    /// The plausibility monitor.
+    pub fn monitor(&self) -> &PlausibilityMonitor {
+        &self.monitor
+    }
+    /// The second-sender detector (`None`: configured off).
+    pub fn sender_detector(&self) -> Option<&SecondSenderDetector> {
+        self.sender.as_ref()
+    }
+
+    /// A monitor detected `r`: SAFE is held; entering it now starts the ramp from `v_from`.
+    fn hold(&mut self, r: SafetyReason, v_from: f64) {
+        if self.sup.hold(r) {
+            self.ramp_v = self.ramp_step.map(|_| v_from).filter(|v| *v != 0.0);
+        }
+    }
+
+    /// The next command of the SAFE ramp (0 once it has run out or without one).
+    fn ramp_next(&mut self) -> f64 {
+        let (Some(v), Some(step)) = (self.ramp_v, self.ramp_step) else {
+            self.ramp_v = None;
+            return 0.0;
+        };
+        let next = if v.abs() <= step {
+            0.0
+        } else {
+            v - step.copysign(v)
+        };
+        self.ramp_v = (next != 0.0).then_some(next);
+        self.counters.ramp_commands += 1;
+        next
+    }
 
     fn command(&mut self, mode: EcuMode, v: f64) -> Option<CanFrame> {
         let cmd = Command {
@@ -213,6 +265,14 @@ impl EcuNode {
         // in step: a stale frame skipped before the check would make the next, fresh frame
         // look like a counter jump and be rejected too.
         let r = self.rx.receive(rx.frame.data(), rx.t_us);
+        if let Some(d) = &mut self.sender {
+            if d.on_frame(r.check.verdict, rx.t_us) {
+                let v = self.core.v_applied();
+                self.hold(SafetyReason::SecondSender, v);
+            } else {
+                self.sup.release(SafetyReason::SecondSender);
+            }
+        }
         if now_us.saturating_sub(rx.t_us) > self.max_age_us {
             self.counters.stale_frames += 1;
             self.counters.rejected_frames += 1;
@@ -240,7 +300,9 @@ impl EcuNode {
         }
         if action.reinit {
             self.core.reinit(&y);
+            self.monitor.on_estimator_reinit();
         }
+        let v_prev = self.core.v_applied();
         match self.core.step(&y, action.apply) {
             Some(o) => {
                 self.last_out = o.control;
@@ -252,8 +314,27 @@ impl EcuNode {
                     self.flags.rate_limited = true;
                     self.counters.rate_limited += 1;
                 }
-                let v = if action.apply { o.applied.v } else { 0.0 };
-                out.extend(self.command(action.mode, v));
+                let verdict = self.monitor.on_frame(
+                    &y,
+                    self.core.estimator.innovation(),
+                    o.applied.saturated,
+                    rx.t_us,
+                );
+                if verdict.tripped.is_some() {
+                    self.hold(SafetyReason::ImplausibleSensor, v_prev);
+                } else if verdict.released {
+                    self.sup.release(SafetyReason::ImplausibleSensor);
+                }
+                if self.sup.state() == EcuMode::Safe {
+                    // Never the command computed from this frame: the ramp (or 0), which eq (32)
+                    // and the estimator then see as applied.
+                    let v = self.ramp_next();
+                    self.core.set_applied(v);
+                    out.extend(self.command(EcuMode::Safe, v));
+                } else {
+                    let v = if action.apply { o.applied.v } else { 0.0 };
+                    out.extend(self.command(action.mode, v));
+                }
             }
             None => {
                 self.non_finite = true;
@@ -271,6 +352,7 @@ impl EcuNode {
         if self.next_status_us.is_none() {
             self.next_status_us = Some(now_us);
             self.next_stats_us = Some(now_us);
+            self.next_safety_us = Some(now_us);
         }
         // Missed cycles (at most a few per tick: never loop without bound on a time jump).
         let mut n = 0;
@@ -305,6 +387,7 @@ impl EcuNode {
         }
         if let Some(MissAction::Zero(mode)) = self.sup.check_timeout(now_us) {
             self.core.set_applied(0.0);
+            self.ramp_v = None;
             out.extend(self.command(mode, 0.0));
         }
         if let Some(next) = due(&mut self.next_status_us, now_us, STATUS_PERIOD_US) {
@@ -316,6 +399,12 @@ impl EcuNode {
         if let Some(next) = due(&mut self.next_stats_us, now_us, STATS_PERIOD_US) {
             self.next_stats_us = Some(next);
             if let Some(f) = self.stats_frame() {
+                out.push(f);
+            }
+        }
+        if let Some(next) = due(&mut self.next_safety_us, now_us, SAFETY_PERIOD_US) {
+            self.next_safety_us = Some(next);
+            if let Some(f) = self.safety_frame() {
                 out.push(f);
             }
         }
@@ -331,6 +420,7 @@ impl EcuNode {
             self.sup.safe_deadline_us(),
             self.next_status_us,
             self.next_stats_us,
+            self.next_safety_us,
         ]
         .into_iter()
         .flatten()
@@ -361,7 +451,43 @@ impl EcuNode {
         if let Some(f) = self.stats_frame() {
             out.push(f);
         }
+        if let Some(f) = self.safety_frame() {
+            out.push(f);
+        }
         out
+    }
+
+    /// The current EcuSafety view (flags of the running status period; the monitors' latched
+    /// detections).
+    pub fn safety(&self) -> EcuSafety {
+        let failed = self.monitor.period_failed();
+        let (nis_pos, nis_acc) = self.monitor.statistics();
+        let holds = self.sup.holds();
+        let sender = self.sender.as_ref();
+        EcuSafety {
+            reason: self.sup.reason(),
+            flag_innovation: failed.contains(Check::Innovation),
+            flag_rate_of_change: failed.contains(Check::RateOfChange),
+            flag_frozen: failed.contains(Check::Frozen),
+            flag_saturation_sustained: failed.contains(Check::SaturationSustained),
+            flag_second_sender: sender.is_some_and(|d| d.detected())
+                || holds.contains(SafetyReason::SecondSender),
+            flag_flapping: holds.contains(SafetyReason::StateFlapping),
+            flag_error_passive: false,
+            flag_bus_off: false,
+            innovation_position: finite_or_zero(nis_pos),
+            innovation_accel: finite_or_zero(nis_acc),
+            sender_conflicts: sender.map_or(0, |d| d.conflicts_in_window().min(255) as u8),
+            error_frames: 0,
+            bus_restarts: 0,
+            plausibility_trips: (self.monitor.trips() % 256) as u8,
+        }
+    }
+
+    fn safety_frame(&mut self) -> Option<CanFrame> {
+        let s = self.safety();
+        self.monitor.take_period_failed();
+        self.tx_safety.encode(&s).ok()
     }
 
     /// The current EcuStatus view (flags of the running status period).
@@ -410,6 +536,8 @@ impl EcuNode {
 pub const STATUS_PERIOD_US: u64 = EcuStatus::SPEC.cycle_time_us();
 /// EcuStats period [us] (DBC `GenMsgCycleTime`).
 pub const STATS_PERIOD_US: u64 = EcuStats::SPEC.cycle_time_us();
+/// EcuSafety period [us] (DBC `GenMsgCycleTime`).
+pub const SAFETY_PERIOD_US: u64 = EcuSafety::SPEC.cycle_time_us();
 
 /// If `next` is due at `now`, the following due time (phase kept; after a long gap, restarted).
 fn due(next: &mut Option<u64>, now: u64, period: u64) -> Option<u64> {

@@ -4,10 +4,14 @@
 //! INIT --N good frames--> ACTIVE --missed/invalid frame--> DEGRADED --good frame--> ACTIVE
 //! ACTIVE/DEGRADED/INIT --no good sensor frame for T_safe--> SAFE --M consecutive good--> ACTIVE
 //! any --non-finite output--> FAULT (latched until restart)
+//! any but FAULT --monitor hold (implausible sensor, second sender, flapping, bus-off)--> SAFE
 //! ```
 //! In DEGRADED the last command is held for at most K missed cycles, then 0 is commanded.
+//! A monitor hold keeps SAFE until the monitor that set it clears it (docs/SAFETY.md); only then
+//! do the M good frames count. ACTIVE <-> DEGRADED flapping faster than the configured rate is
+//! itself a hold (a second sender that loses half its frames to E2E looks like this).
 
-use can_protocol::EcuMode;
+use can_protocol::{EcuMode, SafetyReason};
 
 /// Supervisor tuning (from [`crate::config`], validated there; T_safe defaults to the DBC's
 /// SprungSensors `E2ETimeoutMs`).
@@ -21,6 +25,32 @@ pub struct SupervisorConfig {
     pub t_safe_us: u64,
     /// M: consecutive good frames to leave SAFE.
     pub recover_good_frames: u32,
+    /// ACTIVE -> DEGRADED transitions per [`FLAP_WINDOW_US`] above which the supervisor holds
+    /// SAFE ([`SafetyReason::StateFlapping`]); 0 = not checked.
+    pub max_degrades_per_window: u32,
+    /// Time without flapping that clears the flapping hold [us].
+    pub flap_clear_us: u64,
+}
+
+/// The window over which ACTIVE -> DEGRADED transitions are counted [us].
+pub const FLAP_WINDOW_US: u64 = 100_000;
+
+/// Why SAFE is held: one bit per monitor (cleared by that monitor only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Holds(u8);
+
+impl Holds {
+    fn bit(r: SafetyReason) -> u8 {
+        1 << u8::from(r)
+    }
+    /// Whether `r` holds SAFE.
+    pub fn contains(self, r: SafetyReason) -> bool {
+        self.0 & Self::bit(r) != 0
+    }
+    /// No hold.
+    pub fn is_empty(self) -> bool {
+        self.0 == 0
+    }
 }
 
 /// What the node must do with a good sensor frame.
@@ -57,6 +87,12 @@ pub struct Supervisor {
     transitions: u32,
     matrix: [[u32; 5]; 5],
     timed_out: bool,
+    reason: SafetyReason,
+    holds: Holds,
+    flap_window_start_us: u64,
+    flap_count: u32,
+    last_flap_us: Option<u64>,
+    hold_events: u32,
 }
 
 fn idx(m: EcuMode) -> usize {
@@ -76,6 +112,12 @@ impl Supervisor {
             transitions: 0,
             matrix: [[0; 5]; 5],
             timed_out: false,
+            reason: SafetyReason::None,
+            holds: Holds::default(),
+            flap_window_start_us: 0,
+            flap_count: 0,
+            last_flap_us: None,
+            hold_events: 0,
         }
     }
     /// Current state.
@@ -103,6 +145,66 @@ impl Supervisor {
         &self.cfg
     }
 
+    /// Why SAFE (or FAULT) was last entered; `None` once ACTIVE again.
+    pub fn reason(&self) -> SafetyReason {
+        self.reason
+    }
+    /// Holds set since start (each monitor detection counts once until released).
+    pub fn hold_events(&self) -> u32 {
+        self.hold_events
+    }
+    /// The monitor holds keeping SAFE.
+    pub fn holds(&self) -> Holds {
+        self.holds
+    }
+
+    /// A monitor detected `r`: SAFE (from any state but FAULT), held until [`Self::release`].
+    /// Returns whether SAFE was entered now (the node then ramps the force to zero).
+    pub fn hold(&mut self, r: SafetyReason) -> bool {
+        if !self.holds.contains(r) {
+            self.hold_events += 1;
+        }
+        self.holds.0 |= Holds::bit(r);
+        self.good_run = 0;
+        if matches!(self.state, EcuMode::Fault | EcuMode::Safe) {
+            return false;
+        }
+        self.go(EcuMode::Safe);
+        self.reason = r;
+        true
+    }
+
+    /// The monitor that set `r` sees clean data again: the hold is lifted (SAFE is left after
+    /// M good frames once no hold is left).
+    pub fn release(&mut self, r: SafetyReason) {
+        self.holds.0 &= !Holds::bit(r);
+    }
+
+    fn note_degrade(&mut self, now_us: u64) {
+        if self.cfg.max_degrades_per_window == 0 {
+            return;
+        }
+        if now_us.saturating_sub(self.flap_window_start_us) >= FLAP_WINDOW_US {
+            self.flap_window_start_us = now_us;
+            self.flap_count = 0;
+        }
+        self.flap_count += 1;
+        if self.flap_count > self.cfg.max_degrades_per_window {
+            self.last_flap_us = Some(now_us);
+            self.hold(SafetyReason::StateFlapping);
+        }
+    }
+
+    /// Lifts the flapping hold once no flapping was seen for `flap_clear_us`.
+    fn check_flapping_clear(&mut self, now_us: u64) {
+        if let Some(t) = self.last_flap_us {
+            if now_us.saturating_sub(t) >= self.cfg.flap_clear_us {
+                self.last_flap_us = None;
+                self.release(SafetyReason::StateFlapping);
+            }
+        }
+    }
+
     fn go(&mut self, to: EcuMode) {
         if to != self.state {
             self.matrix[idx(self.state)][idx(to)] += 1;
@@ -116,7 +218,12 @@ impl Supervisor {
         self.last_good_us = Some(now_us);
         self.started_us.get_or_insert(now_us);
         self.held = 0;
-        self.good_run = self.good_run.saturating_add(1);
+        self.check_flapping_clear(now_us);
+        self.good_run = if self.holds.is_empty() {
+            self.good_run.saturating_add(1)
+        } else {
+            0
+        };
         let (mode, apply, reinit) = match self.state {
             EcuMode::Init if self.good_run >= self.cfg.init_good_frames => {
                 self.go(EcuMode::Active);
@@ -131,6 +238,7 @@ impl Supervisor {
             EcuMode::Safe if self.good_run >= self.cfg.recover_good_frames => {
                 self.go(EcuMode::Active);
                 self.timed_out = false;
+                self.reason = SafetyReason::None;
                 (EcuMode::Active, true, true)
             }
             EcuMode::Safe => (EcuMode::Safe, false, false),
@@ -145,10 +253,11 @@ impl Supervisor {
 
     /// A sensor frame rejected by the E2E check (or stale): breaks the good run; ACTIVE ->
     /// DEGRADED. The command for the cycle is handled by [`Supervisor::on_missed_cycle`].
-    pub fn on_bad_frame(&mut self, _now_us: u64) {
+    pub fn on_bad_frame(&mut self, now_us: u64) {
         self.good_run = 0;
         if self.state == EcuMode::Active {
             self.go(EcuMode::Degraded);
+            self.note_degrade(now_us);
         }
     }
 
@@ -160,7 +269,13 @@ impl Supervisor {
         }
         match self.state {
             EcuMode::Active | EcuMode::Degraded => {
-                self.go(EcuMode::Degraded);
+                if self.state == EcuMode::Active {
+                    self.go(EcuMode::Degraded);
+                    self.note_degrade(now_us);
+                    if self.state == EcuMode::Safe {
+                        return MissAction::Zero(EcuMode::Safe);
+                    }
+                }
                 self.held += 1;
                 if self.held <= self.cfg.max_hold_cycles {
                     MissAction::Hold
@@ -201,6 +316,7 @@ impl Supervisor {
             self.go(EcuMode::Safe);
             self.good_run = 0;
             self.timed_out = true;
+            self.reason = SafetyReason::SensorTimeout;
             return Some(MissAction::Zero(EcuMode::Safe));
         }
         None
@@ -209,12 +325,14 @@ impl Supervisor {
     /// Internal error (non-finite output): FAULT, latched.
     pub fn on_fault(&mut self) {
         self.go(EcuMode::Fault);
+        self.reason = SafetyReason::NonFinite;
     }
 
     /// Orderly stop (SIGTERM): SAFE.
     pub fn on_shutdown(&mut self) {
         if self.state != EcuMode::Fault {
             self.go(EcuMode::Safe);
+            self.reason = SafetyReason::Shutdown;
         }
     }
 }
@@ -229,6 +347,8 @@ mod tests {
             max_hold_cycles: 2,
             t_safe_us: 5000,
             recover_good_frames: 4,
+            max_degrades_per_window: 5,
+            flap_clear_us: 50_000,
         })
     }
 
@@ -352,6 +472,59 @@ mod tests {
         assert_eq!(s.check_timeout(0), None);
         assert_eq!(s.check_timeout(5000), None);
         assert_eq!(s.check_timeout(5001), Some(MissAction::Zero(EcuMode::Safe)));
+    }
+
+    #[test]
+    fn a_hold_keeps_safe_until_released_then_m_good_frames() {
+        let mut s = active();
+        assert!(s.hold(SafetyReason::ImplausibleSensor));
+        assert_eq!(s.state(), EcuMode::Safe);
+        assert_eq!(s.reason(), SafetyReason::ImplausibleSensor);
+        assert!(!s.hold(SafetyReason::SecondSender), "already SAFE");
+        for k in 0..50 {
+            assert_eq!(s.on_good_frame(10_000 + k * 1000).mode, EcuMode::Safe);
+        }
+        s.release(SafetyReason::ImplausibleSensor);
+        for k in 0..10 {
+            assert_eq!(s.on_good_frame(60_000 + k * 1000).mode, EcuMode::Safe);
+        }
+        s.release(SafetyReason::SecondSender);
+        for k in 0..3 {
+            assert_eq!(s.on_good_frame(70_000 + k * 1000).mode, EcuMode::Safe);
+        }
+        assert_eq!(s.on_good_frame(73_000).mode, EcuMode::Active);
+        assert_eq!(s.reason(), SafetyReason::None);
+    }
+
+    #[test]
+    fn flapping_above_the_rate_holds_safe_until_it_stops() {
+        let mut s = active();
+        let mut t = 3000;
+        for _ in 0..6 {
+            s.on_bad_frame(t);
+            s.on_good_frame(t + 500);
+            t += 1000;
+        }
+        assert_eq!(s.state(), EcuMode::Safe, "6 degrades in 100 ms > 5");
+        assert_eq!(s.reason(), SafetyReason::StateFlapping);
+        // clean frames: the hold lifts 50 ms after the last flap, then M = 4 frames
+        let mut k = 0;
+        while s.state() == EcuMode::Safe {
+            s.on_good_frame(t + k * 1000);
+            k += 1;
+            assert!(k < 100);
+        }
+        assert_eq!(k, 50 + 4 - 1);
+    }
+
+    #[test]
+    fn five_degrades_in_a_window_are_tolerated() {
+        let mut s = active();
+        for k in 0..5 {
+            s.on_bad_frame(3000 + k * 20_000);
+            s.on_good_frame(3500 + k * 20_000);
+        }
+        assert_eq!(s.state(), EcuMode::Active);
     }
 
     #[test]

@@ -143,6 +143,46 @@ pub struct SupervisorToml {
     pub deadline_slack_us: u64,
 }
 
+/// `[monitor]`: plausibility, second-sender and flapping monitors (docs/SAFETY.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorToml {
+    /// Plausibility monitor on (the second-sender and flapping checks have their own switches).
+    pub plausibility: bool,
+    /// Averaged normalised innovation squared above which the sensors disagree.
+    pub innovation_threshold: f64,
+    /// Averaging time constant of the innovation statistic [frames].
+    pub innovation_time_constant_frames: f64,
+    /// Frames after a (re)start of the estimator before its innovation is judged.
+    pub settle_frames: u32,
+    /// Fastest plausible sprung-mass speed [m/s].
+    pub max_position_rate_mps: f64,
+    /// Largest plausible acceleration change between consecutive frames [m/s^2].
+    pub max_accel_step_mps2: f64,
+    /// Frames the accelerometer may repeat bit for bit (0 = off; judged only while its recent
+    /// variation makes repeats implausible: [`crate::monitor::FROZEN_MIN_STEPS`]).
+    pub frozen_frames: u32,
+    /// Longest time the command may stay at its saturation limit [ms].
+    pub saturation_max_ms: u64,
+    /// Clean time that releases a plausibility detection [ms].
+    pub recover_ms: u64,
+    /// Second-sender window [frames] (1-64).
+    pub sender_window: u8,
+    /// Counter conflicts in the window that mean a second sender (0 = off).
+    pub sender_conflicts: u8,
+    /// A sensor frame sooner than this after the previous one is a conflict [us] (0 = off;
+    /// only for real-time timing: in lockstep frames follow as fast as the nodes answer).
+    pub sender_min_interval_us: u64,
+    /// Frames without a conflict that release a second-sender detection.
+    pub sender_clear_frames: u32,
+    /// ACTIVE -> DEGRADED transitions per 100 ms above which SAFE is held (0 = off).
+    pub max_degrades_per_100ms: u32,
+    /// Time without flapping that releases the flapping hold [ms].
+    pub flap_clear_ms: u64,
+    /// Time to ramp a full-scale command to zero on a monitor's SAFE [ms] (0 = a step).
+    pub safe_ramp_ms: f64,
+}
+
 /// `[realtime]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -206,6 +246,8 @@ pub struct EcuConfig {
     pub limits: LimitsConfig,
     /// Supervisor.
     pub supervisor: SupervisorToml,
+    /// Safety monitors.
+    pub monitor: MonitorToml,
     /// Real-time options.
     pub realtime: RealtimeConfig,
     /// Actuator pre-compensation after the law (optional table; absent = none).

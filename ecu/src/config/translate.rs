@@ -6,7 +6,9 @@ use crate::compensation::{DeadZoneInverse, JumpAdaptation};
 use crate::controller::{InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
 use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
+use crate::monitor::MonitorSettings;
 use crate::supervisor::SupervisorConfig;
+use can_protocol::SenderCheckConfig;
 
 impl EcuConfig {
     /// ECU period [s].
@@ -127,6 +129,45 @@ impl EcuConfig {
             max_hold_cycles: s.max_hold_cycles,
             t_safe_us: s.t_safe_us,
             recover_good_frames: s.recover_good_frames,
+            max_degrades_per_window: self.monitor.max_degrades_per_100ms,
+            flap_clear_us: self.monitor.flap_clear_ms * 1000,
         }
+    }
+
+    /// The plausibility monitor's settings.
+    pub fn monitor_settings(&self) -> MonitorSettings {
+        let m = &self.monitor;
+        let e = &self.estimator;
+        MonitorSettings {
+            enabled: m.plausibility,
+            innovation_threshold: m.innovation_threshold,
+            innovation_alpha: 1.0 / m.innovation_time_constant_frames,
+            settle_frames: m.settle_frames,
+            max_position_rate_mps: m.max_position_rate_mps,
+            position_step_m: e.position_step_m,
+            max_accel_step_mps2: m.max_accel_step_mps2,
+            frozen_frames: m.frozen_frames,
+            accel_step: e.accel_step,
+            saturation_max_us: m.saturation_max_ms * 1000,
+            recover_us: m.recover_ms * 1000,
+            max_gap_us: self.supervisor.t_safe_us,
+        }
+    }
+
+    /// The second-sender detector's settings (`None`: off).
+    pub fn sender_check(&self) -> Option<SenderCheckConfig> {
+        let m = &self.monitor;
+        (m.sender_conflicts > 0).then_some(SenderCheckConfig {
+            window: m.sender_window,
+            conflicts_to_detect: m.sender_conflicts,
+            min_interval_us: m.sender_min_interval_us,
+            clear_frames: m.sender_clear_frames,
+        })
+    }
+
+    /// Command ramp to zero on a monitor's SAFE [command units per second] (`None`: a step).
+    pub fn safe_ramp_per_s(&self) -> Option<f64> {
+        let ms = self.monitor.safe_ramp_ms;
+        (ms > 0.0).then(|| self.limits.v_max / (ms * 1e-3))
     }
 }

@@ -153,6 +153,59 @@ impl EcuConfig {
             s.deadline_slack_us,
             Range::closed(0, self.period_us),
         )?;
+        let m = &self.monitor;
+        let n = top.section("monitor");
+        n.f64(
+            "innovation_threshold",
+            m.innovation_threshold,
+            Range::closed(1.0, 1e9),
+        )?;
+        n.f64(
+            "innovation_time_constant_frames",
+            m.innovation_time_constant_frames,
+            Range::closed(1.0, 1e4),
+        )?;
+        n.int("settle_frames", m.settle_frames, Range::closed(0, 100_000))?;
+        n.f64(
+            "max_position_rate_mps",
+            m.max_position_rate_mps,
+            Range::closed(1e-3, 100.0),
+        )?;
+        n.f64(
+            "max_accel_step_mps2",
+            m.max_accel_step_mps2,
+            Range::closed(1e-3, 1e3),
+        )?;
+        n.int("frozen_frames", m.frozen_frames, Range::closed(0, 100_000))?;
+        n.int(
+            "saturation_max_ms",
+            m.saturation_max_ms,
+            Range::closed(1, 100_000),
+        )?;
+        n.int("recover_ms", m.recover_ms, Range::closed(0, 600_000))?;
+        n.int("sender_window", m.sender_window, Range::closed(1, 64))?;
+        n.int(
+            "sender_conflicts",
+            m.sender_conflicts,
+            Range::closed(0, u64::from(m.sender_window)),
+        )?;
+        n.int(
+            "sender_min_interval_us",
+            m.sender_min_interval_us,
+            Range::closed(0, self.period_us),
+        )?;
+        n.int(
+            "sender_clear_frames",
+            m.sender_clear_frames,
+            Range::closed(1, 1_000_000),
+        )?;
+        n.int(
+            "max_degrades_per_100ms",
+            m.max_degrades_per_100ms,
+            Range::closed(0, 100_000),
+        )?;
+        n.int("flap_clear_ms", m.flap_clear_ms, Range::closed(0, 600_000))?;
+        n.f64("safe_ramp_ms", m.safe_ramp_ms, Range::closed(0.0, 10_000.0))?;
         top.section("realtime").int(
             "sched_fifo_priority",
             self.realtime.sched_fifo_priority,
