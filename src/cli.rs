@@ -21,6 +21,23 @@ pub enum Command {
     Tables(TablesArgs),
     /// Robustness runs over a grid, the controller never retuned.
     Sweep(SweepArgs),
+    /// The safety fault matrix in process: sensor faults E2E cannot see, a second sender.
+    Faults(FaultsArgs),
+}
+
+/// `faults` options.
+#[derive(Debug, clap::Args)]
+pub struct FaultsArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Override `[monitor] safe_ramp_ms` (study).
+    #[arg(long)]
+    pub safe_ramp_ms: Option<f64>,
+    /// Release plausibility detections after `[monitor] recover_ms` instead of latching them
+    /// until restart (study).
+    #[arg(long)]
+    pub no_latch: bool,
 }
 
 /// Road profiles.

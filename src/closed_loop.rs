@@ -247,7 +247,7 @@ fn ecu_config(spec: &RunSpec) -> Result<EcuConfig> {
 }
 
 /// The two nodes of a stack run, configured for the spec's period.
-fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode)> {
+pub fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode)> {
     let n = cycles(spec)?;
     let cfg = ecu_config(spec)?;
     let sim = build_sim(spec, spec.sensors)?;

@@ -8,6 +8,7 @@ pub mod closed_loop;
 pub mod harness;
 pub mod plot;
 pub mod report;
+pub mod safety_matrix;
 pub mod spec;
 pub mod sweep;
 pub mod table5;

@@ -6,7 +6,9 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use suspension::cli::{BusArg, Cli, Command, RunArgs, SweepArgs, TablesArgs, TimingArg};
+use suspension::cli::{
+    BusArg, Cli, Command, FaultsArgs, RunArgs, SweepArgs, TablesArgs, TimingArg,
+};
 use suspension::closed_loop::{self, RunResult, RunSpec};
 use suspension::{paper, report, spec, sweep, tables};
 
@@ -16,6 +18,7 @@ fn main() {
         Command::Run(a) => cmd_run(&a),
         Command::Tables(a) => cmd_tables(&a),
         Command::Sweep(a) => cmd_sweep(&a),
+        Command::Faults(a) => cmd_faults(&a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");
@@ -184,6 +187,29 @@ fn cmd_tables(a: &TablesArgs) -> Result<()> {
         eprintln!("wrote {} plot files into {}", files.len(), a.out.display());
     }
     eprintln!("tables finished in {:.1} s", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn cmd_faults(a: &FaultsArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let mut cfg = ecu::config::EcuConfig::car();
+    if let Some(r) = a.safe_ramp_ms {
+        cfg.monitor.safe_ramp_ms = r;
+    }
+    if a.no_latch {
+        cfg.monitor.latch_until_restart = false;
+    }
+    let rows = suspension::safety_matrix::run_matrix(&cfg)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&rows)?);
+    } else {
+        print!("{}", suspension::safety_matrix::render(&rows));
+    }
+    eprintln!(
+        "faults: {} cases in {:.1} s",
+        rows.len(),
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

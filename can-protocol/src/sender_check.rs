@@ -2,11 +2,12 @@
 //!
 //! E2E cannot authenticate: the CRC parameters and data ids are public in the DBC, so a second
 //! node can send frames that pass the check. What it cannot hide is that two counter sequences
-//! now share the id: whatever its timing, the receiver sees CRC-valid frames whose counter
-//! conflicts with a frame it has just accepted (a repeat when the intruder sends the next
-//! counter first, a jump when it runs its own sequence), interleaved with accepted ones. A
-//! single sender with a fault (a stuck counter, a jump, lost frames) gives one conflict and then
-//! a run of errors or a resynchronisation, never a sustained interleaving. Optionally an arrival
+//! now share the id: whatever its timing, the receiver sees CRC-valid frames whose counters
+//! conflict (a repeat when the intruder sends the next counter first, jump after jump when it
+//! runs its own sequence). A single sender with a fault gives one or two conflicts and then
+//! either a run of repeats of one stuck value (counted once) or a resynchronisation, never a
+//! sustained rate. A path that reorders frames looks like a second sender too (and is a fault
+//! worth SAFE of its own). Optionally an arrival
 //! sooner than `min_interval_us` after the previous frame also counts (a real-time bus only: in
 //! lockstep timing frames follow each other as fast as the nodes answer).
 //!
@@ -58,7 +59,7 @@ pub struct SecondSenderDetector {
     cfg: SenderCheckConfig,
     /// Bit i set: the i-th most recent frame was a conflict.
     history: u64,
-    last_accepted: bool,
+    last_repeated: bool,
     last_t_us: Option<u64>,
     detected: bool,
     clean_run: u32,
@@ -73,7 +74,7 @@ impl SecondSenderDetector {
         Self {
             cfg: cfg.checked().unwrap_or(SenderCheckConfig::DEFAULT),
             history: 0,
-            last_accepted: false,
+            last_repeated: false,
             last_t_us: None,
             detected: false,
             clean_run: 0,
@@ -94,9 +95,11 @@ impl SecondSenderDetector {
             && self
                 .last_t_us
                 .is_some_and(|t| t_us.saturating_sub(t) < self.cfg.min_interval_us);
-        let conflict = (verdict.is_counter_error() && self.last_accepted) || early;
+        // A stuck sender repeats one counter: its run of repeats is one conflict.
+        let stuck_run = verdict == Verdict::Repeated && self.last_repeated;
+        let conflict = (verdict.is_counter_error() && !stuck_run) || early;
         self.last_t_us = Some(t_us);
-        self.last_accepted = verdict == Verdict::Ok;
+        self.last_repeated = verdict == Verdict::Repeated;
         let mask = if self.cfg.window >= 64 {
             u64::MAX
         } else {
@@ -176,6 +179,16 @@ mod tests {
         }
         assert!(d.detected());
         assert_eq!(d.detections(), 1);
+    }
+
+    #[test]
+    fn an_own_sequence_the_checker_resynchronises_on_is_detected() {
+        // Every frame a jump (the E2E checker resynchronises on each): no accepted frame at all.
+        let mut d = det();
+        for k in 0..3u64 {
+            d.on_frame(JUMP, k * 500);
+        }
+        assert!(d.detected());
     }
 
     #[test]

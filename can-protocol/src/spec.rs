@@ -140,6 +140,11 @@ impl MessageSpec {
             None => 0,
         }
     }
+    /// The alive counter of `payload` (`None`: no counter, or the wrong length).
+    pub fn counter(&self, payload: &[u8]) -> Option<u8> {
+        let s = self.signals.get(self.counter_signal?)?;
+        u8::try_from((s.get_raw)(payload)?).ok()
+    }
     /// The identifier as an `embedded_can::Id`.
     pub fn can_id(&self) -> embedded_can::Id {
         crate::frame::make_id(self.id, self.extended)

@@ -2,7 +2,10 @@
 //! offset, drifting or noisy sensor in a frame with a valid CRC and a running counter).
 //!
 //! The checks are one table ([`CHECKS`]); each frame is judged by all of them, and the first
-//! failure latches the monitor until every check has passed for `recover_us` of frame time.
+//! failure latches the monitor: until restart when `latch_until_restart` (a sensor that lied
+//! once is not trusted again in this drive; an offset or drift, once the jump that revealed it
+//! is over, is consistent again and would re-engage the law on a wrong value), otherwise until
+//! every check has passed for `recover_us` of frame time.
 //! - **Innovation**: the estimator predicts the encoder from the accelerometer (and, with the
 //!   model Kalman filter, the accelerometer too); the exponentially averaged normalised
 //!   innovation squared of a channel above `innovation_threshold` means the two sensors no longer
@@ -126,7 +129,9 @@ pub struct MonitorSettings {
     pub accel_step: f64,
     /// Longest time the command may stay saturated [us].
     pub saturation_max_us: u64,
-    /// Clean frame time that releases a detection [us].
+    /// A detection holds until restart.
+    pub latch_until_restart: bool,
+    /// Clean frame time that releases a detection [us] (without `latch_until_restart`).
     pub recover_us: u64,
     /// A frame more than this after the previous one restarts the rate and frozen checks [us].
     pub max_gap_us: u64,
@@ -305,7 +310,10 @@ impl PlausibilityMonitor {
                 self.trips += 1;
                 v.tripped = failed.first();
             }
-        } else if self.latched && t_us.saturating_sub(self.last_fail_us) >= self.s.recover_us {
+        } else if self.latched
+            && !self.s.latch_until_restart
+            && t_us.saturating_sub(self.last_fail_us) >= self.s.recover_us
+        {
             self.latched = false;
             v.released = true;
         }
@@ -355,6 +363,7 @@ mod tests {
             frozen_frames: 8,
             accel_step: 1e-4,
             saturation_max_us: 50_000,
+            latch_until_restart: false,
             recover_us: 100_000,
             max_gap_us: 5_000,
         }
@@ -425,6 +434,23 @@ mod tests {
             Some(200),
             "released 100 ms after the last failure"
         );
+    }
+
+    #[test]
+    fn a_latched_detection_is_never_released() {
+        let mut m = PlausibilityMonitor::new(MonitorSettings {
+            latch_until_restart: true,
+            ..settings()
+        });
+        clean(&mut m, 0, 100);
+        assert!(
+            m.on_frame(&y(-0.002, 0.0), nis(1.0), false, 100_000)
+                .latched
+        );
+        for k in 101..5000u64 {
+            let v = m.on_frame(&y(-0.002, 1e-3 * (k % 5) as f64), nis(1.0), false, k * 1000);
+            assert!(v.latched && !v.released);
+        }
     }
 
     #[test]

@@ -8,14 +8,14 @@
 //!
 //! Watchdog: without a valid command for longer than `cmd_timeout_us` (default: the DBC's
 //! ActuatorCommand `E2ETimeoutMs`) the actuator produces zero force and PlantStatus says
-//! CMD_TIMEOUT. Force is applied only while the command's EcuMode is ACTIVE or DEGRADED. A second sender (a conflicting alive-counter
+//! CMD_TIMEOUT. Force is applied only while the command's EcuMode is ACTIVE, DEGRADED or SAFE (the ECU's ramp to zero) and no second sender is detected. A second sender (a conflicting alive-counter
 //! sequence: several CRC-valid commands with counter errors within a short window) sets
 //! FlagSpoofDetected.
 
 use crate::sim::{QuarterCarSim, StepOutput};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame, Sender,
-    SensorSample, UnsprungMonitor, Verdict,
+    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame,
+    SecondSenderDetector, Sender, SenderCheckConfig, SensorSample, UnsprungMonitor, Verdict,
 };
 use embedded_can::Frame as _;
 use serde::{Deserialize, Serialize};
@@ -40,9 +40,26 @@ pub struct PlantNodeConfig {
     /// `spoof_window` consecutive commands that flag a second sender.
     #[serde(default = "d_spoof_conflicts")]
     pub spoof_conflicts: u32,
-    /// Window for the spoof detector \[commands\].
+    /// Window for the spoof detector \[commands\] (at most 64).
     #[serde(default = "d_spoof_window")]
     pub spoof_window: u32,
+    /// Commands without a conflict that clear a detection.
+    #[serde(default = "d_spoof_clear")]
+    pub spoof_clear_commands: u32,
+}
+
+impl PlantNodeConfig {
+    /// The second-sender detector's tuning (`can_protocol::sender_check`).
+    pub fn sender_check(&self) -> SenderCheckConfig {
+        SenderCheckConfig {
+            window: self.spoof_window.clamp(1, 64) as u8,
+            conflicts_to_detect: self
+                .spoof_conflicts
+                .clamp(1, self.spoof_window.clamp(1, 64)) as u8,
+            min_interval_us: 0,
+            clear_frames: self.spoof_clear_commands.max(1),
+        }
+    }
 }
 
 fn d_cycle() -> u64 {
@@ -63,6 +80,9 @@ fn d_spoof_conflicts() -> u32 {
 fn d_spoof_window() -> u32 {
     20
 }
+fn d_spoof_clear() -> u32 {
+    500
+}
 
 impl Default for PlantNodeConfig {
     fn default() -> Self {
@@ -73,6 +93,7 @@ impl Default for PlantNodeConfig {
             monitor_period_us: d_monitor(),
             spoof_conflicts: d_spoof_conflicts(),
             spoof_window: d_spoof_window(),
+            spoof_clear_commands: d_spoof_clear(),
         }
     }
 }
@@ -151,8 +172,7 @@ pub struct PlantNode {
     period_invalid: bool,
     period_saturated: bool,
     period_deadline_miss: bool,
-    conflict_window: std::collections::VecDeque<bool>,
-    spoof: bool,
+    spoof: SecondSenderDetector,
     estop: bool,
     last_sensor_counter: Option<u8>,
     answered: bool,
@@ -177,8 +197,7 @@ impl PlantNode {
             period_invalid: false,
             period_saturated: false,
             period_deadline_miss: false,
-            conflict_window: std::collections::VecDeque::with_capacity(64),
-            spoof: false,
+            spoof: SecondSenderDetector::new(cfg.sender_check()),
             estop: false,
             last_sensor_counter: None,
             answered: false,
@@ -215,9 +234,13 @@ impl PlantNode {
     pub fn answered(&self) -> bool {
         self.answered
     }
-    /// Whether a second command sender was detected (latched until the window clears).
+    /// Whether a second command sender was detected (zero force until it clears).
     pub fn spoof_detected(&self) -> bool {
-        self.spoof
+        self.spoof.detected()
+    }
+    /// The last accepted command and its receive time.
+    pub fn last_command(&self) -> Option<(Command, u64)> {
+        self.last_cmd
     }
     /// Emergency stop input: while set (latched until cleared), the actuator is off.
     pub fn set_estop(&mut self, on: bool) {
@@ -237,22 +260,10 @@ impl PlantNode {
             return FrameEvent::Ignored;
         }
         let r = self.cmd_rx.receive(rx.frame.data(), rx.t_us);
-        // spoof detector: a CRC-valid frame whose counter is out of sequence
-        let conflict = r.check.verdict.is_counter_error();
-        if conflict {
+        if r.check.verdict.is_counter_error() {
             self.stats.counter_conflicts += 1;
         }
-        if !matches!(
-            r.check.verdict,
-            Verdict::CrcError | Verdict::WrongLength { .. }
-        ) {
-            self.conflict_window.push_back(conflict);
-            while self.conflict_window.len() > self.cfg.spoof_window.max(1) as usize {
-                self.conflict_window.pop_front();
-            }
-            let n = self.conflict_window.iter().filter(|c| **c).count() as u32;
-            self.spoof = n >= self.cfg.spoof_conflicts;
-        }
+        self.spoof.on_frame(r.check.verdict, rx.t_us);
         match r.value {
             Some(cmd) => {
                 self.stats.commands_accepted += 1;
@@ -311,7 +322,12 @@ impl PlantNode {
         let started = self.started_us.unwrap_or(now_us);
         match self.last_cmd {
             Some((cmd, t)) if now_us.saturating_sub(t) <= self.cfg.cmd_timeout_us => {
-                let active = matches!(cmd.mode, EcuMode::Active | EcuMode::Degraded);
+                // SAFE carries the ECU's ramp of a force to zero; a second sender on the
+                // command id leaves no command trustworthy.
+                let active = matches!(
+                    cmd.mode,
+                    EcuMode::Active | EcuMode::Degraded | EcuMode::Safe
+                ) && !self.spoof.detected();
                 (
                     if active { cmd.v } else { 0.0 },
                     active,
@@ -381,7 +397,7 @@ impl PlantNode {
             state,
             flag_cmd_timeout: state == PlantState::CmdTimeout,
             flag_cmd_invalid: self.period_invalid,
-            flag_spoof_detected: self.spoof,
+            flag_spoof_detected: self.spoof.detected(),
             flag_e_stop: self.estop,
             flag_actuator_saturated: self.period_saturated,
             flag_travel_limit: false,
@@ -450,9 +466,9 @@ mod tests {
         let mut n = node();
         let mut tx = Sender::<Command>::new();
         n.cycle(0);
-        // SAFE mode: accepted but no force
+        // INIT mode: accepted but no force
         let echo = n.last_sensor_counter().unwrap();
-        let f = cmd_frame(&mut tx, EcuMode::Safe, echo, 500.0);
+        let f = cmd_frame(&mut tx, EcuMode::Init, echo, 500.0);
         assert!(matches!(
             n.on_frame(&RxFrame {
                 frame: f,
@@ -537,6 +553,12 @@ mod tests {
             });
         }
         assert!(n.spoof_detected());
+        n.cycle(30_000);
+        assert_eq!(
+            n.last_output().unwrap().actuator_force_n,
+            0.0,
+            "no force while two senders share the command id"
+        );
         // a single legit sender never trips it, even with one lost frame
         let mut n = node();
         let mut a = Sender::<Command>::new();

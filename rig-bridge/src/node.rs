@@ -18,8 +18,8 @@ use crate::drive::{DriveReport, ForceDrive};
 use crate::road_servo::{RoadServoLoop, ServoStep};
 use crate::safety::{RigState, Safety, SafetyInputs, SafetyVerdict};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame, Sender,
-    SensorSample, UnsprungMonitor,
+    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame,
+    SecondSenderDetector, Sender, SenderCheckConfig, SensorSample, UnsprungMonitor,
 };
 use plant_emulator::actuator::{Actuator, ActuatorConfig, ActuatorModel as _};
 use plant_emulator::road::{Road, RoadSample};
@@ -108,8 +108,7 @@ pub struct BridgeNode {
     last_drive: BenchDrive,
     rejected_total: u32,
     rejected_in_period: bool,
-    counter_errors_in_period: u32,
-    accepted_in_period: u32,
+    spoof: SecondSenderDetector,
     saturated_in_period: bool,
     deadline_misses: u32,
     deadline_miss_in_period: bool,
@@ -181,8 +180,7 @@ impl BridgeNode {
             last_drive: BenchDrive::OFF,
             rejected_total: 0,
             rejected_in_period: false,
-            counter_errors_in_period: 0,
-            accepted_in_period: 0,
+            spoof: SecondSenderDetector::new(SenderCheckConfig::DEFAULT),
             saturated_in_period: false,
             deadline_misses: 0,
             deadline_miss_in_period: false,
@@ -289,19 +287,16 @@ impl BridgeNode {
             return;
         }
         let r = self.cmd_rx.receive_frame(&rx.frame, rx.t_us);
+        self.spoof.on_frame(r.check.verdict, rx.t_us);
         match r.value {
             Some(cmd) => {
                 self.answered |= self.cycle_counters & (1 << (cmd.sensor_counter_echo & 0x0F)) != 0;
                 self.last_cmd = Some(cmd);
                 self.safety.on_valid_command(rx.t_us);
-                self.accepted_in_period += 1;
             }
             None => {
                 self.rejected_total = self.rejected_total.wrapping_add(1);
                 self.rejected_in_period = true;
-                if r.check.verdict.is_counter_error() {
-                    self.counter_errors_in_period += 1;
-                }
             }
         }
     }
@@ -344,8 +339,15 @@ impl BridgeNode {
             deflection_m: x1 - x3,
             motor_current_a: current,
         });
+        // SAFE carries the ECU's ramp of a force to zero; with a second sender on the command
+        // id no command is trustworthy.
         let v_cmd = match self.last_cmd {
-            Some(c) if matches!(c.mode, EcuMode::Active | EcuMode::Degraded) => c.v,
+            Some(c)
+                if matches!(c.mode, EcuMode::Active | EcuMode::Degraded | EcuMode::Safe)
+                    && !self.spoof.detected() =>
+            {
+                c.v
+            }
             _ => 0.0,
         };
         let v = if verdict.motor_enabled && v_cmd.is_finite() {
@@ -390,8 +392,6 @@ impl BridgeNode {
                 out.push(f);
             }
             self.rejected_in_period = false;
-            self.counter_errors_in_period = 0;
-            self.accepted_in_period = 0;
             self.saturated_in_period = false;
             self.deadline_miss_in_period = false;
         }
@@ -430,9 +430,9 @@ impl BridgeNode {
             },
             flag_cmd_timeout: v.flags.cmd_timeout,
             flag_cmd_invalid: self.rejected_in_period,
-            // A second sender interleaving its own counter sequence with the ECU's shows up as
-            // repeated / jumping counters while good frames keep arriving.
-            flag_spoof_detected: self.counter_errors_in_period >= 2 && self.accepted_in_period > 0,
+            // A second sender interleaving its own counter sequence with the ECU's
+            // (`can_protocol::sender_check`).
+            flag_spoof_detected: self.spoof.detected(),
             flag_e_stop: v.flags.estop,
             flag_actuator_saturated: self.saturated_in_period,
             flag_travel_limit: v.flags.travel_limit,

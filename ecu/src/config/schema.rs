@@ -164,7 +164,10 @@ pub struct MonitorToml {
     pub frozen_frames: u32,
     /// Longest time the command may stay at its saturation limit [ms].
     pub saturation_max_ms: u64,
-    /// Clean time that releases a plausibility detection [ms].
+    /// A plausibility detection holds SAFE until restart.
+    pub latch_until_restart: bool,
+    /// Clean time that releases a plausibility detection [ms] (without
+    /// `latch_until_restart`).
     pub recover_ms: u64,
     /// Second-sender window [frames] (1-64).
     pub sender_window: u8,

@@ -149,6 +149,7 @@ impl EcuConfig {
             frozen_frames: m.frozen_frames,
             accel_step: e.accel_step,
             saturation_max_us: m.saturation_max_ms * 1000,
+            latch_until_restart: m.latch_until_restart,
             recover_us: m.recover_ms * 1000,
             max_gap_us: self.supervisor.t_safe_us,
         }
