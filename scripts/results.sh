@@ -20,6 +20,8 @@ echo "$t0 $t1" | awk '{printf "%.2f\n", $2 - $1}' > "$W/tables.secs"
 "$S" tables --rig > "$W/rig.txt" 2>/dev/null || echo "(tables --rig failed)" > "$W/rig.txt"
 "$S" sweep > "$W/sweep.txt" 2>/dev/null
 "$S" sweep --full > "$W/sweep-full.txt" 2>/dev/null
+"$S" sweep --full --accel-noise 0 2>/dev/null | tail -1 > "$W/sweep-full-quiet.txt"
+"$S" faults > "$W/faults.txt" 2>/dev/null
 for d in 0 3e-4 1e-3 2e-3; do "$S" run --accel-noise "$d" --json > "$W/noise-$d.json"; done
 for a in dead-zone hysteresis; do
   "$S" run --actuator "$a" --path ideal --json > "$W/ideal-$a.json"
@@ -171,6 +173,21 @@ PY
   echo
   echo '```'
   cat "$W/sweep-full.txt"
+  echo '```'
+  echo
+  echo 'The same grid with noise-free accelerometers (`sweep --full --accel-noise 0`), its last line:'
+  echo
+  echo '```'
+  cat "$W/sweep-full-quiet.txt"
+  echo '```'
+  echo
+  echo '## Safety fault matrix in process: `cargo run --release -- faults`'
+  echo
+  echo 'Sensor faults that E2E cannot see and a second sender, injected between the plant and the'
+  echo 'ECU; judged on the plant'"'"'s true sprung acceleration (docs/SAFETY.md).'
+  echo
+  echo '```'
+  cat "$W/faults.txt"
   echo '```'
   echo
   echo '## What the sensors cost (road 1, dead-zone, stack): `cargo run --release -- run --accel-noise D --json`'

@@ -206,8 +206,11 @@ mod tests {
         }
         d.on_frame(Verdict::CounterJump { by: 8 }, 40_000);
         d.on_frame(Verdict::Ok, 41_000);
-        assert!(!d.detected());
-        assert_eq!(d.conflicts_total(), 2);
+        assert!(
+            !d.detected(),
+            "three conflicts, never three within 32 frames"
+        );
+        assert_eq!(d.conflicts_total(), 3, "stuck run once, release, jump");
     }
 
     #[test]

@@ -14,6 +14,10 @@ fn cfg() -> EcuConfig {
     c.supervisor.init_good_frames = 5;
     c.supervisor.max_hold_cycles = 2;
     c.supervisor.recover_good_frames = 8;
+    // These streams hold the body still whatever the command (the law saturates against it):
+    // the plausibility monitor rightly calls that implausible. It is tested in tests/safety.rs
+    // and below, not here.
+    c.monitor.plausibility = false;
     c
 }
 

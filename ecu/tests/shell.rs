@@ -123,7 +123,10 @@ async fn lockstep_shell_runs_on_the_frames_clock_not_the_wall_clock() {
         let _ = done_tx.send(());
         cmds
     });
-    let mut node = EcuNode::new(&EcuConfig::car());
+    // A stream that ignores the command (the plausibility monitor's business: tests/safety.rs).
+    let mut quiet = EcuConfig::car();
+    quiet.monitor.plausibility = false;
+    let mut node = EcuNode::new(&quiet);
     let rep = ecu::shell::run_lockstep(&mut node, &mut ecu_ep, 1000, async {
         let _ = done_rx.await;
     })

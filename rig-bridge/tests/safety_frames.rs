@@ -254,8 +254,10 @@ fn a_second_command_sender_is_flagged_as_spoofing() {
         spoofed < 25,
         "most intruder frames rejected ({spoofed}/25 applied)"
     );
-    // Back to one sender: the flag clears after a clean period.
-    r.status_after(10, Some(1.0));
+    // Back to one sender: the flag clears after `clear_frames` clean commands (500).
+    let st = r.status_after(10, Some(1.0));
+    assert!(st.flag_spoof_detected, "held: {st:?}");
+    r.status_after(490, Some(1.0));
     let st = r.status_after(10, Some(1.0));
     assert!(!st.flag_spoof_detected, "{st:?}");
 }
