@@ -11,8 +11,9 @@
 //!   innovation squared of a channel above `innovation_threshold` means the two sensors no longer
 //!   describe one motion. Judged only once the estimator has settled after a (re)start.
 //! - **Rate of change**: a position step larger than `max_position_rate_mps` allows over the
-//!   frame interval (plus two encoder steps), or an acceleration step above
-//!   `max_accel_step_mps2` between consecutive frames.
+//!   sampling interval (sensor cycles elapsed by the alive counter, not receive times: a frame
+//!   delayed on the bus was still sampled one cycle after the previous one), plus two encoder
+//!   steps, or an acceleration step above `max_accel_step_mps2` between consecutive frames.
 //! - **Frozen**: the accelerometer bit-identical for `frozen_frames` frames, judged only while
 //!   its recent frame-to-frame variation (RMS over about a second, [`FROZEN_MIN_STEPS`]
 //!   resolution steps or more) makes such a run implausible: a noise-free sensor on a body at
@@ -135,6 +136,8 @@ pub struct MonitorSettings {
     pub recover_us: u64,
     /// A frame more than this after the previous one restarts the rate and frozen checks [us].
     pub max_gap_us: u64,
+    /// The sensor's sampling period [s].
+    pub sample_period_s: f64,
 }
 
 /// The largest value each check has seen since start (innovation: once settled): how far a
@@ -219,14 +222,16 @@ impl PlausibilityMonitor {
         self.nis_acc = 0.0;
     }
 
-    /// Judges one accepted frame at `t_us`: the decoded measurement, the estimator's innovation
-    /// for it, and whether the command computed from it was saturated.
+    /// Judges one accepted frame received at `t_us`, `cycles` sensor cycles after the previous
+    /// accepted one (its alive counter's step): the decoded measurement, the estimator's
+    /// innovation for it, and whether the command computed from it was saturated.
     pub fn on_frame(
         &mut self,
         y: &Measurement,
         nis: Innovation,
         saturated: bool,
         t_us: u64,
+        cycles: u32,
     ) -> MonitorVerdict {
         if !self.s.enabled {
             return MonitorVerdict::default();
@@ -236,8 +241,8 @@ impl PlausibilityMonitor {
             .prev
             .filter(|(_, t)| t_us.saturating_sub(*t) <= self.s.max_gap_us);
         match prev {
-            Some((p, t)) => {
-                let dt_s = t_us.saturating_sub(t) as f64 * 1e-6;
+            Some((p, _)) => {
+                let dt_s = f64::from(cycles.max(1)) * self.s.sample_period_s;
                 let max_dx = self.s.max_position_rate_mps * dt_s + 2.0 * self.s.position_step_m;
                 let dx = (y.position_m - p.position_m).abs();
                 let da = (y.accel_mps2 - p.accel_mps2).abs();
@@ -366,6 +371,7 @@ mod tests {
             latch_until_restart: false,
             recover_us: 100_000,
             max_gap_us: 5_000,
+            sample_period_s: 1e-3,
         }
     }
 
@@ -400,6 +406,7 @@ mod tests {
                 nis(1.0),
                 false,
                 k * 1000,
+                1,
             );
             assert!(v.failed.is_empty(), "frame {k}: {v:?}");
         }
@@ -417,12 +424,18 @@ mod tests {
         let mut m = PlausibilityMonitor::new(settings());
         clean(&mut m, 0, 100);
         // 3 m/s over 1 ms is 3 mm; a 5 mm step is not a motion
-        let v = m.on_frame(&y(-0.002, 0.0), nis(1.0), false, 100_000);
+        let v = m.on_frame(&y(-0.002, 0.0), nis(1.0), false, 100_000, 1);
         assert_eq!(v.tripped, Some(Check::RateOfChange));
         assert!(v.latched);
         let mut released_at = None;
         for k in 101..300u64 {
-            let v = m.on_frame(&y(-0.002, 1e-3 * (k % 5) as f64), nis(1.0), false, k * 1000);
+            let v = m.on_frame(
+                &y(-0.002, 1e-3 * (k % 5) as f64),
+                nis(1.0),
+                false,
+                k * 1000,
+                1,
+            );
             assert!(v.failed.is_empty());
             if v.released {
                 released_at = Some(k);
@@ -437,6 +450,18 @@ mod tests {
     }
 
     #[test]
+    fn frames_bunched_on_the_bus_are_judged_on_their_sampling_interval() {
+        let mut m = PlausibilityMonitor::new(settings());
+        clean(&mut m, 0, 100);
+        // 2 mm in one cycle would be 2 m/s: fine, even when it arrives 50 us after the last;
+        // 8 mm after 4 lost frames (5 cycles, 1.6 m/s) too.
+        let v = m.on_frame(&y(pos(99) + 0.002, -0.8), nis(1.0), false, 99_050, 1);
+        assert!(v.failed.is_empty(), "{v:?}");
+        let v = m.on_frame(&y(pos(99) + 0.010, -0.81), nis(1.0), false, 104_000, 5);
+        assert!(v.failed.is_empty(), "{v:?}");
+    }
+
+    #[test]
     fn a_latched_detection_is_never_released() {
         let mut m = PlausibilityMonitor::new(MonitorSettings {
             latch_until_restart: true,
@@ -444,11 +469,17 @@ mod tests {
         });
         clean(&mut m, 0, 100);
         assert!(
-            m.on_frame(&y(-0.002, 0.0), nis(1.0), false, 100_000)
+            m.on_frame(&y(-0.002, 0.0), nis(1.0), false, 100_000, 1)
                 .latched
         );
         for k in 101..5000u64 {
-            let v = m.on_frame(&y(-0.002, 1e-3 * (k % 5) as f64), nis(1.0), false, k * 1000);
+            let v = m.on_frame(
+                &y(-0.002, 1e-3 * (k % 5) as f64),
+                nis(1.0),
+                false,
+                k * 1000,
+                1,
+            );
             assert!(v.latched && !v.released);
         }
     }
@@ -459,7 +490,7 @@ mod tests {
         clean(&mut m, 0, 50);
         let mut at = None;
         for k in 50..70u64 {
-            let v = m.on_frame(&y(pos(k), 0.25), nis(1.0), false, k * 1000);
+            let v = m.on_frame(&y(pos(k), 0.25), nis(1.0), false, k * 1000, 1);
             if v.tripped.is_some() {
                 at = Some((k, v.tripped));
                 break;
@@ -478,7 +509,7 @@ mod tests {
             } else {
                 1e-4 * (k % 2) as f64
             };
-            let v = m.on_frame(&y(0.0, a), nis(1.0), false, k * 1000);
+            let v = m.on_frame(&y(0.0, a), nis(1.0), false, k * 1000, 1);
             assert!(v.failed.is_empty(), "{k}");
         }
     }
@@ -488,16 +519,16 @@ mod tests {
         let mut m = PlausibilityMonitor::new(settings());
         for k in 0..5u64 {
             assert!(m
-                .on_frame(&y(pos(k), 1e-3 * k as f64), nis(1e6), false, k * 1000)
+                .on_frame(&y(pos(k), 1e-3 * k as f64), nis(1e6), false, k * 1000, 1)
                 .failed
                 .is_empty());
         }
         m.on_estimator_reinit();
         clean(&mut m, 5, 100);
         // one outlier of 400 lifts the average to about 41: below 50
-        let v = m.on_frame(&y(pos(105), 0.5), nis(400.0), false, 105_000);
+        let v = m.on_frame(&y(pos(105), 0.5), nis(400.0), false, 105_000, 1);
         assert!(v.failed.is_empty(), "{v:?}");
-        let v = m.on_frame(&y(pos(106), 0.6), nis(400.0), false, 106_000);
+        let v = m.on_frame(&y(pos(106), 0.6), nis(400.0), false, 106_000, 1);
         assert_eq!(v.tripped, Some(Check::Innovation));
         assert!(m.statistics().0 > 50.0);
     }
@@ -507,10 +538,16 @@ mod tests {
         let mut m = PlausibilityMonitor::new(settings());
         clean(&mut m, 0, 20);
         for k in 20..69u64 {
-            let v = m.on_frame(&y(pos(k), 1e-3 * (k % 3) as f64), nis(1.0), true, k * 1000);
+            let v = m.on_frame(
+                &y(pos(k), 1e-3 * (k % 3) as f64),
+                nis(1.0),
+                true,
+                k * 1000,
+                1,
+            );
             assert!(v.failed.is_empty(), "{k}");
         }
-        let v = m.on_frame(&y(pos(70), 0.0021), nis(1.0), true, 70_000);
+        let v = m.on_frame(&y(pos(70), 0.0021), nis(1.0), true, 70_000, 1);
         assert_eq!(v.tripped, Some(Check::SaturationSustained));
     }
 
@@ -518,7 +555,7 @@ mod tests {
     fn non_finite_innovation_fails_without_poisoning_the_average() {
         let mut m = PlausibilityMonitor::new(settings());
         clean(&mut m, 0, 20);
-        let v = m.on_frame(&y(pos(20), 0.1), nis(f64::NAN), false, 20_000);
+        let v = m.on_frame(&y(pos(20), 0.1), nis(f64::NAN), false, 20_000, 1);
         assert_eq!(v.tripped, Some(Check::Innovation));
         assert!(m.statistics().0.is_finite());
     }
@@ -531,7 +568,7 @@ mod tests {
         });
         for k in 0..100u64 {
             assert_eq!(
-                m.on_frame(&y(k as f64, 0.0), nis(1e9), true, k * 1000),
+                m.on_frame(&y(k as f64, 0.0), nis(1e9), true, k * 1000, 1),
                 MonitorVerdict::default()
             );
         }

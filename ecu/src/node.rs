@@ -14,7 +14,7 @@
 use crate::config::EcuConfig;
 use crate::controller::ControlOutput;
 use crate::core::EcuCore;
-use crate::estimator::{Estimator as _, Measurement};
+use crate::estimator::{Estimator as _, Innovation, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
@@ -121,6 +121,8 @@ pub struct EcuNode {
     ramp_step: Option<f64>,
     /// The ramp's current command while it runs.
     ramp_v: Option<f64>,
+    /// Estimator time updates (held cycles) since the last accepted frame.
+    predicted_cycles: u32,
     next_safety_us: Option<u64>,
     period_us: u64,
     slack_us: u64,
@@ -162,6 +164,7 @@ impl EcuNode {
             sender: cfg.sender_check().map(SecondSenderDetector::new),
             ramp_step: cfg.safe_ramp_per_s().map(|r| r * cfg.dt()),
             ramp_v: None,
+            predicted_cycles: 0,
             next_safety_us: None,
             period_us: cfg.period_us,
             slack_us: cfg.supervisor.deadline_slack_us,
@@ -287,7 +290,17 @@ impl EcuNode {
             return out;
         };
         self.counters.good_frames += 1;
+        let prev_counter = self.last_echo;
         self.last_echo = r.check.counter.unwrap_or(0);
+        // Sensor cycles since the previous accepted frame, by the alive counter.
+        let cycles = u32::from(
+            self.last_echo.wrapping_sub(prev_counter) & SensorSample::SPEC.counter_mask(),
+        );
+        // The estimator's timeline matches the sample's only if it predicted exactly the cycles
+        // lost in between; a frame that arrives after the watchdog predicted past it (a delay)
+        // is fine to control with but its innovation measures the timing, not the sensors.
+        let aligned = cycles == self.predicted_cycles + 1;
+        self.predicted_cycles = 0;
         self.next_deadline_us = Some(rx.t_us + self.period_us + self.slack_us);
         let action = self.sup.on_good_frame(rx.t_us);
         let y = Measurement {
@@ -314,12 +327,14 @@ impl EcuNode {
                     self.flags.rate_limited = true;
                     self.counters.rate_limited += 1;
                 }
-                let verdict = self.monitor.on_frame(
-                    &y,
-                    self.core.estimator.innovation(),
-                    o.applied.saturated,
-                    rx.t_us,
-                );
+                let innovation = if aligned {
+                    self.core.estimator.innovation()
+                } else {
+                    Innovation::default()
+                };
+                let verdict =
+                    self.monitor
+                        .on_frame(&y, innovation, o.applied.saturated, rx.t_us, cycles);
                 if verdict.tripped.is_some() {
                     self.hold(SafetyReason::ImplausibleSensor, v_prev);
                 } else if verdict.released {
@@ -374,6 +389,7 @@ impl EcuNode {
                 MissAction::Hold => {
                     self.flags.degraded = true;
                     self.counters.held_commands += 1;
+                    self.predicted_cycles += 1;
                     let v = self.core.hold();
                     out.extend(self.command(EcuMode::Degraded, v));
                 }

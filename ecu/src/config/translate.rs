@@ -152,6 +152,7 @@ impl EcuConfig {
             latch_until_restart: m.latch_until_restart,
             recover_us: m.recover_ms * 1000,
             max_gap_us: self.supervisor.t_safe_us,
+            sample_period_s: self.dt(),
         }
     }
 
