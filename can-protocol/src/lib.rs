@@ -26,6 +26,11 @@
 //! - [`e2e`]: [`e2e_crc`], [`e2e::spec_crc`], [`E2eSender`], pure [`E2eChecker`] (`check(data, now_us) ->
 //!   CheckResult`, `status(now_us)`, `since_last_good_us(now_us)`), [`Verdict`],
 //!   [`MessageStatus`], [`CheckerConfig`].
+//! - [`bus_error`]: Linux CAN error frames decoded into [`BusErrorReport`]
+//!   (`decode(can_id, data)`, never panics on a short payload) and the pure [`BusHealth`]
+//!   tracker (`on_report(&report, now_us) -> BusEvent`, state [`BusState`], counters,
+//!   `take_period_flags() -> BusFlags`); the `<linux/can/error.h>` constants in
+//!   [`bus_error::linux`].
 //!
 //! # E2E
 //! AUTOSAR E2E profile 1 style, every parameter from DBC attributes (the network comment only
@@ -64,11 +69,13 @@ pub mod messages {
     include!(concat!(env!("OUT_DIR"), "/messages_ext.rs"));
 }
 
+pub mod bus_error;
 pub mod e2e;
 pub mod frame;
 pub mod spec;
 pub mod views;
 
+pub use bus_error::{BusErrorReport, BusEvent, BusFlags, BusHealth, BusState};
 pub use e2e::{
     e2e_crc, CheckResult, CheckerConfig, CheckerStats, E2eChecker, E2eSender, MessageStatus,
     Verdict,
