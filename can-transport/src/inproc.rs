@@ -24,8 +24,13 @@
 //!   earlier of the deadline and the next due frame).
 //!
 //! Async receivers are woken through a per-endpoint `tokio::sync::Notify`.
+//!
+//! Bus errors: [`InprocBus::inject_bus_error`] hands an endpoint a [`BusErrorReport`] as its
+//! controller would (bounded queue; `recv_until` returns `Ok(None)` at once while one waits,
+//! [`CanRx::take_bus_error`] takes it), for tests of the nodes' reactions.
 
 use crate::transport::{CanRx, CanTx, RxError, TxError};
+use can_protocol::bus_error::BusErrorReport;
 use can_protocol::frame::{CanFrame, RxFrame};
 use embedded_can::{Frame as _, Id};
 use rand::{Rng, SeedableRng};
@@ -161,8 +166,12 @@ struct EpState {
     delayed: Vec<(u64, u64, CanFrame)>,
     pending: usize,
     stats: EndpointStats,
+    bus_errors: VecDeque<(BusErrorReport, u64)>,
     notify: Arc<Notify>,
 }
+
+/// Bus error reports an endpoint keeps until taken (more are dropped, like a full socket).
+const BUS_ERROR_QUEUE: usize = 16;
 
 struct BusState {
     now_us: u64,
@@ -243,6 +252,7 @@ impl InprocBus {
             delayed: Vec::new(),
             pending: 0,
             stats: EndpointStats::default(),
+            bus_errors: VecDeque::with_capacity(BUS_ERROR_QUEUE),
             notify: notify.clone(),
         });
         Endpoint {
@@ -295,6 +305,21 @@ impl InprocBus {
     /// Name of endpoint `id`.
     pub fn endpoint_name(&self, id: EndpointId) -> Option<String> {
         self.shared.lock().eps.get(id.0).map(|e| e.name.clone())
+    }
+    /// Endpoint `id`'s controller reports `report` now; returns whether it was queued (false:
+    /// no such endpoint, or its queue is full).
+    pub fn inject_bus_error(&self, id: EndpointId, report: BusErrorReport) -> bool {
+        let mut st = self.shared.lock();
+        let now = self.shared.now_us(&st);
+        let Some(ep) = st.eps.get_mut(id.0).filter(|e| e.alive) else {
+            return false;
+        };
+        if ep.bus_errors.len() >= BUS_ERROR_QUEUE {
+            return false;
+        }
+        ep.bus_errors.push_back((report, now));
+        ep.notify.notify_one();
+        true
     }
 }
 
@@ -507,6 +532,9 @@ impl CanRx for Endpoint {
             let notified = notify.notified();
             tokio::pin!(notified);
             notified.as_mut().enable();
+            if self.with(|e| !e.bus_errors.is_empty()) {
+                return Ok(None);
+            }
             if let Some(f) = self.try_recv() {
                 return Ok(Some(f));
             }
@@ -525,6 +553,10 @@ impl CanRx for Endpoint {
                 _ = tokio::time::sleep_until(wake) => {}
             }
         }
+    }
+
+    fn take_bus_error(&mut self) -> Option<(BusErrorReport, u64)> {
+        self.with(|e| e.bus_errors.pop_front())
     }
 }
 
@@ -754,5 +786,39 @@ mod tests {
             .unwrap();
         assert_eq!(r.frame.raw_id(), 0x11);
         h.await.unwrap();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn injected_bus_error_ends_recv_until_early_and_is_taken_once() {
+        use can_protocol::bus_error::linux::CAN_ERR_BUSOFF;
+        let bus = InprocBus::new(BusConfig::realtime());
+        let mut a = bus.endpoint("a");
+        let b = bus.endpoint("b");
+        assert!(a.take_bus_error().is_none());
+        let report = BusErrorReport::new(CAN_ERR_BUSOFF, 0);
+        let injector = bus.clone();
+        let id = a.id();
+        let h = tokio::spawn(async move {
+            tokio::time::sleep(std::time::Duration::from_millis(3)).await;
+            assert!(injector.inject_bus_error(id, report));
+        });
+        let t0 = tokio::time::Instant::now();
+        let r = a
+            .recv_until(t0.into_std() + std::time::Duration::from_secs(1))
+            .await
+            .unwrap();
+        h.await.unwrap();
+        assert!(r.is_none());
+        let waited = t0.elapsed();
+        assert!(waited < std::time::Duration::from_millis(10), "{waited:?}");
+        let (got, t_us) = a.take_bus_error().expect("the injected report");
+        assert_eq!(got, report);
+        assert!(t_us >= 3000, "{t_us}");
+        assert!(a.take_bus_error().is_none(), "taken once");
+        assert!(
+            !bus.inject_bus_error(EndpointId(99), report),
+            "no such endpoint"
+        );
+        drop(b);
     }
 }

@@ -14,16 +14,40 @@
 //!   age is negative or over 1 s (clock stepped between stamp and read), the monotonic time at
 //!   read is used instead and counted in `SocketStats::timestamp_fallbacks`.
 //!   `t_us` = microseconds since the transport's epoch (its open time unless given).
+//! - Error frames: the socket subscribes to the error classes in [`ERROR_CLASSES`]
+//!   (`CAN_RAW_ERR_FILTER`; the kernel delivers error frames by that mask alone, whatever the
+//!   id filters). `recv_until` turns one into a [`BusErrorReport`] kept for
+//!   [`CanRx::take_bus_error`] and returns `Ok(None)` at once, so the shell reacts in the same
+//!   wake-up.
 //!
 //! The host machines of this project have no CAN in the kernel: `open` then fails with
 //! [`OpenError::NoCanSupport`] (errno 97) or [`OpenError::NoSuchInterface`] (errno 19).
 
 use crate::precise_timer::PreciseTimer;
 use crate::transport::{CanRx, CanTx, RxError, TxError};
+use can_protocol::bus_error::{linux as err, BusErrorReport};
 use can_protocol::frame::{id_parts, CanFrame, RxFrame};
 use embedded_can::{Frame as _, Id};
-use socketcan::{CanFilter, SocketOptions as _};
+use socketcan::{CanFilter, Frame as _, SocketOptions as _};
+use std::collections::VecDeque;
 use std::time::{Duration, SystemTime};
+
+/// The error classes a transport subscribes to (`CAN_RAW_ERR_FILTER`): every class of
+/// `<linux/can/error.h>`. `CAN_ERR_BUSERROR` only arrives when the driver reports bus errors
+/// (`ip link set canX type can berr-reporting on`); each one is counted.
+pub const ERROR_CLASSES: u32 = err::CAN_ERR_TX_TIMEOUT
+    | err::CAN_ERR_LOSTARB
+    | err::CAN_ERR_CRTL
+    | err::CAN_ERR_PROT
+    | err::CAN_ERR_TRX
+    | err::CAN_ERR_ACK
+    | err::CAN_ERR_BUSOFF
+    | err::CAN_ERR_BUSERROR
+    | err::CAN_ERR_RESTARTED
+    | err::CAN_ERR_CNT;
+
+/// Bus error reports kept for the shell; more are counted in `SocketStats::bus_errors_lost`.
+const BUS_ERROR_QUEUE: usize = 16;
 use thiserror::Error;
 
 /// Why a SocketCAN interface could not be opened.
@@ -66,8 +90,10 @@ pub struct SocketStats {
     pub queue_full: u64,
     /// Frames received.
     pub received: u64,
-    /// Error frames received and skipped.
+    /// Error frames received (reported through [`CanRx::take_bus_error`]).
     pub error_frames: u64,
+    /// Error reports dropped because the shell did not take them (queue full).
+    pub bus_errors_lost: u64,
     /// Receive timestamps taken from the monotonic clock instead of SO_TIMESTAMPNS.
     pub timestamp_fallbacks: u64,
     /// Receive deadlines kept by tokio's 1 ms timer because no timerfd could be created.
@@ -82,6 +108,7 @@ pub struct SocketCanTransport {
     epoch: tokio::time::Instant,
     kernel_timestamps: bool,
     timer: Option<PreciseTimer>,
+    bus_errors: VecDeque<(BusErrorReport, u64)>,
     stats: SocketStats,
 }
 
@@ -143,6 +170,12 @@ impl SocketCanTransport {
                 source: e,
             })?;
         }
+        sock.set_error_filter(ERROR_CLASSES)
+            .map_err(|e| OpenError::Io {
+                ifname: ifname.into(),
+                what: "set CAN_RAW_ERR_FILTER",
+                source: e,
+            })?;
         let kernel_timestamps = sock.set_recv_timestamp(true).is_ok();
         Ok(Self {
             sock,
@@ -150,6 +183,7 @@ impl SocketCanTransport {
             epoch: tokio::time::Instant::from_std(epoch),
             kernel_timestamps,
             timer: PreciseTimer::new().ok(),
+            bus_errors: VecDeque::with_capacity(BUS_ERROR_QUEUE),
             stats: SocketStats::default(),
         })
     }
@@ -194,14 +228,29 @@ fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
     }
 }
 
-fn from_socketcan(f: &socketcan::CanFrame) -> Option<CanFrame> {
-    match f {
+/// A received frame: a protocol frame, a bus error report, or neither (not representable).
+enum Received {
+    Frame(CanFrame),
+    BusError(BusErrorReport),
+    Unusable,
+}
+
+fn from_socketcan(f: &socketcan::CanFrame) -> Received {
+    let frame = match f {
         socketcan::CanFrame::Data(d) => CanFrame::new_data(d.id(), d.data()),
         socketcan::CanFrame::Remote(r) => {
             <CanFrame as embedded_can::Frame>::new_remote(r.id(), r.dlc())
         }
-        socketcan::CanFrame::Error(_) => None,
-    }
+        socketcan::CanFrame::Error(e) => {
+            let data = e.data();
+            let len = e.dlc().min(data.len());
+            return match BusErrorReport::decode(e.id_word(), &data[..len]) {
+                Ok(r) => Received::BusError(r),
+                Err(_) => Received::Unusable,
+            };
+        }
+    };
+    frame.map_or(Received::Unusable, Received::Frame)
 }
 
 impl CanTx for SocketCanTransport {
@@ -277,14 +326,28 @@ impl CanRx for SocketCanTransport {
                 return Ok(None);
             };
             match from_socketcan(&f) {
-                Some(frame) => {
+                Received::Frame(frame) => {
                     self.stats.received += 1;
                     let t_us = self.stamp(wall);
                     return Ok(Some(RxFrame { frame, t_us }));
                 }
-                None => self.stats.error_frames += 1,
+                Received::BusError(report) => {
+                    self.stats.error_frames += 1;
+                    let t_us = self.stamp(wall);
+                    if self.bus_errors.len() < BUS_ERROR_QUEUE {
+                        self.bus_errors.push_back((report, t_us));
+                    } else {
+                        self.stats.bus_errors_lost += 1;
+                    }
+                    return Ok(None);
+                }
+                Received::Unusable => {}
             }
         }
+    }
+
+    fn take_bus_error(&mut self) -> Option<(BusErrorReport, u64)> {
+        self.bus_errors.pop_front()
     }
 }
 

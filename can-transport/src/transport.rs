@@ -2,6 +2,7 @@
 //! SocketCAN ([`crate::socketcan_transport::SocketCanTransport`]), the in-process bus
 //! ([`crate::inproc::Endpoint`]) or a test fake.
 
+use can_protocol::bus_error::BusErrorReport;
 use can_protocol::frame::{CanFrame, RxFrame};
 use std::future::Future;
 use std::time::Instant;
@@ -41,12 +42,24 @@ pub trait CanTx {
 
 /// Async receive with a deadline on the monotonic clock (`std::time::Instant`), whatever
 /// runtime or timer the transport waits with.
+///
+/// Error frames (bus errors, error-passive, bus-off, restart) are not frames of the protocol:
+/// a transport that receives them makes `recv_until` return `Ok(None)` early and keeps the
+/// report for [`CanRx::take_bus_error`], so the shell reacts in the same wake-up. A shell
+/// calls `take_bus_error` until `None` after every `recv_until`.
 pub trait CanRx {
-    /// The next received frame, or `Ok(None)` once `deadline` has passed without one.
+    /// The next received frame, or `Ok(None)` once `deadline` has passed without one, or
+    /// earlier when a bus error report is waiting ([`CanRx::take_bus_error`]).
     fn recv_until(
         &mut self,
         deadline: Instant,
     ) -> impl Future<Output = Result<Option<RxFrame>, RxError>> + Send;
+
+    /// The oldest bus error report not yet taken, with its receive time (`t_us` on the
+    /// transport's time base). Transports without error reporting never have one.
+    fn take_bus_error(&mut self) -> Option<(BusErrorReport, u64)> {
+        None
+    }
 }
 
 /// Counters a shell keeps about its transport use.

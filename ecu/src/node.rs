@@ -13,8 +13,8 @@ use crate::core::EcuCore;
 use crate::estimator::Measurement;
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, EcuStats, EcuStatus, Receiver, RxFrame, Sender,
-    SensorSample,
+    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuMode, EcuStats,
+    EcuStatus, Receiver, RxFrame, Sender, SensorSample,
 };
 use embedded_can::Frame as _;
 
@@ -119,6 +119,7 @@ pub struct EcuNode {
     flags: PeriodFlags,
     non_finite: bool,
     counters: NodeCounters,
+    bus: BusHealth,
 }
 
 impl EcuNode {
@@ -154,6 +155,7 @@ impl EcuNode {
             flags: PeriodFlags::default(),
             non_finite: false,
             counters: NodeCounters::default(),
+            bus: BusHealth::new(),
         }
     }
 
@@ -335,6 +337,28 @@ impl EcuNode {
         .into_iter()
         .flatten()
         .min()
+    }
+
+    /// A CAN error report from the controller at `now_us`: bus-off -> SAFE with a zero command
+    /// (sent for when the controller is back; the supervisor holds SAFE until the restart).
+    pub fn on_bus_error(&mut self, report: &BusErrorReport, now_us: u64) -> Outgoing {
+        let mut out = Outgoing::new();
+        match self.bus.on_report(report, now_us) {
+            BusEvent::BusOff => {
+                if let MissAction::Zero(mode) = self.sup.on_bus_off(now_us) {
+                    self.core.set_applied(0.0);
+                    out.extend(self.command(mode, 0.0));
+                }
+            }
+            BusEvent::Restarted => self.sup.on_bus_restart(now_us),
+            BusEvent::Unchanged | BusEvent::StateChanged(_) => {}
+        }
+        out
+    }
+
+    /// The CAN controller's health (state, error frames, bus-off events, restarts).
+    pub fn bus_health(&self) -> &BusHealth {
+        &self.bus
     }
 
     /// The shell reports a cycle that missed its deadline.

@@ -14,7 +14,9 @@
 //! the next 1 ms tick, whichever is first: on SocketCAN that wait is a timerfd
 //! (`can_transport::precise_timer`), so SAFE comes at T_safe after the last good frame, not up
 //! to two tokio timer ticks later.
-//! Mode changes are logged here (the node itself is pure).
+//! Mode changes and CAN controller state changes are logged here (the node itself is pure).
+//! Bus error reports ([`CanRx::take_bus_error`]) go to [`EcuNode::on_bus_error`] in the wake-up
+//! that received them.
 
 use crate::node::EcuNode;
 use can_protocol::{AppMessage, CanFrame, Command, SensorSample};
@@ -74,6 +76,28 @@ fn send<T: CanTx>(
     Ok(())
 }
 
+/// Feeds every waiting bus error report to the node (at `now_us`, or at the report's receive
+/// time when `None`) and sends what it answers; returns whether there was one.
+fn take_bus_errors<T: CanTx + CanRx>(
+    transport: &mut T,
+    node: &mut EcuNode,
+    now_us: Option<u64>,
+    rep: &mut ShellReport,
+) -> Result<bool, ShellError> {
+    let mut any = false;
+    while let Some((report, t_us)) = transport.take_bus_error() {
+        any = true;
+        let before = node.bus_health().state();
+        let out = node.on_bus_error(&report, now_us.unwrap_or(t_us));
+        let after = node.bus_health().state();
+        if after != before {
+            tracing::warn!(from = ?before, to = ?after, class = report.class, error_frames = node.bus_health().error_frames(), "CAN controller state");
+        }
+        send(transport, node, out.as_slice(), rep)?;
+    }
+    Ok(any)
+}
+
 /// Runs `node` on `transport` until `shutdown` resolves, then sends the SAFE command and the
 /// final status. `now_us` is the transport's time base (the one its receive stamps use).
 pub async fn run_realtime<T, C, S>(
@@ -108,7 +132,8 @@ where
             _ = &mut shutdown => break,
             r = transport.recv_until(deadline) => r?,
         };
-        if rx.is_none() {
+        let bus_error = take_bus_errors(transport, node, None, &mut rep)?;
+        if rx.is_none() && !bus_error {
             let late = now_us().saturating_sub(wake);
             rep.max_wake_late_us = rep.max_wake_late_us.max(late);
             if late > period_us / 4 {
@@ -184,6 +209,7 @@ where
             _ = &mut shutdown => break,
             r = transport.recv_until(deadline) => r?,
         };
+        take_bus_errors(transport, node, Some(virtual_us), &mut rep)?;
         let Some(mut rx) = rx else { continue };
         rep.frames_in += 1;
         if rx.frame.raw_id() != SensorSample::SPEC.id {

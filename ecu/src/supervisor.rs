@@ -4,6 +4,8 @@
 //! INIT --N good frames--> ACTIVE --missed/invalid frame--> DEGRADED --good frame--> ACTIVE
 //! ACTIVE/DEGRADED/INIT --no good sensor frame for T_safe--> SAFE --M consecutive good--> ACTIVE
 //! any --non-finite output--> FAULT (latched until restart)
+//! ACTIVE/DEGRADED/INIT/SAFE --CAN bus-off--> SAFE, held until the controller restarts; then
+//!                                           M consecutive good frames --> ACTIVE
 //! ```
 //! In DEGRADED the last command is held for at most K missed cycles, then 0 is commanded.
 
@@ -57,6 +59,7 @@ pub struct Supervisor {
     transitions: u32,
     matrix: [[u32; 5]; 5],
     timed_out: bool,
+    bus_off: bool,
 }
 
 fn idx(m: EcuMode) -> usize {
@@ -76,6 +79,7 @@ impl Supervisor {
             transitions: 0,
             matrix: [[0; 5]; 5],
             timed_out: false,
+            bus_off: false,
         }
     }
     /// Current state.
@@ -128,7 +132,7 @@ impl Supervisor {
                 self.go(EcuMode::Active);
                 (EcuMode::Active, true, false)
             }
-            EcuMode::Safe if self.good_run >= self.cfg.recover_good_frames => {
+            EcuMode::Safe if !self.bus_off && self.good_run >= self.cfg.recover_good_frames => {
                 self.go(EcuMode::Active);
                 self.timed_out = false;
                 (EcuMode::Active, true, true)
@@ -204,6 +208,30 @@ impl Supervisor {
             return Some(MissAction::Zero(EcuMode::Safe));
         }
         None
+    }
+
+    /// The CAN controller went bus-off at `now_us`: SAFE with a zero command (FAULT stays
+    /// FAULT), held until [`Supervisor::on_bus_restart`]; frames seen meanwhile do not count
+    /// toward the M good frames of recovery.
+    pub fn on_bus_off(&mut self, _now_us: u64) -> MissAction {
+        self.bus_off = true;
+        self.good_run = 0;
+        if self.state == EcuMode::Fault {
+            return MissAction::None;
+        }
+        self.go(EcuMode::Safe);
+        MissAction::Zero(EcuMode::Safe)
+    }
+
+    /// The controller was restarted after bus-off: SAFE may recover by M good frames from now.
+    pub fn on_bus_restart(&mut self, _now_us: u64) {
+        self.bus_off = false;
+        self.good_run = 0;
+    }
+
+    /// Whether SAFE is held by a bus-off (until the controller restarts).
+    pub fn bus_off(&self) -> bool {
+        self.bus_off
     }
 
     /// Internal error (non-finite output): FAULT, latched.
@@ -352,6 +380,46 @@ mod tests {
         assert_eq!(s.check_timeout(0), None);
         assert_eq!(s.check_timeout(5000), None);
         assert_eq!(s.check_timeout(5001), Some(MissAction::Zero(EcuMode::Safe)));
+    }
+
+    #[test]
+    fn bus_off_is_safe_until_restart_then_m_good_frames() {
+        let mut s = active();
+        assert_eq!(s.on_bus_off(3000), MissAction::Zero(EcuMode::Safe));
+        assert_eq!(s.state(), EcuMode::Safe);
+        assert!(s.bus_off() && !s.timed_out());
+        for k in 0..10 {
+            let a = s.on_good_frame(4000 + k * 1000);
+            assert_eq!(
+                (a.mode, a.apply),
+                (EcuMode::Safe, false),
+                "held while bus-off"
+            );
+        }
+        s.on_bus_restart(14_000);
+        assert!(!s.bus_off());
+        for k in 0..3 {
+            assert_eq!(s.on_good_frame(15_000 + k * 1000).mode, EcuMode::Safe);
+        }
+        let a = s.on_good_frame(18_000);
+        assert_eq!(
+            a,
+            FrameAction {
+                mode: EcuMode::Active,
+                apply: true,
+                reinit: true
+            },
+            "the M-th good frame after the restart"
+        );
+        assert_eq!(s.transitions_between(EcuMode::Active, EcuMode::Safe), 1);
+    }
+
+    #[test]
+    fn bus_off_leaves_fault_latched() {
+        let mut s = active();
+        s.on_fault();
+        assert_eq!(s.on_bus_off(5000), MissAction::None);
+        assert_eq!(s.state(), EcuMode::Fault);
     }
 
     #[test]

@@ -11,11 +11,16 @@
 //! CMD_TIMEOUT. Force is applied only while the command's EcuMode is ACTIVE or DEGRADED. A second sender (a conflicting alive-counter
 //! sequence: several CRC-valid commands with counter errors within a short window) sets
 //! FlagSpoofDetected.
+//!
+//! CAN controller ([`PlantNode::on_bus_error`]): error-warning / error-passive set
+//! FlagErrorPassive, every error frame counts in ErrorFrames; bus-off sets FlagBusOff and is a
+//! command timeout (zero force, CMD_TIMEOUT) until the controller restarts and a command
+//! accepted after the restart arrives.
 
 use crate::sim::{QuarterCarSim, StepOutput};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame, Sender,
-    SensorSample, UnsprungMonitor, Verdict,
+    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuMode, PlantState,
+    PlantStatus, Receiver, RxFrame, Sender, SensorSample, UnsprungMonitor, Verdict,
 };
 use embedded_can::Frame as _;
 use serde::{Deserialize, Serialize};
@@ -158,6 +163,7 @@ pub struct PlantNode {
     answered: bool,
     last_out: Option<StepOutput>,
     stats: PlantNodeStats,
+    bus: BusHealth,
 }
 
 impl PlantNode {
@@ -184,6 +190,7 @@ impl PlantNode {
             answered: false,
             last_out: None,
             stats: PlantNodeStats::default(),
+            bus: BusHealth::new(),
         }
     }
 
@@ -270,6 +277,22 @@ impl PlantNode {
         }
     }
 
+    /// A CAN error report from the controller at `now_us`. Bus-off: zero force from the next
+    /// cycle (as a command timeout). Restart: the commands taken before it are forgotten, so
+    /// force needs a valid command received after the restart.
+    pub fn on_bus_error(&mut self, report: &BusErrorReport, now_us: u64) -> BusEvent {
+        let event = self.bus.on_report(report, now_us);
+        if event == BusEvent::Restarted {
+            self.last_cmd = None;
+        }
+        event
+    }
+
+    /// The CAN controller's health.
+    pub fn bus_health(&self) -> &BusHealth {
+        &self.bus
+    }
+
     /// Whether the last accepted command came from an ACTIVE ECU.
     pub fn ecu_active(&self) -> bool {
         matches!(self.last_cmd, Some((cmd, _)) if cmd.mode == EcuMode::Active)
@@ -307,6 +330,9 @@ impl PlantNode {
     fn command_in_force(&self, now_us: u64) -> (f64, bool, PlantState) {
         if self.estop {
             return (0.0, false, PlantState::EStop);
+        }
+        if self.bus.is_bus_off() {
+            return (0.0, false, PlantState::CmdTimeout);
         }
         let started = self.started_us.unwrap_or(now_us);
         match self.last_cmd {
@@ -361,6 +387,7 @@ impl PlantNode {
             self.period_invalid = false;
             self.period_saturated = false;
             self.period_deadline_miss = false;
+            self.bus.end_period();
         }
         if t_end.is_multiple_of(self.cfg.monitor_period_us.max(1)) {
             let m = UnsprungMonitor {
@@ -389,9 +416,9 @@ impl PlantNode {
             flag_deadline_miss: self.period_deadline_miss,
             rejected_commands: (self.stats.commands_rejected % 256) as u8,
             deadline_misses: (self.stats.deadline_misses % 256) as u8,
-            flag_error_passive: false,
-            flag_bus_off: false,
-            error_frames: 0,
+            flag_error_passive: self.bus.period_flags().error_passive,
+            flag_bus_off: self.bus.period_flags().bus_off,
+            error_frames: (self.bus.error_frames() % 256) as u8,
         }
     }
 
@@ -551,6 +578,72 @@ mod tests {
             }
             assert!(!n.spoof_detected(), "cycle {k}");
         }
+    }
+
+    #[test]
+    fn bus_off_zeroes_force_until_restart_and_a_fresh_command() {
+        use can_protocol::bus_error::linux::{
+            CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED,
+        };
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        let mut status = None;
+        let mut run = |n: &mut PlantNode, k: u64, status: &mut Option<PlantStatus>| {
+            let echo = n.last_sensor_counter().unwrap_or(0);
+            let f = cmd_frame(&mut tx, EcuMode::Active, echo, 500.0);
+            n.on_frame(&RxFrame {
+                frame: f,
+                t_us: k * 1000 + 500,
+            });
+            if let Some(s) = decode_status(&n.cycle((k + 1) * 1000)) {
+                *status = Some(s);
+            }
+        };
+        n.cycle(0);
+        for k in 0..10 {
+            run(&mut n, k, &mut status);
+        }
+        assert!((n.last_output().unwrap().actuator_force_n - 500.0).abs() < 1e-9);
+        n.on_bus_error(
+            &BusErrorReport::new(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE),
+            10_600,
+        );
+        for k in 10..20 {
+            run(&mut n, k, &mut status);
+        }
+        let s = status.take().unwrap();
+        assert!(s.flag_error_passive && !s.flag_bus_off, "{s:?}");
+        assert_eq!(s.error_frames, 1);
+        assert!(
+            (n.last_output().unwrap().actuator_force_n - 500.0).abs() < 1e-9,
+            "passive still drives"
+        );
+        let off = BusErrorReport::new(CAN_ERR_BUSOFF, 0);
+        assert_eq!(n.on_bus_error(&off, 20_600), BusEvent::BusOff);
+        for k in 20..30 {
+            run(&mut n, k, &mut status); // commands keep coming (vcan): not applied
+            assert_eq!(n.last_output().unwrap().actuator_force_n, 0.0, "cycle {k}");
+            assert_eq!(n.state(), PlantState::CmdTimeout);
+        }
+        let s = status.take().unwrap();
+        assert!(s.flag_bus_off && s.flag_cmd_timeout && s.state == PlantState::CmdTimeout);
+        assert_eq!(s.error_frames, 2);
+        let restarted = BusErrorReport::new(CAN_ERR_RESTARTED, 0);
+        assert_eq!(n.on_bus_error(&restarted, 30_200), BusEvent::Restarted);
+        n.cycle(31_000);
+        assert_eq!(
+            n.last_output().unwrap().actuator_force_n,
+            0.0,
+            "no command since restart"
+        );
+        for k in 31..51 {
+            run(&mut n, k, &mut status); // the period of the restart still says bus-off
+        }
+        assert!((n.last_output().unwrap().actuator_force_n - 500.0).abs() < 1e-9);
+        assert_eq!(n.state(), PlantState::Running);
+        let s = status.take().unwrap();
+        assert!(!s.flag_bus_off && !s.flag_error_passive, "{s:?}");
+        assert_eq!(n.bus_health().restarts(), 1);
     }
 
     #[test]

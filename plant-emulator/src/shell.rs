@@ -12,6 +12,10 @@
 //!
 //! Both stop early when `stop` becomes true (SIGINT/SIGTERM in the binary) and then send a
 //! final PlantStatus with state STOPPED.
+//!
+//! Bus error reports ([`CanRx::take_bus_error`]) go to [`PlantNode::on_bus_error`] as soon as
+//! `recv_until` returns; that early return is not a deadline (the cycle still waits for its
+//! tick, lockstep for its answer).
 
 use crate::node::PlantNode;
 use can_transport::{CanRx, CanTx, RxError, TxError, TxStats};
@@ -69,6 +73,17 @@ fn send_all<T: CanTx>(
         tx.send(io, &f)?;
     }
     Ok(())
+}
+
+/// Feeds every waiting bus error report to the node (at `now_us`, or at the report's receive
+/// time when `None`); returns whether there was one.
+fn take_bus_errors<T: CanRx>(node: &mut PlantNode, io: &mut T, now_us: Option<u64>) -> bool {
+    let mut any = false;
+    while let Some((report, t_us)) = io.take_bus_error() {
+        any = true;
+        node.on_bus_error(&report, now_us.unwrap_or(t_us));
+    }
+    any
 }
 
 fn finish<T: CanTx>(
@@ -153,6 +168,7 @@ pub async fn run_realtime<T: CanTx + CanRx>(
                 },
                 r = io.recv_until(backstop) => match r? {
                     Some(rx) => { node.on_frame(&rx); }
+                    None if take_bus_errors(node, io, None) => {}
                     None => break,
                 },
                 _ = stop.changed() => {}
@@ -220,6 +236,7 @@ pub async fn run_lockstep<T: CanTx + CanRx>(
                         node.on_frame(&rx);
                         if node.answered() { break; }
                     }
+                    None if take_bus_errors(node, io, Some(now_us + cycle_us / 2)) => {}
                     None => { report.lockstep_timeouts += 1; break; }
                 },
                 _ = stop.changed() => {}

@@ -10,6 +10,10 @@
 //!    returns the [`BenchDrive`] to write and the status frames that are due
 //!    (`PlantStatus` every 10 ms, `UnsprungMonitor` every 100 ms).
 //!
+//! [`BridgeNode::on_bus_error`] takes the CAN controller's error reports whenever they come:
+//! bus-off is motor off through the safety rules until the restart and a later valid command;
+//! `PlantStatus` carries FlagErrorPassive, FlagBusOff and ErrorFrames.
+//!
 //! The node reads no clock: time is `now_us` [us].
 
 use crate::bench::{BenchDrive, BenchSample, MotorDrive};
@@ -18,8 +22,8 @@ use crate::drive::{DriveReport, ForceDrive};
 use crate::road_servo::{RoadServoLoop, ServoStep};
 use crate::safety::{RigState, Safety, SafetyInputs, SafetyVerdict};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, PlantState, PlantStatus, Receiver, RxFrame, Sender,
-    SensorSample, UnsprungMonitor,
+    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuMode, PlantState,
+    PlantStatus, Receiver, RxFrame, Sender, SensorSample, UnsprungMonitor,
 };
 use plant_emulator::actuator::{Actuator, ActuatorConfig, ActuatorModel as _};
 use plant_emulator::road::{Road, RoadSample};
@@ -121,6 +125,7 @@ pub struct BridgeNode {
     /// Bit c set: a SprungSensors frame with alive counter c was sent for this cycle.
     cycle_counters: u16,
     answered: bool,
+    bus: BusHealth,
 }
 
 /// Cut-off of the relative-velocity filter used for back-EMF compensation and the current
@@ -193,6 +198,7 @@ impl BridgeNode {
             last_sensor: None,
             cycle_counters: 0,
             answered: false,
+            bus: BusHealth::new(),
             cycle_s: cycle_us as f64 * 1e-6,
             cal,
         }
@@ -306,6 +312,23 @@ impl BridgeNode {
         }
     }
 
+    /// A CAN error report from the controller at `now_us` (bus-off: motor off from the next
+    /// [`BridgeNode::actuate`]; restart: a new valid command is needed).
+    pub fn on_bus_error(&mut self, report: &BusErrorReport, now_us: u64) -> BusEvent {
+        let event = self.bus.on_report(report, now_us);
+        match event {
+            BusEvent::BusOff => self.safety.on_bus_off(now_us),
+            BusEvent::Restarted => self.safety.on_bus_restart(now_us),
+            BusEvent::Unchanged | BusEvent::StateChanged(_) => {}
+        }
+        event
+    }
+
+    /// The CAN controller's health.
+    pub fn bus_health(&self) -> &BusHealth {
+        &self.bus
+    }
+
     /// Counts a missed real-time deadline (reported by the real-time shell).
     pub fn note_deadline_miss(&mut self) {
         self.deadline_misses = self.deadline_misses.wrapping_add(1);
@@ -394,6 +417,7 @@ impl BridgeNode {
             self.accepted_in_period = 0;
             self.saturated_in_period = false;
             self.deadline_miss_in_period = false;
+            self.bus.end_period();
         }
         if now_us >= self.next_monitor_us {
             self.next_monitor_us = now_us + MONITOR_PERIOD_US;
@@ -440,9 +464,9 @@ impl BridgeNode {
             flag_deadline_miss: self.deadline_miss_in_period,
             rejected_commands: (self.rejected_total & 0xFF) as u8,
             deadline_misses: (self.deadline_misses & 0xFF) as u8,
-            flag_error_passive: false,
-            flag_bus_off: false,
-            error_frames: 0,
+            flag_error_passive: self.bus.period_flags().error_passive,
+            flag_bus_off: self.bus.period_flags().bus_off,
+            error_frames: (self.bus.error_frames() % 256) as u8,
         }
     }
 
@@ -536,6 +560,47 @@ mod tests {
         assert_eq!(n.rejected_commands(), 1);
         n.on_frame(&command(&mut tx, c1, 1000));
         assert!(n.answered());
+    }
+
+    #[test]
+    fn bus_off_turns_the_motor_off_and_reports_until_restart_and_a_new_command() {
+        use can_protocol::bus_error::linux::{CAN_ERR_BUSOFF, CAN_ERR_RESTARTED};
+        let mut n = node();
+        let mut tx = Sender::<Command>::new();
+        let mut cycle = |n: &mut BridgeNode, t: u64, with_cmd: bool| {
+            let f = n.sense(t, &BenchSample::default());
+            let c = sensor_counter(n, &f);
+            if with_cmd {
+                n.on_frame(&command(&mut tx, c, t));
+            }
+            let (a, frames) = n.actuate(t);
+            let st = frames
+                .iter()
+                .find(|f| f.raw_id() == PlantStatus::SPEC.id)
+                .and_then(|f| PlantStatus::decode_unchecked(f.data()));
+            (a, st)
+        };
+        for k in 0..5 {
+            assert!(cycle(&mut n, k * 1000, true).0.verdict.motor_enabled || k == 0);
+        }
+        assert!(cycle(&mut n, 5000, true).0.verdict.motor_enabled);
+        assert_eq!(
+            n.on_bus_error(&BusErrorReport::new(CAN_ERR_BUSOFF, 0), 5500),
+            BusEvent::BusOff
+        );
+        let mut last = None;
+        for k in 6..30 {
+            let (a, st) = cycle(&mut n, k * 1000, true);
+            assert!(!a.verdict.motor_enabled && a.drive.actuator == MotorDrive::OFF);
+            last = st.or(last);
+        }
+        let st = last.expect("a status frame");
+        assert!(st.flag_bus_off && st.state == PlantState::CmdTimeout);
+        assert_eq!(st.error_frames, 1);
+        n.on_bus_error(&BusErrorReport::new(CAN_ERR_RESTARTED, 0), 30_500);
+        assert!(!cycle(&mut n, 31_000, false).0.verdict.motor_enabled);
+        assert!(cycle(&mut n, 32_000, true).0.verdict.motor_enabled);
+        assert_eq!(n.bus_health().restarts(), 1);
     }
 
     #[test]

@@ -12,6 +12,8 @@
 //!   -> motor off for `trip_hold_ms` (`FlagCurrentLimit`). The drive mapping never demands more
 //!   than the current or voltage limit (it clamps, and the node reports the clamp as
 //!   `FlagActuatorSaturated`), so a trip means the motor drew current it was not asked for;
+//! - CAN bus-off -> motor off (`FlagBusOff` with `FlagCmdTimeout`, state CMD_TIMEOUT) until
+//!   the controller restarts and a valid command arrives after the restart;
 //! - stop (SIGTERM) -> motor off for good (state STOPPED).
 
 use crate::calibration::LimitCalibration;
@@ -44,6 +46,8 @@ pub struct SafetyFlags {
     pub estop: bool,
     /// Current trip active (motor off).
     pub current_limit: bool,
+    /// CAN controller bus-off (motor off).
+    pub bus_off: bool,
 }
 
 /// Inputs of one evaluation.
@@ -85,6 +89,7 @@ pub struct Safety {
     current_trip_until_us: Option<u64>,
     stopped: bool,
     fault: bool,
+    bus_off: bool,
 }
 
 impl Safety {
@@ -103,6 +108,22 @@ impl Safety {
             current_trip_until_us: None,
             stopped: false,
             fault: false,
+            bus_off: false,
+        }
+    }
+
+    /// The CAN controller went bus-off: motor off until [`Safety::on_bus_restart`].
+    pub fn on_bus_off(&mut self, _now_us: u64) {
+        self.bus_off = true;
+    }
+
+    /// The controller restarted at `now_us`: commands taken before it no longer count, so the
+    /// motor stays off (CMD_TIMEOUT) until a valid command after the restart.
+    pub fn on_bus_restart(&mut self, now_us: u64) {
+        self.bus_off = false;
+        if self.last_valid_cmd_us.is_some() {
+            // older than the timeout: timed out at once, re-enabled by the next valid command
+            self.last_valid_cmd_us = Some(now_us.saturating_sub(self.timeout_us + 1));
         }
     }
 
@@ -139,7 +160,7 @@ impl Safety {
         let now = inp.now_us;
         let start = *self.start_us.get_or_insert(now);
         let since = self.last_valid_cmd_us.unwrap_or(start);
-        let cmd_timeout = now.saturating_sub(since) > self.timeout_us;
+        let cmd_timeout = self.bus_off || now.saturating_sub(since) > self.timeout_us;
 
         if inp.estop_input {
             self.estop_latched = true;
@@ -168,6 +189,7 @@ impl Safety {
             travel_limit: self.travel_tripped,
             estop: self.estop_latched,
             current_limit: current_trip,
+            bus_off: self.bus_off,
         };
         let state = if self.stopped {
             RigState::Stopped
@@ -241,6 +263,30 @@ mod tests {
         let v = s.evaluate(&inp(15_001));
         assert_eq!(v.state, RigState::CmdTimeout);
         assert!(v.flags.cmd_timeout && !v.motor_enabled);
+    }
+
+    #[test]
+    fn bus_off_is_motor_off_until_restart_and_a_later_command() {
+        let mut s = safety();
+        s.on_valid_command(0);
+        assert!(s.evaluate(&inp(1000)).motor_enabled);
+        s.on_bus_off(1500);
+        for t in [2000, 3000] {
+            s.on_valid_command(t); // vcan still delivers: not enough while bus-off
+            let v = s.evaluate(&inp(t));
+            assert!(!v.motor_enabled && v.flags.bus_off && v.flags.cmd_timeout);
+            assert_eq!(v.state, RigState::CmdTimeout);
+        }
+        s.on_bus_restart(3500);
+        let v = s.evaluate(&inp(3600));
+        assert!(
+            !v.motor_enabled && !v.flags.bus_off,
+            "no command since the restart"
+        );
+        assert_eq!(v.state, RigState::CmdTimeout);
+        s.on_valid_command(4000);
+        let v = s.evaluate(&inp(4000));
+        assert!(v.motor_enabled && v.state == RigState::Running);
     }
 
     #[test]

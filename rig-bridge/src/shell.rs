@@ -19,6 +19,23 @@ use crate::node::{Actuation, BridgeNode};
 use can_protocol::AppMessage as _;
 use can_protocol::{CanFrame, Command};
 use can_transport::{CanRx, CanTx, TxStats};
+
+/// Feeds every waiting bus error report to the node (at `now_us`, or at the report's receive
+/// time on the shell's clock when `None`) and logs controller state changes; returns whether
+/// there was one. `recv_until` returns early for them: that is not a deadline.
+fn take_bus_errors<T: CanRx>(node: &mut BridgeNode, io: &mut T, now_us: Option<u64>) -> bool {
+    let mut any = false;
+    while let Some((report, t_us)) = io.take_bus_error() {
+        any = true;
+        let before = node.bus_health().state();
+        node.on_bus_error(&report, now_us.unwrap_or(t_us));
+        let after = node.bus_health().state();
+        if after != before {
+            tracing::warn!(from = ?before, to = ?after, class = report.class, "CAN controller state");
+        }
+    }
+    any
+}
 use std::future::Future;
 use std::time::Duration;
 use std::time::Instant;
@@ -216,6 +233,7 @@ where
                         break;
                     }
                 }
+                Ok(None) if take_bus_errors(node, transport, Some(now_us(Instant::now()))) => {}
                 Ok(None) => break,
                 Err(e) => {
                     tracing::error!("CAN receive failed: {e}");
@@ -327,6 +345,7 @@ where
                         break;
                     }
                 }
+                Ok(None) if take_bus_errors(node, transport, Some(now_us)) => {}
                 Ok(None)
                     if (s.cycles == 0 && Instant::now() < start_deadline)
                         || resent < opts.max_resends.min(MAX_RESENDS) =>
