@@ -90,6 +90,7 @@ pub struct Safety {
     stopped: bool,
     fault: bool,
     bus_off: bool,
+    awaiting_command: bool,
 }
 
 impl Safety {
@@ -109,6 +110,7 @@ impl Safety {
             stopped: false,
             fault: false,
             bus_off: false,
+            awaiting_command: false,
         }
     }
 
@@ -119,17 +121,17 @@ impl Safety {
 
     /// The controller restarted at `now_us`: commands taken before it no longer count, so the
     /// motor stays off (CMD_TIMEOUT) until a valid command after the restart.
-    pub fn on_bus_restart(&mut self, now_us: u64) {
+    pub fn on_bus_restart(&mut self, _now_us: u64) {
         self.bus_off = false;
-        if self.last_valid_cmd_us.is_some() {
-            // older than the timeout: timed out at once, re-enabled by the next valid command
-            self.last_valid_cmd_us = Some(now_us.saturating_sub(self.timeout_us + 1));
-        }
+        self.awaiting_command = true;
     }
 
     /// A valid (E2E-checked) actuator command arrived at `now_us`.
     pub fn on_valid_command(&mut self, now_us: u64) {
         self.last_valid_cmd_us = Some(now_us);
+        if !self.bus_off {
+            self.awaiting_command = false;
+        }
     }
 
     /// Clears the e-stop latch if the input is released; returns whether it is cleared.
@@ -160,7 +162,8 @@ impl Safety {
         let now = inp.now_us;
         let start = *self.start_us.get_or_insert(now);
         let since = self.last_valid_cmd_us.unwrap_or(start);
-        let cmd_timeout = self.bus_off || now.saturating_sub(since) > self.timeout_us;
+        let cmd_timeout =
+            self.bus_off || self.awaiting_command || now.saturating_sub(since) > self.timeout_us;
 
         if inp.estop_input {
             self.estop_latched = true;
