@@ -18,8 +18,9 @@ use crate::estimator::{Estimator as _, Innovation, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
-    AppMessage, CanFrame, Command, EcuMode, EcuSafety, EcuStats, EcuStatus, Receiver, RxFrame,
-    SafetyReason, SecondSenderDetector, Sender, SensorSample,
+    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuMode, EcuSafety,
+    EcuStats, EcuStatus, Receiver, RxFrame, SafetyReason, SecondSenderDetector, Sender,
+    SensorSample,
 };
 use embedded_can::Frame as _;
 
@@ -136,6 +137,7 @@ pub struct EcuNode {
     flags: PeriodFlags,
     non_finite: bool,
     counters: NodeCounters,
+    bus: BusHealth,
 }
 
 impl EcuNode {
@@ -178,6 +180,7 @@ impl EcuNode {
             flags: PeriodFlags::default(),
             non_finite: false,
             counters: NodeCounters::default(),
+            bus: BusHealth::new(),
         }
     }
 
@@ -443,6 +446,29 @@ impl EcuNode {
         .min()
     }
 
+    /// A CAN error report from the controller at `now_us`: bus-off -> SAFE with a zero command
+    /// (sent for when the controller is back; the supervisor holds SAFE until the restart).
+    pub fn on_bus_error(&mut self, report: &BusErrorReport, now_us: u64) -> Outgoing {
+        let mut out = Outgoing::new();
+        match self.bus.on_report(report, now_us) {
+            BusEvent::BusOff => {
+                if let MissAction::Zero(mode) = self.sup.on_bus_off(now_us) {
+                    self.core.set_applied(0.0);
+                    self.ramp_v = None;
+                    out.extend(self.command(mode, 0.0));
+                }
+            }
+            BusEvent::Restarted => self.sup.on_bus_restart(now_us),
+            BusEvent::Unchanged | BusEvent::StateChanged(_) => {}
+        }
+        out
+    }
+
+    /// The CAN controller's health (state, error frames, bus-off events, restarts).
+    pub fn bus_health(&self) -> &BusHealth {
+        &self.bus
+    }
+
     /// The shell reports a cycle that missed its deadline.
     pub fn record_overrun(&mut self) {
         self.counters.overruns += 1;
@@ -489,13 +515,13 @@ impl EcuNode {
             flag_second_sender: sender.is_some_and(|d| d.detected())
                 || holds.contains(SafetyReason::SecondSender),
             flag_flapping: holds.contains(SafetyReason::StateFlapping),
-            flag_error_passive: false,
-            flag_bus_off: false,
+            flag_error_passive: self.bus.period_flags().error_passive,
+            flag_bus_off: self.bus.period_flags().bus_off || self.sup.bus_off(),
             innovation_position: finite_or_zero(nis_pos),
             innovation_accel: finite_or_zero(nis_acc),
             sender_conflicts: sender.map_or(0, |d| d.conflicts_in_window().min(255) as u8),
-            error_frames: 0,
-            bus_restarts: 0,
+            error_frames: (self.bus.error_frames() % 256) as u8,
+            bus_restarts: (self.bus.restarts() % 256) as u8,
             plausibility_trips: (self.monitor.trips() % 256) as u8,
         }
     }
@@ -503,6 +529,7 @@ impl EcuNode {
     fn safety_frame(&mut self) -> Option<CanFrame> {
         let s = self.safety();
         self.monitor.take_period_failed();
+        self.bus.end_period();
         self.tx_safety.encode(&s).ok()
     }
 

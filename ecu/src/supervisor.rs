@@ -322,6 +322,28 @@ impl Supervisor {
         None
     }
 
+    /// The CAN controller went bus-off at `now_us`: SAFE with a zero command (FAULT stays
+    /// FAULT), held until [`Supervisor::on_bus_restart`]; frames seen meanwhile do not count
+    /// toward the M good frames of recovery.
+    pub fn on_bus_off(&mut self, _now_us: u64) -> MissAction {
+        self.hold(SafetyReason::BusOff);
+        if self.state == EcuMode::Fault {
+            return MissAction::None;
+        }
+        MissAction::Zero(EcuMode::Safe)
+    }
+
+    /// The controller was restarted after bus-off: SAFE may recover by M good frames from now.
+    pub fn on_bus_restart(&mut self, _now_us: u64) {
+        self.release(SafetyReason::BusOff);
+        self.good_run = 0;
+    }
+
+    /// Whether SAFE is held by a bus-off (until the controller restarts).
+    pub fn bus_off(&self) -> bool {
+        self.holds.contains(SafetyReason::BusOff)
+    }
+
     /// Internal error (non-finite output): FAULT, latched.
     pub fn on_fault(&mut self) {
         self.go(EcuMode::Fault);
@@ -525,6 +547,46 @@ mod tests {
             s.on_good_frame(3500 + k * 20_000);
         }
         assert_eq!(s.state(), EcuMode::Active);
+    }
+
+    #[test]
+    fn bus_off_is_safe_until_restart_then_m_good_frames() {
+        let mut s = active();
+        assert_eq!(s.on_bus_off(3000), MissAction::Zero(EcuMode::Safe));
+        assert_eq!(s.state(), EcuMode::Safe);
+        assert!(s.bus_off() && !s.timed_out());
+        for k in 0..10 {
+            let a = s.on_good_frame(4000 + k * 1000);
+            assert_eq!(
+                (a.mode, a.apply),
+                (EcuMode::Safe, false),
+                "held while bus-off"
+            );
+        }
+        s.on_bus_restart(14_000);
+        assert!(!s.bus_off());
+        for k in 0..3 {
+            assert_eq!(s.on_good_frame(15_000 + k * 1000).mode, EcuMode::Safe);
+        }
+        let a = s.on_good_frame(18_000);
+        assert_eq!(
+            a,
+            FrameAction {
+                mode: EcuMode::Active,
+                apply: true,
+                reinit: true
+            },
+            "the M-th good frame after the restart"
+        );
+        assert_eq!(s.transitions_between(EcuMode::Active, EcuMode::Safe), 1);
+    }
+
+    #[test]
+    fn bus_off_leaves_fault_latched() {
+        let mut s = active();
+        s.on_fault();
+        assert_eq!(s.on_bus_off(5000), MissAction::None);
+        assert_eq!(s.state(), EcuMode::Fault);
     }
 
     #[test]
