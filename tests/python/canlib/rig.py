@@ -16,7 +16,9 @@ injected with raw sockets.
 from __future__ import annotations
 
 import bisect
+import csv
 import json
+import math
 import os
 import re
 import shutil
@@ -38,6 +40,7 @@ from .tools import binary  # noqa: F401  (re-exported for the tests)
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 SENSOR, COMMAND, ECU_STATUS, PLANT_STATUS = "SprungSensors", "ActuatorCommand", "EcuStatus", "PlantStatus"
+ECU_SAFETY = "EcuSafety"
 PLANT_IF, ECU_IF = "vcan1", "vcan0"
 
 
@@ -50,6 +53,9 @@ def choices(msg_name: str, sig_name: str) -> dict[str, int]:
 ECU_STATE = choices(ECU_STATUS, "EcuState")
 ECU_MODE = choices(COMMAND, "EcuMode")
 PLANT_STATE = choices(PLANT_STATUS, "PlantState")
+SAFETY_REASON = choices(ECU_SAFETY, "SafetyReason")
+# EcuSafety's plausibility-monitor flags (the DBC's comments say what each one means)
+PLAUSIBILITY_FLAGS = ("FlagInnovation", "FlagRateOfChange", "FlagFrozen", "FlagSaturationSustained")
 
 
 def scenario_path() -> Path | None:
@@ -197,7 +203,11 @@ class Monitor(threading.Thread):
 
 
 class Rig:
-    def __init__(self, artifact_dir: Path, timing: str | None = None):
+    def __init__(self, artifact_dir: Path, timing: str | None = None, plant_trace: bool = False):
+        """plant_trace: the plant writes its per-cycle trace (--trace, ground truth such as the
+        true sprung acceleration) to a local temporary file, kept as plant-trace.csv."""
+        self.plant_trace = plant_trace
+        self._trace_tmp: list[Path] = []
         self.dir = Path(artifact_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.timing = timing or os.environ.get("CANTEST_TIMING", "realtime" if STEADY_CLOCK else "lockstep")
@@ -241,6 +251,11 @@ class Rig:
         subprocess.run(["cangw", "-F"], capture_output=True)
         self.frames = self.capture.stop()
         (self.dir / "events.json").write_text(json.dumps(self.events, indent=0))
+        # the trace of the last plant process (a restarted plant's trace starts again at t = 0)
+        for i, tmp in enumerate(self._trace_tmp):
+            if tmp.exists():
+                name = "plant-trace.csv" if i == len(self._trace_tmp) - 1 else f"plant-trace-{i}.csv"
+                shutil.move(str(tmp), str(self.dir / name))
 
     def event(self, what: str):
         self.events.append((time.time(), what))
@@ -248,8 +263,16 @@ class Rig:
     def start_plant(self):
         exe = binary("plant-emulator")
         rt = fifo_prefix(max(1, RT_PRIO - 5) if RT_PRIO > 0 else 0)
-        self.plant = Node("plant", [*rt, exe, "--can", PLANT_IF, "--scenario", scenario_path(), "--timing", self.timing],
-                          self.dir / "plant.log")
+        trace = []
+        if self.plant_trace:
+            # a local file (tmpfs in the VM): the plant writes it every cycle, and a write to the
+            # VM's 9p artifact share would stall the guest; moved to the artifact dir at the end
+            fd, tmp = tempfile.mkstemp(prefix="plant-trace-", suffix=".csv")
+            os.close(fd)
+            self._trace_tmp.append(Path(tmp))
+            trace = ["--trace", tmp]
+        self.plant = Node("plant", [*rt, exe, "--can", PLANT_IF, "--scenario", scenario_path(), "--timing", self.timing,
+                                    *trace], self.dir / "plant.log")
         self.event("plant started")
 
     def start_ecu(self):
@@ -342,44 +365,58 @@ class Analysis:
         self.t_safe = sens_spec.timeout_ms / 1000.0
         self.cycle = sens_spec.cycle_ms / 1000.0
         chk = Checker(SENSOR)
-        self.sensors = [(f, chk.check(f.data, f.t)) for f in rig.on(ECU_IF, SENSOR)]
+        # (frame, the E2E judge's Result): `accepted` is what a receiver may use; a frame of
+        # verdict ok is not accepted while the stream recovers from invalid
+        self.judged = [(f, chk.judge(f.data, f.t)) for f in rig.on(ECU_IF, SENSOR)]
+        self.sensors = [(f, r.verdict) for f, r in self.judged]
         self.commands = [(f, f.decode()) for f in rig.on(ECU_IF, COMMAND) if len(f.data) == e2e_spec(COMMAND).dlc]
         self.ecu_status = [(f, f.decode()) for f in rig.on(ECU_IF, ECU_STATUS) if f.decode()]
+        self.ecu_safety = [(f, f.decode()) for f in rig.on(ECU_IF, ECU_SAFETY) if f.decode()]
         self.plant_status = [(f, f.decode()) for f in rig.on(PLANT_IF, PLANT_STATUS) if f.decode()]
 
     def valid_sensor_times(self):
-        return [f.t for f, v in self.sensors if v == "ok"]
+        return [f.t for f, r in self.judged if r.accepted]
 
     def commands_from_bad_frames(self, max_hold: int = 3) -> list[dict]:
-        """Commands computed from an invalid or stale sensor frame. The rule (issues 4 and 6):
+        """Commands computed from an invalid or stale sensor frame. The rule (issues 4, 6, 18):
         - a command with v != 0 in ACTIVE, or in DEGRADED (a held command: issue 4 lets the
           supervisor hold the last good command for at most K = `max_hold` missed cycles), is
           computed from the sensor frame whose counter it echoes. That frame must be valid (the
-          DBC's E2E rules, judged on the capture) and not stale: received on vcan0 at most
+          DBC's E2E rules, judged on the capture: accepted, not only of verdict ok) and not stale: received on vcan0 at most
           T_safe + one cycle before the command, the instant by which the ECU must be SAFE
           when no valid frame follows (the SAFE criterion's own bound). A held command echoes
           the last good frame: it is computed from that valid frame, not from the missed or
           rejected one; more than K consecutive DEGRADED commands with v != 0 echoing the same
           frame are a violation;
+        - in SAFE the ECU ramps the force it had toward zero (issue 18): v != 0 is legitimate
+          when |v| does not grow and v keeps the sign of the command before it (computed from no
+          frame); a SAFE command whose |v| grows, or that changes sign, is a violation;
         - a command with v == 0 (DEGRADED after K holds, SAFE, INIT, FAULT) is the safe output,
           computed from no frame; any other mode with v != 0 is a violation."""
         bad = []
         live = {ECU_MODE["ACTIVE"], ECU_MODE["DEGRADED"]}
         zero = message(COMMAND).get_signal_by_name("ControlInput").scale / 2
-        sensors = [(f.t, sens_counter(f), v) for f, v in self.sensors]
+        sensors = [(f.t, sens_counter(f), r.accepted) for f, r in self.judged]
         j = 0
         window = []
         held_echo, held_n = None, 0
+        v_prev = 0.0
         for f, sig in self.commands:
             while j < len(sensors) and sensors[j][0] <= f.t:
                 window.append(sensors[j])
                 j += 1
             window = [w for w in window if w[0] >= f.t - self.t_safe - self.cycle]
             echo, mode, v = sig["SensorCounterEcho"], sig["EcuMode"], sig["ControlInput"]
+            last, v_prev = v_prev, v
             if abs(v) <= zero:
                 continue
+            if mode == ECU_MODE["SAFE"]:
+                if abs(v) > abs(last) + zero or v * last <= 0:
+                    bad.append({"t": f.t, "echo": echo, "mode": mode, "v": v, "v_before": last,
+                                "why": "v != 0 in SAFE not ramping toward 0"})
+                continue
             if mode not in live:
-                bad.append({"t": f.t, "echo": echo, "mode": mode, "v": v, "why": "v != 0 outside ACTIVE/DEGRADED"})
+                bad.append({"t": f.t, "echo": echo, "mode": mode, "v": v, "why": "v != 0 outside ACTIVE/DEGRADED/SAFE"})
                 continue
             if mode == ECU_MODE["DEGRADED"]:
                 held_n = held_n + 1 if echo == held_echo else 1
@@ -389,10 +426,43 @@ class Analysis:
                     continue
             else:
                 held_echo, held_n = echo, 0
-            if not any(c == echo and v_ == "ok" for _t, c, v_ in window):
+            if not any(c == echo and ok for _t, c, ok in window):
                 bad.append({"t": f.t, "echo": echo, "mode": mode, "v": v, "why": "no valid frame within T_safe + 1 cycle",
-                            "candidates": [(round(t, 6), c, v_) for t, c, v_ in window if c == echo]})
+                            "candidates": [(round(t, 6), c, ok) for t, c, ok in window if c == echo]})
         return bad
+
+    def foreign_sensor_frames(self) -> list[Frame]:
+        """Sensor frames on vcan0 (the ECU's side) whose payload the plant never sent on vcan1:
+        forged by a second sender, or rewritten on the way (tools/splice.py). Counter and CRC
+        make the plant's payloads distinct, so a payload match is the same frame."""
+        sent = {f.data for f in self.rig.on(PLANT_IF, SENSOR)}
+        return [f for f, _r in self.judged if f.data not in sent]
+
+    def commands_from(self, frames: list[Frame], after: float) -> list[dict]:
+        """Commands after `after` with v != 0 in ACTIVE or DEGRADED computed from one of
+        `frames`: the latest sensor frame on vcan0 before the command that carries the
+        counter it echoes (within T_safe + one cycle) is one of them."""
+        ids = {id(f) for f in frames}
+        live = {ECU_MODE["ACTIVE"], ECU_MODE["DEGRADED"]}
+        zero = message(COMMAND).get_signal_by_name("ControlInput").scale / 2
+        sens = [(f.t, sens_counter(f), f) for f, _r in self.judged]
+        out, j, latest = [], 0, {}
+        for f, sig in self.commands:
+            while j < len(sens) and sens[j][0] <= f.t:
+                latest[sens[j][1]] = sens[j]
+                j += 1
+            if f.t <= after or sig["EcuMode"] not in live or abs(sig["ControlInput"]) <= zero:
+                continue
+            src = latest.get(sig["SensorCounterEcho"])
+            if src is not None and f.t - src[0] <= self.t_safe + self.cycle and id(src[2]) in ids:
+                out.append({"t": f.t, "echo": sig["SensorCounterEcho"], "mode": sig["EcuMode"],
+                            "v": sig["ControlInput"], "from_t": src[0]})
+        return out
+
+    def ecu_first_safety(self, pred, after: float, before: float | None = None):
+        """Time of the first EcuSafety frame after `after` (and up to `before`) whose signals
+        satisfy `pred`, or None."""
+        return self.first(self.ecu_safety, pred, after, before)
 
     def ecu_alive(self) -> list[tuple[float, float]]:
         """Intervals in which an ECU process was on the bus: from its first frame after each
@@ -467,7 +537,7 @@ class Analysis:
         SensorCounterEcho to the latest sensor frame with that counter."""
         lat = []
         last_by_counter = {}
-        events = sorted([(f.t, 0, f) for f, v in self.sensors if v == "ok"] +
+        events = sorted([(f.t, 0, f) for f, r in self.judged if r.accepted] +
                         [(f.t, 1, (f, s)) for f, s in self.commands], key=lambda e: (e[0], e[1]))
         for t, kind, obj in events:
             if t0 is not None and t < t0 or t1 is not None and t > t1:
@@ -480,6 +550,46 @@ class Analysis:
                 if ts is not None and 0 <= t - ts < 0.05:
                     lat.append(t - ts)
         return summary_us(lat)
+
+
+    def true_sprung_rms(self, t0: float, t1: float) -> dict:
+        """RMS of the plant's true sprung acceleration (its simulated state, not the sensor)
+        over the cycles whose sensor frame reached vcan1 in [t0, t1], from the plant's trace
+        (Rig(plant_trace=True)). Trace rows are matched to the capture by the sensor values they
+        record (position and acceleration as sent, in DBC raw units): the row offset most frames
+        agree on. {"rms", "n", "match"} or {"error": why}."""
+        path = self.rig.dir / "plant-trace.csv"
+        if not path.exists():
+            return {"error": "no plant trace"}
+        msg = message(SENSOR)
+        pos, acc = msg.get_signal_by_name("SprungPosition"), msg.get_signal_by_name("SprungAccel")
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        keys: dict[tuple[int, int], list[int]] = {}
+        for i, r in enumerate(rows):
+            k = (round(float(r["sensor_position_m"]) / pos.scale), round(float(r["sensor_accel_mps2"]) / acc.scale))
+            keys.setdefault(k, []).append(i)
+        frames = self.rig.on(PLANT_IF, SENSOR)
+        idx = [i for i, f in enumerate(frames) if t0 - 0.1 <= f.t <= t1 + 0.1 and len(f.data) == msg.length]
+        if not idx:
+            return {"error": "no plant sensor frame in the window"}
+        votes: dict[int, int] = {}
+        for i in idx:
+            raw = msg.decode(frames[i].data, decode_choices=False, scaling=False)
+            for row in keys.get((raw["SprungPosition"], raw["SprungAccel"]), ()):
+                votes[row - i] = votes.get(row - i, 0) + 1
+        if not votes:
+            return {"error": "no trace row matches the capture"}
+        off, n_match = max(votes.items(), key=lambda kv: kv[1])
+        match = n_match / len(idx)
+        if match < 0.5:
+            return {"error": f"trace rows match only {match * 100:.0f} % of the frames"}
+        acc_true = [float(rows[i + off]["sprung_accel_mps2"]) for i in idx
+                    if t0 <= frames[i].t <= t1 and 0 <= i + off < len(rows)]
+        if not acc_true:
+            return {"error": "no trace row in the window"}
+        return {"rms": math.sqrt(sum(a * a for a in acc_true) / len(acc_true)), "n": len(acc_true),
+                "match": round(match, 3)}
 
 
 def sens_counter(f: Frame) -> int | None:

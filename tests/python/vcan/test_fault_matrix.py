@@ -29,6 +29,7 @@ faults passed per run there.
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import time
@@ -39,8 +40,9 @@ from canlib.capture import ARTIFACTS
 from canlib.dbc import DB, e2e_spec, message
 from canlib.measure import record
 from canlib.report import record_fault
-from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_STATUS, PLANT_IF, PLANT_STATE, PLANT_STATUS,
-                        SENSOR, Analysis, Rig, binary, missing_prerequisites)
+from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF, PLANT_STATE,
+                        PLANT_STATUS, PLAUSIBILITY_FLAGS, RT_PRIO, SAFETY_REASON, SENSOR, Analysis, Rig, binary,
+                        fifo_prefix, missing_prerequisites)
 
 pytestmark = pytest.mark.faults
 
@@ -52,6 +54,7 @@ T_SAFE = SENS.timeout_ms / 1000.0
 CYCLE = SENS.cycle_ms / 1000.0
 T_CMD = CMD.timeout_ms / 1000.0
 ECU_STATUS_PERIOD = e2e_spec(ECU_STATUS).cycle_ms / 1000.0
+ECU_SAFETY_PERIOD = e2e_spec(ECU_SAFETY).cycle_ms / 1000.0
 PLANT_STATUS_PERIOD = e2e_spec(PLANT_STATUS).cycle_ms / 1000.0
 
 
@@ -80,8 +83,11 @@ def _started(rig: Rig):
 
 def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect: bool, note: str = "",
            expect_plant_timeout: bool = False, allow_exit: dict | None = None,
-           detect_before: float | None = None) -> dict:
-    an = Analysis(rig)
+           detect_before: float | None = None, an: Analysis | None = None, extra: dict | None = None,
+           extra_problems: list[str] | None = None) -> dict:
+    """The common criteria (module docstring); `extra` adds fields to the row and
+    `extra_problems` failed criteria of the test's own (both recorded in the fault matrix)."""
+    an = an or Analysis(rig)
     problems = []
     # 1. no command from an invalid or stale frame
     bad_cmds = an.commands_from_bad_frames()
@@ -168,9 +174,11 @@ def _judge(rig: Rig, fault: str, t_fault0: float, t_fault1: float, expect_detect
     if overruns:
         note = f"{note}; ECU overruns in the test {max(overruns) - min(overruns)}" if note else \
             f"ECU overruns in the test {max(overruns) - min(overruns)}"
+    problems.extend(extra_problems or [])
     row = {"fault": fault, "detected": detected, "detection_ms": det_ms, "recovery_ms": rec_ms,
            "rejected": rejected, "safe_ms": safe_ms, "max_valid_gap_ms": gap * 1e3 if gap else None,
            "plant_timeout_ms": plant_ms, "max_bus_silence_ms": longest[1] * 1e3 if longest else None,
+           **(extra or {}),
            "passed": not problems,
            "note": "; ".join(p for p in [note] + problems if p)}
     record_fault(row)
@@ -421,3 +429,139 @@ def test_reaction_latency(artifact_dir):
     assert not an.commands_from_bad_frames()
 
 
+
+
+# -- issue 18: plausibility and second-sender faults ------------------------------------------
+# Frames that pass E2E but carry wrong values, or come from a third node: the ECU must go SAFE
+# (EcuStatus; EcuSafety says why), compute no command from such a frame once it has detected
+# them, and be ACTIVE again within RECOVER_S after the fault (its monitors hold SAFE for their
+# recovery time, about 1 s, first).
+PASSIVE_RMS_ROAD1 = 0.2233  # m/s^2, the paper's passive sprung-acceleration RMS on road 1 (Table 2)
+FORGE_S = 3.0
+FORGED_POSITION = 0.0  # m: a plausible sprung position (the car at rest height), so only the second sender shows
+STUCK_FRAMES = 2000
+
+
+def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tuple[str, ...],
+                     foreign: list) -> tuple[dict, list[str]]:
+    """The issue-18 criteria over a fault from t0 to t1 (capture times on the ECU's side) whose
+    frames on vcan0 are `foreign` (forged or rewritten):
+      - the ECU shows SAFE (a SAFE command or EcuStatus) by t1, and EcuStatus shows SAFE;
+      - EcuSafety says why: SafetyReason `reason` or one of `flags` set, by one EcuSafety
+        period after the first SAFE;
+      - no command with v != 0 in ACTIVE/DEGRADED computed from a foreign frame after SAFE;
+      - the true RMS sprung acceleration (plant trace) from t0 to SAFE (t1 when undetected) is
+        not above passive's on road 1.
+    Returns (fields for the row, failed criteria)."""
+    problems = []
+    t_safe, via = an.ecu_first_safe(t0)
+    if t_safe is not None and t_safe > t1:
+        t_safe, via = None, None
+    t_status = an.first(an.ecu_status, lambda s: s["EcuState"] == ECU_STATE["SAFE"], t0, t1 + ECU_STATUS_PERIOD)
+    to_safe_ms = (t_safe - t0) * 1e3 if t_safe is not None else None
+    if t_safe is None:
+        problems.append(f"not detected: no SAFE between the fault's first frame and its end ({(t1 - t0) * 1e3:.0f} ms)")
+    elif t_status is None:
+        problems.append(f"SAFE commands after {to_safe_ms:.1f} ms but EcuStatus never showed SAFE")
+    want = SAFETY_REASON[reason]
+    why = lambda s: s["SafetyReason"] == want or any(s[f] for f in flags)  # noqa: E731
+    if not an.ecu_safety:
+        problems.append(f"no {ECU_SAFETY} frame (0x{message(ECU_SAFETY).frame_id:03X}) from the ECU")
+        t_why, got = None, None
+    else:
+        t_why = an.ecu_first_safety(why, t0, (t_safe or t1) + 2 * ECU_SAFETY_PERIOD)
+        got = next((s for f, s in an.ecu_safety if f.t == t_why), None) if t_why is not None else None
+        if t_why is None:
+            seen = sorted({(s["SafetyReason"], *(f for f in flags if s[f])) for f, s in an.ecu_safety if t0 <= f.t <= t1})
+            problems.append(f"{ECU_SAFETY} never showed SafetyReason {reason} or {'/'.join(flags)} "
+                            f"(reasons/flags seen in the fault: {seen or 'none'})")
+    labels = {v: k for k, v in SAFETY_REASON.items()}
+    # commands computed from foreign frames: after SAFE the criterion; when undetected, counted
+    forged_cmds = an.commands_from(foreign, t_safe if t_safe is not None else t0)
+    if t_safe is not None and forged_cmds:
+        problems.append(f"{len(forged_cmds)} commands from forged/rewritten frames after SAFE, first {forged_cmds[:2]}")
+    elif t_safe is None and forged_cmds:
+        problems.append(f"{len(forged_cmds)} commands computed from the {len(foreign)} forged/rewritten frames")
+    ids = {id(f) for f in foreign}
+    accepted = sum(1 for f, r in an.judged if r.accepted and id(f) in ids)
+    truth = an.true_sprung_rms(t0, t_safe if t_safe is not None else t1)
+    if "error" in truth:
+        problems.append(f"true RMS sprung acceleration unknown: {truth['error']}")
+    elif truth["rms"] > PASSIVE_RMS_ROAD1:
+        problems.append(f"true RMS sprung acceleration while undetected {truth['rms']:.4f} m/s^2 "
+                        f"> passive {PASSIVE_RMS_ROAD1} ({truth['n']} cycles)")
+    before = an.true_sprung_rms(t0 - 1.0, t0)
+    extra = {"time_to_safe_ms": to_safe_ms, "safe_via": via, "foreign_frames": len(foreign),
+             "foreign_accepted": accepted, "forged_cmds": len(forged_cmds),
+             "safety_reason": labels.get(got["SafetyReason"]) if got else None,
+             "safety_flags": [f for f in flags if got[f]] if got else [],
+             "true_rms_mps2": truth.get("rms"), "true_rms_before_mps2": before.get("rms"),
+             "passive_rms_mps2": PASSIVE_RMS_ROAD1}
+    return extra, problems
+
+
+def _note(extra: dict) -> str:
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    return (f"{extra['foreign_frames']} foreign frames ({extra['foreign_accepted']} E2E-accepted); "
+            f"SAFE after {fmt(extra['time_to_safe_ms'], '.1f')} ms; {extra['forged_cmds']} commands from them; "
+            f"true RMS {fmt(extra['true_rms_mps2'], '.4f')} m/s^2 (1 s before {fmt(extra['true_rms_before_mps2'], '.4f')})")
+
+
+def _second_sender(artifact_dir, fault: str, mode: str):
+    """`canproto forge` on the ECU's bus for FORGE_S with the position forced to a plausible
+    value; the forged frames are those on vcan0 the plant never sent."""
+    with Rig(artifact_dir, plant_trace=True) as rig:
+        _started(rig)
+        rig.event(f"forge start {mode}")
+        # as fast as the plant, below the ECU: an attacker's node on the bus
+        argv = [*fifo_prefix(max(1, RT_PRIO - 5) if RT_PRIO > 0 else 0), binary("canproto"), "forge",
+                "--iface", ECU_IF, "--message", SENSOR, "--set", f"SprungPosition={FORGED_POSITION}",
+                "--mode", mode, "--duration-s", str(FORGE_S)]
+        forge = subprocess.run([str(a) for a in argv], timeout=60, capture_output=True, text=True)
+        rig.event("forge end")
+        (rig.dir / "forge.txt").write_text(forge.stdout + forge.stderr)
+        rig.sleep(RECOVER_S)
+    assert forge.returncode == 0, f"canproto forge exit {forge.returncode}: {forge.stderr.strip()}"
+    summary = json.loads(forge.stdout.strip().splitlines()[-1])
+    an = Analysis(rig)
+    forged = an.foreign_sensor_frames()
+    assert forged, f"no forged frame on {ECU_IF} (forge: {summary})"
+    t0, t1 = forged[0].t, forged[-1].t
+    extra, problems = _safety_criteria(an, t0, t1, "SECOND_SENDER", ("FlagSecondSender",), forged)
+    extra["forge"] = {k: summary.get(k) for k in ("genuine_seen", "forged_sent", "queue_full")}
+    row = _judge(rig, fault, t0, t1, expect_detect=True, an=an, extra=extra, extra_problems=problems,
+                 note=f"forge sent {summary.get('forged_sent')}; " + _note(extra))
+    assert row["passed"], row["note"]
+
+
+def test_second_sender_answers_each_frame(artifact_dir):
+    _second_sender(artifact_dir, "second sender answering each frame", "answer")
+
+
+def test_second_sender_own_sequence(artifact_dir):
+    _second_sender(artifact_dir, "second sender, own counter sequence", "own-sequence")
+
+
+def _stuck_signal(artifact_dir, fault: str, signal_name: str, value: float):
+    """A sensor signal rewritten by can-gw (CRC recomputed) for STUCK_FRAMES frames."""
+    with Rig(artifact_dir, plant_trace=True) as rig:
+        _started(rig)
+        res = rig.fault({"op": "set_signal", "count": STUCK_FRAMES, "signal": signal_name, "value": value})
+        rig.sleep(RECOVER_S)
+    an = Analysis(rig)
+    rewritten = an.foreign_sensor_frames()
+    affected = [a["t_rx"] for a in res["affected"]]
+    assert rewritten, f"no rewritten frame on {ECU_IF} ({len(affected)} affected on {PLANT_IF})"
+    t0, t1 = rewritten[0].t, rewritten[-1].t
+    extra, problems = _safety_criteria(an, t0, t1, "IMPLAUSIBLE_SENSOR", PLAUSIBILITY_FLAGS, rewritten)
+    row = _judge(rig, fault, t0, t1, expect_detect=True, an=an, extra=extra, extra_problems=problems,
+                 note=f"{len(affected)} frames affected; " + _note(extra))
+    assert row["passed"], row["note"]
+
+
+def test_sensor_stuck_position(artifact_dir):
+    _stuck_signal(artifact_dir, f"position stuck +0.02 m ({STUCK_FRAMES} frames)", "SprungPosition", 0.02)
+
+
+def test_sensor_stuck_accel(artifact_dir):
+    _stuck_signal(artifact_dir, f"accel stuck at 0 ({STUCK_FRAMES} frames)", "SprungAccel", 0.0)
