@@ -3,6 +3,7 @@
 //!
 //! - [`candump`]: `candump -L` [`candump::LogReader`], [`candump::LogWriter`],
 //!   [`candump::parse_line`], [`candump::format_line`], errors naming the line.
+//! - [`forge`]: the pure part of `canproto forge` (a second sender's frame from a genuine one).
 //! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
 //!
 //! # `canproto` (interfaces used by the Python cantools cross-check)
@@ -30,10 +31,20 @@
 //!   `AliveCounter` included, must be given and is written as is; with `--protect` the CRC is
 //!   computed and `AliveCounter`, if absent, counts 0, 1, .. per (channel, message). A line
 //!   without a timestamp is 1 ms after the previous line (the first at 0).
+//! - `forge --iface IF [--message SprungSensors] [--set Signal=value]... [--mode answer|own-sequence]
+//!   [--duration-s S] [--count N]`: a second sender. `answer` sends, on each genuine frame,
+//!   at once a forged one (the genuine signals, the `--set` ones replaced, counter + 1, CRC per
+//!   the DBC); `own-sequence` sends its own counter sequence at the message's cycle time,
+//!   starting one cycle after the first genuine frame with the latest genuine counter + 1
+//!   (or `--start-counter`), with
+//!   the latest genuine frame's other signals. Prints one JSON object: `{"mode", "message",
+//!   "id", "iface", "genuine_seen", "forged_sent", "queue_full", "first_genuine_unix_s",
+//!   "first_forged_unix_s", "last_forged_unix_s", "elapsed_s"}` (times: wall clock, as candump's).
 //! - `busload [--bitrate 500000]`: per-message worst-case frame bits
 //!   (`8s + 47 + floor((34 + 8s - 1) / 4)`) and the total load at the nominal cycle times;
 //!   exit status 2 if above 50 %.
 #![deny(missing_docs)]
 
 pub mod candump;
+pub mod forge;
 pub mod tools;

@@ -1,5 +1,5 @@
 //! `canproto`: decode / encode candump logs with the project's DBC, print the bus load, flood
-//! a bus, echo frames (a reaction-latency floor).
+//! a bus, echo frames (a reaction-latency floor), forge a second sender's frames.
 //! See the crate docs of `can_protocol` ("canproto") for the exact formats.
 use anyhow::{Context, Result};
 use can_tools::candump::{format_line, LogEntry, LogReader};
@@ -83,12 +83,50 @@ enum Cmd {
         #[arg(long, default_value_t = 5000)]
         idle_ms: u64,
     },
+    /// A second sender on an E2E-protected message (default SprungSensors): answer each genuine
+    /// frame at once with a forged one that passes E2E (counter + 1, CRC per the DBC, `--set`
+    /// signals replaced, the others copied), or send an own counter sequence at the message's
+    /// cycle time. Stops after `--duration-s`, `--count` forged frames, or `--idle-ms` without
+    /// a genuine frame; prints a JSON summary (exit 2 if nothing was forged).
+    Forge {
+        /// Interface, e.g. vcan0.
+        #[arg(long)]
+        iface: String,
+        /// DBC message to forge.
+        #[arg(long, default_value = "SprungSensors")]
+        message: String,
+        /// `Signal=value` (physical, or a VAL_ label) carried by every forged frame; repeatable.
+        #[arg(long = "set")]
+        sets: Vec<String>,
+        /// `answer`: react to each genuine frame; `own-sequence`: own counter at the cycle time.
+        #[arg(long, value_enum, default_value_t = ForgeMode::Answer)]
+        mode: ForgeMode,
+        /// Run time (s), from the first genuine frame.
+        #[arg(long, default_value_t = 3.0)]
+        duration_s: f64,
+        /// Stop after this many forged frames.
+        #[arg(long)]
+        count: Option<u64>,
+        /// own-sequence: first counter (default: the latest genuine frame's + 1 when it starts,
+        /// one cycle after the first genuine frame).
+        #[arg(long)]
+        start_counter: Option<u8>,
+        /// Give up after this long without a genuine frame (ms).
+        #[arg(long, default_value_t = 2000)]
+        idle_ms: u64,
+    },
     /// Print the worst-case bus load at the DBC's nominal cycle times.
     Busload {
         /// Bit rate (bit/s).
         #[arg(long, default_value_t = 500_000.0)]
         bitrate: f64,
     },
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ForgeMode {
+    Answer,
+    OwnSequence,
 }
 
 fn parse_std_id(s: &str) -> std::result::Result<u16, String> {
@@ -174,6 +212,136 @@ fn echo(iface: &str, rx_id: u16, tx_id: u16, count: u64, idle_ms: u64) -> Result
     }
     println!("echo: {answered} answered, {dropped} dropped on a full queue");
     Ok(answered + dropped == count)
+}
+
+/// Arguments of `canproto forge`.
+struct ForgeArgs {
+    iface: String,
+    message: String,
+    sets: Vec<String>,
+    mode: ForgeMode,
+    duration_s: f64,
+    count: Option<u64>,
+    start_counter: Option<u8>,
+    idle_ms: u64,
+}
+
+fn unix_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The shell of `canproto forge`: one `SocketCanTransport` (kernel filter on the message's
+/// id; it does not receive its own frames), the forged frames from [`ForgePlan`] (pure). A full
+/// transmit queue is counted, never retried.
+fn forge(a: ForgeArgs) -> Result<bool> {
+    use can_tools::forge::ForgePlan;
+    use can_transport::{CanRx, CanTx, SocketCanTransport, TxError};
+    use embedded_can::Frame as _;
+    use std::time::{Duration, Instant};
+    if !(a.duration_s.is_finite() && a.duration_s > 0.0) {
+        anyhow::bail!("--duration-s must be positive");
+    }
+    let plan = ForgePlan::new(&a.message, &a.sets).context("forge plan")?;
+    let spec = plan.spec();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    rt.block_on(async {
+        let mut io = SocketCanTransport::open(&a.iface, &[spec.can_id()])?;
+        eprintln!("forge: ready on {} for {} (0x{:03X})", a.iface, spec.name, spec.id);
+        let idle = Duration::from_millis(a.idle_ms.max(1));
+        let cycle = Duration::from_micros(spec.cycle_time_us().max(1));
+        let (mut seen, mut sent, mut full) = (0u64, 0u64, 0u64);
+        let (mut first_genuine, mut first_forged, mut last_forged) = (None, None, None);
+        let mut template: Option<Vec<u8>> = None;
+        let mut end: Option<Instant> = None;
+        // own-sequence: (first genuine frame's time, next frame's cycle number, next counter)
+        let mut own: Option<(Instant, u64, Option<u8>)> = None;
+        let t_start = Instant::now();
+        let mut last_rx = t_start;
+        loop {
+            let now = Instant::now();
+            if end.is_some_and(|e| now >= e) || a.count.is_some_and(|n| sent + full >= n) {
+                break;
+            }
+            let mut deadline = last_rx + idle;
+            if let Some(e) = end {
+                deadline = deadline.min(e);
+            }
+            if let Some((t0, k, _)) = own {
+                deadline = deadline.min(t0 + cycle.saturating_mul(u32::try_from(k).unwrap_or(u32::MAX)));
+            }
+            let got = io.recv_until(deadline).await.context("receive")?;
+            let mut out = None;
+            match got {
+                Some(rx) if rx.frame.data().len() == usize::from(spec.dlc) => {
+                    seen += 1;
+                    last_rx = Instant::now();
+                    if first_genuine.is_none() {
+                        first_genuine = Some(unix_s());
+                        end = Some(last_rx + Duration::from_secs_f64(a.duration_s));
+                    }
+                    template = Some(rx.frame.data().to_vec());
+                    match a.mode {
+                        ForgeMode::Answer => out = Some(plan.answer(rx.frame.data())?),
+                        // one cycle later: the socket's backlog is read by then
+                        ForgeMode::OwnSequence if own.is_none() => {
+                            own = Some((last_rx, 1, a.start_counter))
+                        }
+                        ForgeMode::OwnSequence => {}
+                    }
+                }
+                Some(_) => {} // wrong length: not a template
+                None if Instant::now() >= last_rx + idle => {
+                    eprintln!("forge: no genuine frame for {} ms, stopping", a.idle_ms);
+                    break;
+                }
+                None => {}
+            }
+            if let (Some((t0, k, next)), Some(t)) = (own.as_mut(), template.as_deref()) {
+                let due = *t0 + cycle.saturating_mul(u32::try_from(*k).unwrap_or(u32::MAX));
+                if Instant::now() >= due {
+                    // the first counter: the latest genuine frame's + 1 (or --start-counter)
+                    let c = *next
+                        .get_or_insert_with(|| plan.counter_of(t).unwrap_or(0).wrapping_add(1));
+                    *next = Some(c.wrapping_add(1));
+                    *k += 1;
+                    out = Some(plan.with_counter(t, c)?);
+                }
+            }
+            if let Some(f) = out {
+                match io.try_send(&f) {
+                    Ok(()) => {
+                        sent += 1;
+                        let t = unix_s();
+                        first_forged.get_or_insert(t);
+                        last_forged = Some(t);
+                    }
+                    Err(TxError::QueueFull) => full += 1,
+                    Err(e) => return Err(e).context("send"),
+                }
+            }
+        }
+        let summary = serde_json::json!({
+            "mode": match a.mode { ForgeMode::Answer => "answer", ForgeMode::OwnSequence => "own-sequence" },
+            "message": spec.name,
+            "id": spec.id,
+            "iface": a.iface,
+            "sets": a.sets,
+            "genuine_seen": seen,
+            "forged_sent": sent,
+            "queue_full": full,
+            "first_genuine_unix_s": first_genuine,
+            "first_forged_unix_s": first_forged,
+            "last_forged_unix_s": last_forged,
+            "elapsed_s": t_start.elapsed().as_secs_f64(),
+        });
+        println!("{summary}");
+        Ok(sent > 0)
+    })
 }
 
 fn open_input(file: &str) -> Result<Box<dyn BufRead>> {
@@ -308,6 +476,25 @@ fn main() -> ExitCode {
             count,
             idle_ms,
         } => echo(&iface, rx_id, tx_id, count, idle_ms),
+        Cmd::Forge {
+            iface,
+            message,
+            sets,
+            mode,
+            duration_s,
+            count,
+            start_counter,
+            idle_ms,
+        } => forge(ForgeArgs {
+            iface,
+            message,
+            sets,
+            mode,
+            duration_s,
+            count,
+            start_counter,
+            idle_ms,
+        }),
         Cmd::Busload { bitrate } => {
             let l = bus_load(bitrate);
             for m in &l.messages {

@@ -45,10 +45,14 @@ def print_summary(write):
         rows = [json.loads(x) for x in FAULT_RESULTS.read_text().splitlines() if x.strip()]
         write("")
         write("==== fault matrix ====")
-        head = f"{'fault':34} {'detected':8} {'detect ms':>9} {'recover ms':>10} {'rejected':>8}  result"
+        # to SAFE ms / forged cmds: the issue-18 rows (time from the fault's first frame to SAFE;
+        # commands computed from forged or rewritten frames, after SAFE or, undetected, at all)
+        head = (f"{'fault':34} {'detected':8} {'detect ms':>9} {'to SAFE ms':>10} {'forged cmds':>11} "
+                f"{'recover ms':>10} {'rejected':>8}  result")
         write(head)
         write("-" * len(head))
         for r in rows:
             write(f"{r['fault'][:34]:34} {_fmt(r.get('detected')):8} {_fmt(r.get('detection_ms')):>9} "
+                  f"{_fmt(r.get('time_to_safe_ms')):>10} {_fmt(r.get('forged_cmds')):>11} "
                   f"{_fmt(r.get('recovery_ms')):>10} {_fmt(r.get('rejected')):>8}  {'PASS' if r.get('passed') else 'FAIL'}"
                   + (f"  ({r['note']})" if r.get("note") else ""))
