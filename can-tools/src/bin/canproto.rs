@@ -240,9 +240,11 @@ fn forge(a: ForgeArgs) -> Result<bool> {
     use can_transport::{CanRx, CanTx, SocketCanTransport, TxError};
     use embedded_can::Frame as _;
     use std::time::{Duration, Instant};
-    if !(a.duration_s.is_finite() && a.duration_s > 0.0) {
-        anyhow::bail!("--duration-s must be positive");
-    }
+    const DAY: Duration = Duration::from_secs(86_400); // keeps Instant arithmetic in range
+    let run = Duration::try_from_secs_f64(a.duration_s)
+        .ok()
+        .filter(|d| !d.is_zero() && *d <= DAY)
+        .context("--duration-s must be positive and at most a day")?;
     let plan = ForgePlan::new(&a.message, &a.sets).context("forge plan")?;
     let spec = plan.spec();
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -252,7 +254,7 @@ fn forge(a: ForgeArgs) -> Result<bool> {
     rt.block_on(async {
         let mut io = SocketCanTransport::open(&a.iface, &[spec.can_id()])?;
         eprintln!("forge: ready on {} for {} (0x{:03X})", a.iface, spec.name, spec.id);
-        let idle = Duration::from_millis(a.idle_ms.max(1));
+        let idle = Duration::from_millis(a.idle_ms.max(1)).min(DAY);
         let cycle = Duration::from_micros(spec.cycle_time_us().max(1));
         let (mut seen, mut sent, mut full) = (0u64, 0u64, 0u64);
         let (mut first_genuine, mut first_forged, mut last_forged) = (None, None, None);
@@ -282,7 +284,7 @@ fn forge(a: ForgeArgs) -> Result<bool> {
                     last_rx = Instant::now();
                     if first_genuine.is_none() {
                         first_genuine = Some(unix_s());
-                        end = Some(last_rx + Duration::from_secs_f64(a.duration_s));
+                        end = Some(last_rx + run);
                     }
                     template = Some(rx.frame.data().to_vec());
                     match a.mode {

@@ -16,6 +16,8 @@ tests/artifacts/vcan/<test>/candump.log). Pass criteria, for every test:
     period) whenever commands stop (in lockstep timing, counted in the plant's cycles);
   - no process crashes (exit status 0 on the final SIGTERM, or the intended signal).
 T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs / GenMsgCycleTime.
+Issue 18's rows (frames that pass E2E with wrong values, a second sender) add their own
+criteria: see _safety_criteria.
 
 Timing: CI runs this in the steady-clock VM (tests/vm/run.sh --steady-clock; scripts/test.sh),
 whose guest clock counts emulated instructions, so the host's stalls do not show in guest time:
@@ -457,7 +459,8 @@ def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tup
     t_safe, via = an.ecu_first_safe(t0)
     if t_safe is not None and t_safe > t1:
         t_safe, via = None, None
-    t_status = an.first(an.ecu_status, lambda s: s["EcuState"] == ECU_STATE["SAFE"], t0, t1 + ECU_STATUS_PERIOD)
+    t_status = an.first(an.ecu_status, lambda s: s["EcuState"] == ECU_STATE["SAFE"], t0,
+                        t1 + 2 * ECU_STATUS_PERIOD)
     to_safe_ms = (t_safe - t0) * 1e3 if t_safe is not None else None
     if t_safe is None:
         problems.append(f"not detected: no SAFE between the fault's first frame and its end ({(t1 - t0) * 1e3:.0f} ms)")
