@@ -481,6 +481,7 @@ def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tup
     labels = {v: k for k, v in SAFETY_REASON.items()}
     # commands computed from foreign frames: after SAFE the criterion; when undetected, counted
     forged_cmds = an.commands_from(foreign, t_safe if t_safe is not None else t0)
+    before_safe = len(an.commands_from(foreign, t0)) - len(forged_cmds) if t_safe is not None else None
     if t_safe is not None and forged_cmds:
         problems.append(f"{len(forged_cmds)} commands from forged/rewritten frames after SAFE, first {forged_cmds[:2]}")
     elif t_safe is None and forged_cmds:
@@ -495,7 +496,7 @@ def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tup
                         f"> passive {PASSIVE_RMS_ROAD1} ({truth['n']} cycles)")
     before = an.true_sprung_rms(t0 - 1.0, t0)
     extra = {"time_to_safe_ms": to_safe_ms, "safe_via": via, "foreign_frames": len(foreign),
-             "foreign_accepted": accepted, "forged_cmds": len(forged_cmds),
+             "foreign_accepted": accepted, "forged_cmds": len(forged_cmds), "forged_cmds_before_safe": before_safe,
              "safety_reason": labels.get(got["SafetyReason"]) if got else None,
              "safety_flags": [f for f in flags if got[f]] if got else [],
              "true_rms_mps2": truth.get("rms"), "true_rms_before_mps2": before.get("rms"),
@@ -506,7 +507,8 @@ def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tup
 def _note(extra: dict) -> str:
     fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
     return (f"{extra['foreign_frames']} foreign frames ({extra['foreign_accepted']} E2E-accepted); "
-            f"SAFE after {fmt(extra['time_to_safe_ms'], '.1f')} ms; {extra['forged_cmds']} commands from them; "
+            f"SAFE after {fmt(extra['time_to_safe_ms'], '.1f')} ms; commands from them "
+            f"{extra['forged_cmds']} after SAFE (or, undetected, in all), {fmt(extra['forged_cmds_before_safe'], 'd')} before; "
             f"true RMS {fmt(extra['true_rms_mps2'], '.4f')} m/s^2 (1 s before {fmt(extra['true_rms_before_mps2'], '.4f')})")
 
 
