@@ -70,12 +70,13 @@ if [[ $NO_VM -eq 0 ]]; then
     # clock the host's stalls do not move; natively the kernel's own clock does. The basics
     # again first: the latency test's kernel round trips must come from the same run.
     RT_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
-              tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
+              tests/python/vcan/test_bus_errors.py tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
     if [[ "$WHERE" == vm ]]; then
         run "vcan tier, steady-clock VM (fault matrix, real-time closed loop)" \
             tests/vm/run.sh --steady-clock -- "$PY" -m pytest "${RT_TESTS[@]}"
     else
-        run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py
+        run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py \
+            tests/python/vcan/test_bus_errors.py
     fi
 fi
 

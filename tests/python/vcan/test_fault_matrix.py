@@ -440,7 +440,9 @@ def test_reaction_latency(artifact_dir):
 # recovery time, about 1 s, first).
 PASSIVE_RMS_ROAD1 = 0.2233  # m/s^2, the paper's passive sprung-acceleration RMS on road 1 (Table 2)
 FORGE_S = 3.0
-FORGED_POSITION = 0.0  # m: a plausible sprung position (the car at rest height), so only the second sender shows
+# The forged frames carry the genuine frame's values (no --set): plausible to every monitor, so
+# only the second-sender detector can see them (a wrong value is the plausibility monitor's;
+# both together: `cargo run --release -- faults`).
 STUCK_FRAMES = 2000
 
 
@@ -513,15 +515,14 @@ def _note(extra: dict) -> str:
 
 
 def _second_sender(artifact_dir, fault: str, mode: str):
-    """`canproto forge` on the ECU's bus for FORGE_S with the position forced to a plausible
-    value; the forged frames are those on vcan0 the plant never sent."""
+    """`canproto forge` on the ECU's bus for FORGE_S with the genuine values; the forged frames
+    are those on vcan0 the plant never sent."""
     with Rig(artifact_dir, plant_trace=True) as rig:
         _started(rig)
         rig.event(f"forge start {mode}")
         # as fast as the plant, below the ECU: an attacker's node on the bus
         argv = [*fifo_prefix(max(1, RT_PRIO - 5) if RT_PRIO > 0 else 0), binary("canproto"), "forge",
-                "--iface", ECU_IF, "--message", SENSOR, "--set", f"SprungPosition={FORGED_POSITION}",
-                "--mode", mode, "--duration-s", str(FORGE_S)]
+                "--iface", ECU_IF, "--message", SENSOR, "--mode", mode, "--duration-s", str(FORGE_S)]
         forge = subprocess.run([str(a) for a in argv], timeout=60, capture_output=True, text=True)
         rig.event("forge end")
         (rig.dir / "forge.txt").write_text(forge.stdout + forge.stderr)
@@ -548,19 +549,35 @@ def test_second_sender_own_sequence(artifact_dir):
 
 
 def _stuck_signal(artifact_dir, fault: str, signal_name: str, value: float):
-    """A sensor signal rewritten by can-gw (CRC recomputed) for STUCK_FRAMES frames."""
+    """A sensor signal rewritten by can-gw (CRC recomputed) for STUCK_FRAMES frames. A
+    plausibility detection holds SAFE until restart (car.toml `latch_until_restart`): the ECU
+    must still be SAFE 0.5 s after the fault, and is restarted (SIGTERM + start) to show the
+    recovery, judged from the new process's first frame."""
     with Rig(artifact_dir, plant_trace=True) as rig:
         _started(rig)
         res = rig.fault({"op": "set_signal", "count": STUCK_FRAMES, "signal": signal_name, "value": value})
-        rig.sleep(RECOVER_S)
+        rig.sleep(0.5)
+        t_stop = time.time()
+        rc = rig.stop_node("ecu", signal.SIGTERM)
+        rig.start_ecu()
+        rig.wait_ecu("ACTIVE", START_S)
+        rig.sleep(0.5)
     an = Analysis(rig)
     rewritten = an.foreign_sensor_frames()
     affected = [a["t_rx"] for a in res["affected"]]
     assert rewritten, f"no rewritten frame on {ECU_IF} ({len(affected)} affected on {PLANT_IF})"
     t0, t1 = rewritten[0].t, rewritten[-1].t
     extra, problems = _safety_criteria(an, t0, t1, "IMPLAUSIBLE_SENSOR", PLAUSIBILITY_FLAGS, rewritten)
-    row = _judge(rig, fault, t0, t1, expect_detect=True, an=an, extra=extra, extra_problems=problems,
-                 note=f"{len(affected)} frames affected; " + _note(extra))
+    t_safe, _via = an.ecu_first_safe(t0)
+    unlatched = [f.t for f, s in an.ecu_status
+                 if t_safe is not None and t_safe < f.t < t_stop and s["EcuState"] == ECU_STATE["ACTIVE"]]
+    if unlatched:
+        problems.append(f"ACTIVE again {(unlatched[0] - t0) * 1e3:.0f} ms after the fault's start: "
+                        "the plausibility detection did not hold until restart")
+    t_restart = _restarted_on_bus(rig, t_stop)
+    row = _judge(rig, fault, t0, t_restart, expect_detect=True, an=an, extra=extra, extra_problems=problems,
+                 detect_before=t_restart,
+                 note=f"{len(affected)} frames affected; latched until the restart (ECU exit {rc}); " + _note(extra))
     assert row["passed"], row["note"]
 
 
