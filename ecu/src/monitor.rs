@@ -401,7 +401,7 @@ mod tests {
             let v = m.on_frame(
                 &y(
                     0.01 * (10.0 * t).sin(),
-                    -1.0 * (10.0 * t).sin() + 1e-3 * (k % 7) as f64,
+                    -(10.0 * t).sin() + 1e-3 * (k % 7) as f64,
                 ),
                 nis(1.0),
                 false,
