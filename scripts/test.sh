@@ -78,6 +78,8 @@ if [[ $NO_VM -eq 0 ]]; then
         run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py \
             tests/python/vcan/test_bus_errors.py
     fi
+    # False alarms of the safety monitors between the ECU's first ACTIVE and each fault.
+    run "fault matrix clean windows (no safety alarm)" "$PY" tests/python/tools/clean_window_alarms.py
 fi
 
 summary

@@ -1,0 +1,76 @@
+#!/usr/bin/env python3
+"""False alarms of the ECU's safety monitors in the fault matrix's clean windows: per test
+artifact directory (tests/artifacts/vcan/<test>/), the EcuSafety frames between the ECU's first
+ACTIVE status and the first fault or injection event that report a detection (PlausibilityTrips
+above the first frame's, FlagSecondSender, FlagFlapping, or a SafetyReason other than NONE).
+
+    tests/python/tools/clean_window_alarms.py [tests/artifacts/vcan]
+
+Prints one line per test and the total; exits 1 when any clean window raised an alarm.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from canlib.capture import read_log  # noqa: E402
+from canlib.dbc import message  # noqa: E402
+
+FAULT_EVENTS = ("fault ", "flood start", "forge start", "inject", "stop ", "route vcan0->vcan1 120 off",
+                "error-passive", "bus-off")
+
+
+def clean_window(d: Path) -> tuple[float, float] | None:
+    events = json.loads((d / "events.json").read_text())
+    starts = [t for t, e in events if e in ("ecu started",)]
+    faults = [t for t, e in events if any(e.startswith(k) or k in e for k in FAULT_EVENTS)
+              and t > (starts[0] if starts else 0)]
+    if not starts:
+        return None
+    return starts[0], (faults[0] if faults else events[-1][0])
+
+
+def alarms(d: Path) -> tuple[int, int] | None:
+    win = clean_window(d)
+    cap = d / "candump.log"
+    if win is None or not cap.exists():
+        return None
+    safety_id = message("EcuSafety").frame_id
+    status_id = message("EcuStatus").frame_id
+    frames = read_log(cap)
+    active = message("EcuStatus").get_signal_by_name("EcuState").choices
+    active_value = next(int(v) for v, label in active.items() if str(label) == "ACTIVE")
+    t_active = next((f.t for f in frames if f.channel == "vcan0" and f.id == status_id
+                     and f.decode().get("EcuState") == active_value and f.t >= win[0]), None)
+    if t_active is None:
+        return None
+    seen = [f.decode() for f in frames if f.channel == "vcan0" and f.id == safety_id and t_active <= f.t < win[1]]
+    seen = [s for s in seen if s]
+    if not seen:
+        return (0, 0)
+    trips0 = seen[0]["PlausibilityTrips"]
+    bad = [s for s in seen if s["PlausibilityTrips"] != trips0 or s["FlagSecondSender"] or s["FlagFlapping"]
+           or s["SafetyReason"] != 0]
+    return (len(seen), len(bad))
+
+
+def main() -> int:
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "artifacts" / "vcan"
+    total, frames = 0, 0
+    for d in sorted(p for p in root.iterdir() if (p / "events.json").exists()):
+        r = alarms(d)
+        if r is None:
+            continue
+        n, bad = r
+        frames += n
+        total += bad
+        print(f"{d.name:<60} {n:>4} EcuSafety frames in the clean window, {bad} with an alarm")
+    print(f"clean windows: {frames} EcuSafety frames, {total} with an alarm")
+    return 1 if total else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
