@@ -2,10 +2,12 @@
 //! offset, drifting or noisy sensor in a frame with a valid CRC and a running counter).
 //!
 //! The checks are one table ([`CHECKS`]); each frame is judged by all of them, and the first
-//! failure latches the monitor: until restart when `latch_until_restart` (a sensor that lied
-//! once is not trusted again in this drive; an offset or drift, once the jump that revealed it
-//! is over, is consistent again and would re-engage the law on a wrong value), otherwise until
-//! every check has passed for `recover_us` of frame time.
+//! failure latches the monitor: until restart when `latch_until_restart` and a sensor check
+//! failed (a sensor that lied once is not trusted again in this drive; an offset or drift, once
+//! the jump that revealed it is over, is consistent again and would re-engage the law on a
+//! wrong value), otherwise until every check has passed for `recover_us` of frame time.
+//! Sustained saturation alone says the actuator does not act (a plant that cut its force, a
+//! bench at its limit), not that a sensor lies: it is always released after `recover_us`.
 //! - **Innovation**: the estimator predicts the encoder from the accelerometer (and, with the
 //!   model Kalman filter, the accelerometer too); the exponentially averaged normalised
 //!   innovation squared of a channel above `innovation_threshold` means the two sensors no longer
@@ -184,6 +186,8 @@ pub struct PlausibilityMonitor {
     settled: u32,
     saturated_since_us: Option<u64>,
     latched: bool,
+    /// A sensor check (not only saturation) failed since the latch was set.
+    sensor_failed: bool,
     last_fail_us: u64,
     period_failed: Failed,
     trips: u32,
@@ -203,6 +207,7 @@ impl PlausibilityMonitor {
             settled: 0,
             saturated_since_us: None,
             latched: false,
+            sensor_failed: false,
             last_fail_us: 0,
             period_failed: Failed::default(),
             trips: 0,
@@ -310,16 +315,18 @@ impl PlausibilityMonitor {
         };
         if !failed.is_empty() {
             self.last_fail_us = t_us;
+            self.sensor_failed |= failed.0 & !Failed::bit(Check::SaturationSustained) != 0;
             if !self.latched {
                 self.latched = true;
                 self.trips += 1;
                 v.tripped = failed.first();
             }
         } else if self.latched
-            && !self.s.latch_until_restart
+            && !(self.s.latch_until_restart && self.sensor_failed)
             && t_us.saturating_sub(self.last_fail_us) >= self.s.recover_us
         {
             self.latched = false;
+            self.sensor_failed = false;
             v.released = true;
         }
         v.latched = self.latched;
@@ -482,6 +489,42 @@ mod tests {
             );
             assert!(v.latched && !v.released);
         }
+    }
+
+    #[test]
+    fn saturation_alone_is_released_even_with_the_latch() {
+        let mut m = PlausibilityMonitor::new(MonitorSettings {
+            latch_until_restart: true,
+            ..settings()
+        });
+        clean(&mut m, 0, 20);
+        let mut tripped = false;
+        for k in 20..80u64 {
+            let v = m.on_frame(
+                &y(pos(k), 1e-3 * (k % 3) as f64),
+                nis(1.0),
+                true,
+                k * 1000,
+                1,
+            );
+            tripped |= v.tripped == Some(Check::SaturationSustained);
+        }
+        assert!(tripped && m.latched());
+        let mut released = None;
+        for k in 80..300u64 {
+            let v = m.on_frame(
+                &y(pos(k), 1e-3 * (k % 3) as f64),
+                nis(1.0),
+                false,
+                k * 1000,
+                1,
+            );
+            if v.released {
+                released = Some(k);
+                break;
+            }
+        }
+        assert_eq!(released, Some(179), "100 ms after the last saturated frame");
     }
 
     #[test]

@@ -124,6 +124,8 @@ pub struct EcuNode {
     ramp_v: Option<f64>,
     /// Estimator time updates (held cycles) since the last accepted frame.
     predicted_cycles: u32,
+    /// Consecutive accepted frames one cycle apart with the estimator in step.
+    steady_frames: u32,
     next_safety_us: Option<u64>,
     period_us: u64,
     slack_us: u64,
@@ -167,6 +169,7 @@ impl EcuNode {
             ramp_step: cfg.safe_ramp_per_s().map(|r| r * cfg.dt()),
             ramp_v: None,
             predicted_cycles: 0,
+            steady_frames: 0,
             next_safety_us: None,
             period_us: cfg.period_us,
             slack_us: cfg.supervisor.deadline_slack_us,
@@ -299,10 +302,22 @@ impl EcuNode {
         let cycles = u32::from(
             self.last_echo.wrapping_sub(prev_counter) & SensorSample::SPEC.counter_mask(),
         );
-        // The estimator's timeline matches the sample's only if it predicted exactly the cycles
-        // lost in between; a frame that arrives after the watchdog predicted past it (a delay)
-        // is fine to control with but its innovation measures the timing, not the sensors.
-        let aligned = cycles == self.predicted_cycles + 1;
+        // The estimator advances on the sample's timeline: the cycles lost in between that the
+        // watchdog did not predict are predicted now (at most the counter's allowed step).
+        let missing = cycles.saturating_sub(self.predicted_cycles + 1);
+        for _ in 0..missing.min(u32::from(SensorSample::SPEC.max_delta_counter)) {
+            self.core.hold();
+        }
+        // Its innovation is judged only on a steady stream: a frame the watchdog predicted past
+        // (a delay), lost or reordered frames measure the timing, not the sensors, and the
+        // estimator needs a few frames to settle after one.
+        let steady = cycles == 1 && self.predicted_cycles == 0;
+        self.steady_frames = if steady {
+            self.steady_frames.saturating_add(1)
+        } else {
+            0
+        };
+        let aligned = self.steady_frames >= STEADY_FRAMES_TO_JUDGE;
         self.predicted_cycles = 0;
         self.next_deadline_us = Some(rx.t_us + self.period_us + self.slack_us);
         let action = self.sup.on_good_frame(rx.t_us);
@@ -579,6 +594,9 @@ impl EcuNode {
 pub const STATUS_PERIOD_US: u64 = EcuStatus::SPEC.cycle_time_us();
 /// EcuStats period [us] (DBC `GenMsgCycleTime`).
 pub const STATS_PERIOD_US: u64 = EcuStats::SPEC.cycle_time_us();
+/// Consecutive in-step frames before the estimator's innovation is judged again.
+const STEADY_FRAMES_TO_JUDGE: u32 = 10;
+
 /// EcuSafety period [us] (DBC `GenMsgCycleTime`).
 pub const SAFETY_PERIOD_US: u64 = EcuSafety::SPEC.cycle_time_us();
 
