@@ -320,6 +320,12 @@ impl EcuNode {
         let aligned = self.steady_frames >= STEADY_FRAMES_TO_JUDGE;
         self.predicted_cycles = 0;
         self.next_deadline_us = Some(rx.t_us + self.period_us + self.slack_us);
+        // After a sensor timeout the estimator's state is stale (a restarted plant starts from
+        // rest): it restarts from this frame, and the monitor lets it settle again.
+        let after_gap = self
+            .sup
+            .last_good_us()
+            .is_some_and(|t| rx.t_us.saturating_sub(t) > self.sup.config().t_safe_us);
         let action = self.sup.on_good_frame(rx.t_us);
         let y = Measurement {
             position_m: sample.position_m,
@@ -329,7 +335,7 @@ impl EcuNode {
             out.extend(self.command(EcuMode::Fault, 0.0));
             return out;
         }
-        if action.reinit {
+        if action.reinit || after_gap {
             self.core.reinit(&y);
             self.monitor.on_estimator_reinit();
         }
