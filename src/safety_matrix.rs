@@ -143,6 +143,11 @@ struct Faulty<'a> {
     intruder_counter: u8,
     /// Plant cycles with a faulty or forged frame so far.
     faulty_frames: u64,
+    /// The first SafetyReason other than NONE the ECU reported (EcuSafety) after the fault
+    /// started.
+    first_reason: Option<SafetyReason>,
+    /// The EcuSafety flags seen set after the fault started.
+    flags_seen: Vec<&'static str>,
 }
 
 impl Faulty<'_> {
@@ -224,6 +229,25 @@ impl PlantSide for Faulty<'_> {
         Ok(at)
     }
     fn on_frame(&mut self, rx: &RxFrame) {
+        if rx.frame.raw_id() == EcuSafety::SPEC.id && rx.t_us >= self.window_us.0 {
+            if let Some(s) = EcuSafety::decode_unchecked(rx.frame.data()) {
+                if s.reason != SafetyReason::None {
+                    self.first_reason.get_or_insert(s.reason);
+                }
+                for (set, name) in [
+                    (s.flag_innovation, "innovation"),
+                    (s.flag_rate_of_change, "rate-of-change"),
+                    (s.flag_frozen, "frozen"),
+                    (s.flag_saturation_sustained, "saturation"),
+                    (s.flag_second_sender, "second-sender"),
+                    (s.flag_flapping, "flapping"),
+                ] {
+                    if set && !self.flags_seen.contains(&name) {
+                        self.flags_seen.push(name);
+                    }
+                }
+            }
+        }
         PlantSide::on_frame(self.plant, rx);
     }
     fn actuate(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<(), Self::Error> {
@@ -239,8 +263,8 @@ pub struct Row {
     /// From the first faulty frame to the first SAFE command the plant received [ms]
     /// (`None`: never SAFE during the fault).
     pub time_to_safe_ms: Option<f64>,
-    /// Why the ECU was SAFE at the end of the run (the DBC's SafetyReason label; NONE once
-    /// recovered).
+    /// Why the ECU went SAFE: the first SafetyReason its EcuSafety frames reported after the
+    /// fault started (the DBC's label).
     pub reason: &'static str,
     /// True RMS sprung acceleration from the fault's start until SAFE (or the fault's end)
     /// [m/s^2].
@@ -255,6 +279,10 @@ pub struct Row {
     pub commands_after_detection: u64,
     /// Whether the ECU was ACTIVE again at the end of the run.
     pub recovered: bool,
+    /// Plausibility detections and second-sender detections over the run.
+    pub detections: (u32, u32),
+    /// The EcuSafety flags seen during and after the fault, in order of appearance.
+    pub flags: String,
 }
 
 /// True sprung acceleration per cycle.
@@ -327,6 +355,8 @@ pub fn run_case(fault: Fault, passive: &Trace, ecu: &EcuConfig) -> Result<Row> {
         rng: ChaCha8Rng::seed_from_u64(7),
         intruder_counter: 0,
         faulty_frames: 0,
+        first_reason: None,
+        flags_seen: Vec::new(),
     };
     let mut trace = Trace {
         t_us: Vec::new(),
@@ -367,13 +397,18 @@ pub fn run_case(fault: Fault, passive: &Trace, ecu: &EcuConfig) -> Result<Row> {
     Ok(Row {
         fault: fault.label(),
         time_to_safe_ms: safe_us.map(|t| t.saturating_sub(t0) as f64 * 1e-3),
-        reason: reason_label(ecu.supervisor().reason()),
+        reason: faulty.first_reason.map_or("-", reason_label),
         rms_until_safe: rms(&trace, t0, until),
         passive_rms_until_safe: rms(passive, t0, until),
         rms_fault_window: rms(&trace, window_us.0, window_us.1),
         passive_rms_fault_window: rms(passive, window_us.0, window_us.1),
         commands_after_detection: after_detection,
         recovered: ecu.mode() == EcuMode::Active,
+        detections: (
+            ecu.monitor().trips(),
+            ecu.sender_detector().map_or(0, |d| d.detections()),
+        ),
+        flags: faulty.flags_seen.join(","),
     })
 }
 

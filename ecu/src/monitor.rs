@@ -220,7 +220,8 @@ impl PlausibilityMonitor {
         &self.s
     }
 
-    /// The estimator was (re)initialised: its innovation is judged again after settling.
+    /// The estimator was (re)initialised or put out of step with the samples: its innovation
+    /// is judged again after settling.
     pub fn on_estimator_reinit(&mut self) {
         self.settled = 0;
         self.nis_pos = 0.0;

@@ -14,7 +14,7 @@
 use crate::config::EcuConfig;
 use crate::controller::ControlOutput;
 use crate::core::EcuCore;
-use crate::estimator::{Estimator as _, Innovation, Measurement};
+use crate::estimator::{Estimator as _, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
@@ -124,8 +124,6 @@ pub struct EcuNode {
     ramp_v: Option<f64>,
     /// Estimator time updates (held cycles) since the last accepted frame.
     predicted_cycles: u32,
-    /// Consecutive accepted frames one cycle apart with the estimator in step.
-    steady_frames: u32,
     next_safety_us: Option<u64>,
     period_us: u64,
     slack_us: u64,
@@ -169,7 +167,6 @@ impl EcuNode {
             ramp_step: cfg.safe_ramp_per_s().map(|r| r * cfg.dt()),
             ramp_v: None,
             predicted_cycles: 0,
-            steady_frames: 0,
             next_safety_us: None,
             period_us: cfg.period_us,
             slack_us: cfg.supervisor.deadline_slack_us,
@@ -309,23 +306,22 @@ impl EcuNode {
             self.core.hold();
         }
         // Its innovation is judged only on a steady stream: a frame the watchdog predicted past
-        // (a delay), lost or reordered frames measure the timing, not the sensors, and the
-        // estimator needs a few frames to settle after one.
-        let steady = cycles == 1 && self.predicted_cycles == 0;
-        self.steady_frames = if steady {
-            self.steady_frames.saturating_add(1)
-        } else {
-            0
-        };
-        let aligned = self.steady_frames >= STEADY_FRAMES_TO_JUDGE;
+        // (a delay), lost, reordered, bunched or late frames (the receive interval more than
+        // half a period off: a second sender, a stall) put the estimator out of step with the
+        // samples, and its innovation then measures the timing, not the sensors, until it has
+        // settled again.
+        let since_last_us = self.sup.last_good_us().map(|t| rx.t_us.saturating_sub(t));
+        let steady = cycles == 1
+            && self.predicted_cycles == 0
+            && since_last_us.is_some_and(|d| d.abs_diff(self.period_us) * 2 < self.period_us);
+        if !steady {
+            self.monitor.on_estimator_reinit();
+        }
         self.predicted_cycles = 0;
         self.next_deadline_us = Some(rx.t_us + self.period_us + self.slack_us);
         // After a sensor timeout the estimator's state is stale (a restarted plant starts from
         // rest): it restarts from this frame, and the monitor lets it settle again.
-        let after_gap = self
-            .sup
-            .last_good_us()
-            .is_some_and(|t| rx.t_us.saturating_sub(t) > self.sup.config().t_safe_us);
+        let after_gap = since_last_us.is_some_and(|d| d > self.sup.config().t_safe_us);
         let action = self.sup.on_good_frame(rx.t_us);
         let y = Measurement {
             position_m: sample.position_m,
@@ -351,14 +347,13 @@ impl EcuNode {
                     self.flags.rate_limited = true;
                     self.counters.rate_limited += 1;
                 }
-                let innovation = if aligned {
-                    self.core.estimator.innovation()
-                } else {
-                    Innovation::default()
-                };
-                let verdict =
-                    self.monitor
-                        .on_frame(&y, innovation, o.applied.saturated, rx.t_us, cycles);
+                let verdict = self.monitor.on_frame(
+                    &y,
+                    self.core.estimator.innovation(),
+                    o.applied.saturated,
+                    rx.t_us,
+                    cycles,
+                );
                 if verdict.tripped.is_some() {
                     self.hold(SafetyReason::ImplausibleSensor, v_prev);
                 } else if verdict.released {
@@ -600,9 +595,6 @@ impl EcuNode {
 pub const STATUS_PERIOD_US: u64 = EcuStatus::SPEC.cycle_time_us();
 /// EcuStats period [us] (DBC `GenMsgCycleTime`).
 pub const STATS_PERIOD_US: u64 = EcuStats::SPEC.cycle_time_us();
-/// Consecutive in-step frames before the estimator's innovation is judged again.
-const STEADY_FRAMES_TO_JUDGE: u32 = 10;
-
 /// EcuSafety period [us] (DBC `GenMsgCycleTime`).
 pub const SAFETY_PERIOD_US: u64 = EcuSafety::SPEC.cycle_time_us();
 

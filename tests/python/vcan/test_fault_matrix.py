@@ -490,7 +490,10 @@ def _safety_criteria(an: Analysis, t0: float, t1: float, reason: str, flags: tup
         problems.append(f"{len(forged_cmds)} commands computed from the {len(foreign)} forged/rewritten frames")
     ids = {id(f) for f in foreign}
     accepted = sum(1 for f, r in an.judged if r.accepted and id(f) in ids)
-    truth = an.true_sprung_rms(t0, t_safe if t_safe is not None else t1)
+    # (from the plant-side frame of the first faulty sample, half a cycle before it reached
+    # vcan0, and at least one cycle: a detection on the first frame leaves no other)
+    t_end = t_safe if t_safe is not None else t1
+    truth = an.true_sprung_rms(t0 - CYCLE / 2, max(t_end, t0 + CYCLE))
     if "error" in truth:
         problems.append(f"true RMS sprung acceleration unknown: {truth['error']}")
     elif truth["rms"] > PASSIVE_RMS_ROAD1:
