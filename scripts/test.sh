@@ -68,12 +68,13 @@ if [[ $NO_VM -eq 0 ]]; then
     # The fault matrix and the real-time closed loop (asserted within 10 % of in-process) need
     # real time: in the VM they run in the steady-clock VM (tests/vm/run.sh --steady-clock), whose
     # clock the host's stalls do not move; natively the kernel's own clock does. The basics
-    # again first: the latency test's kernel round trips must come from the same run.
+    # again first: the latency test's kernel round trips must come from the same run. With the
+    # safety rows and the bus-error tests it outgrew run.sh's default 1500 s on a loaded host.
     RT_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
               tests/python/vcan/test_bus_errors.py tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
     if [[ "$WHERE" == vm ]]; then
         run "vcan tier, steady-clock VM (fault matrix, real-time closed loop)" \
-            tests/vm/run.sh --steady-clock -- "$PY" -m pytest "${RT_TESTS[@]}"
+            tests/vm/run.sh --steady-clock --timeout 3600 -- "$PY" -m pytest "${RT_TESTS[@]}"
     else
         run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py \
             tests/python/vcan/test_bus_errors.py
