@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from canlib.capture import read_log  # noqa: E402
 from canlib.dbc import message  # noqa: E402
 
-FAULT_EVENTS = ("fault ", "flood start", "forge start", "inject", "stop ", "route vcan0->vcan1 120 off",
-                "error-passive", "bus-off")
+FAULT_EVENTS = ("fault ", "flood start", "forge start", "inject", " signal ", "route vcan0->vcan1 120 off",
+                "route vcan1->vcan0 110 off", "error-passive", "bus-off")
 
 
 def clean_window(d: Path) -> tuple[float, float] | None:
