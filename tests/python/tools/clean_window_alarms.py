@@ -30,7 +30,7 @@ def clean_window(d: Path) -> tuple[float, float] | None:
               and t > (starts[0] if starts else 0)]
     if not starts:
         return None
-    return starts[0], (faults[0] if faults else events[-1][0])
+    return starts[0], (faults[0] if faults else float("inf"))  # no fault: the whole run
 
 
 def alarms(d: Path) -> tuple[int, int] | None:
