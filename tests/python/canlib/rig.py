@@ -332,6 +332,7 @@ class Rig:
 
     def inject(self, iface: str, frames: list[tuple[int, bytes]], rate_hz: float) -> tuple[int, float]:
         """Send frames paced at rate_hz (schedule-based); returns (sent, seconds)."""
+        self.event(f"inject {len(frames)} frames on {iface}")
         s = rawcan.open_raw(iface, filters=[])
         period = 1.0 / rate_hz
         t0 = time.monotonic()

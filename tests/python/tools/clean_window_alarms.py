@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """False alarms of the ECU's safety monitors in the fault matrix's clean windows: per test
 artifact directory (tests/artifacts/vcan/<test>/), the EcuSafety frames between the ECU's first
-ACTIVE status and the first fault or injection event that report a detection (PlausibilityTrips
-above the first frame's, FlagSecondSender, FlagFlapping, or a SafetyReason other than NONE).
+ACTIVE status and the first fault or injection event (the whole run without one) that report a
+monitor's detection (PlausibilityTrips above the first frame's, FlagSecondSender, FlagFlapping,
+or SafetyReason IMPLAUSIBLE_SENSOR, SECOND_SENDER or STATE_FLAPPING; a shutdown's SAFE is none).
 
     tests/python/tools/clean_window_alarms.py [tests/artifacts/vcan]
 
@@ -52,8 +53,11 @@ def alarms(d: Path) -> tuple[int, int] | None:
     if not seen:
         return (0, 0)
     trips0 = seen[0]["PlausibilityTrips"]
+    reasons = message("EcuSafety").get_signal_by_name("SafetyReason").choices
+    alarm = {int(v) for v, label in reasons.items()
+             if str(label) in ("IMPLAUSIBLE_SENSOR", "SECOND_SENDER", "STATE_FLAPPING")}
     bad = [s for s in seen if s["PlausibilityTrips"] != trips0 or s["FlagSecondSender"] or s["FlagFlapping"]
-           or s["SafetyReason"] != 0]
+           or s["SafetyReason"] in alarm]
     return (len(seen), len(bad))
 
 
