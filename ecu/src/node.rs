@@ -528,8 +528,8 @@ impl EcuNode {
             flag_rate_of_change: failed.contains(Check::RateOfChange),
             flag_frozen: failed.contains(Check::Frozen),
             flag_saturation_sustained: failed.contains(Check::SaturationSustained),
-            flag_second_sender: sender.is_some_and(|d| d.detected())
-                || holds.contains(SafetyReason::SecondSender),
+            // The hold is set and released with the detector's decision on every frame.
+            flag_second_sender: holds.contains(SafetyReason::SecondSender),
             flag_flapping: holds.contains(SafetyReason::StateFlapping),
             flag_error_passive: self.bus.period_flags().error_passive,
             flag_bus_off: self.bus.period_flags().bus_off || self.sup.bus_off(),

@@ -88,33 +88,7 @@ enum Cmd {
     /// signals replaced, the others copied), or send an own counter sequence at the message's
     /// cycle time. Stops after `--duration-s`, `--count` forged frames, or `--idle-ms` without
     /// a genuine frame; prints a JSON summary (exit 2 if nothing was forged).
-    Forge {
-        /// Interface, e.g. vcan0.
-        #[arg(long)]
-        iface: String,
-        /// DBC message to forge.
-        #[arg(long, default_value = "SprungSensors")]
-        message: String,
-        /// `Signal=value` (physical, or a VAL_ label) carried by every forged frame; repeatable.
-        #[arg(long = "set")]
-        sets: Vec<String>,
-        /// `answer`: react to each genuine frame; `own-sequence`: own counter at the cycle time.
-        #[arg(long, value_enum, default_value_t = ForgeMode::Answer)]
-        mode: ForgeMode,
-        /// Run time (s), from the first genuine frame.
-        #[arg(long, default_value_t = 3.0)]
-        duration_s: f64,
-        /// Stop after this many forged frames.
-        #[arg(long)]
-        count: Option<u64>,
-        /// own-sequence: first counter (default: the latest genuine frame's + 1 when it starts,
-        /// one cycle after the first genuine frame).
-        #[arg(long)]
-        start_counter: Option<u8>,
-        /// Give up after this long without a genuine frame (ms).
-        #[arg(long, default_value_t = 2000)]
-        idle_ms: u64,
-    },
+    Forge(ForgeArgs),
     /// Print the worst-case bus load at the DBC's nominal cycle times.
     Busload {
         /// Bit rate (bit/s).
@@ -215,14 +189,32 @@ fn echo(iface: &str, rx_id: u16, tx_id: u16, count: u64, idle_ms: u64) -> Result
 }
 
 /// Arguments of `canproto forge`.
+#[derive(Debug, clap::Args)]
 struct ForgeArgs {
+    /// Interface, e.g. vcan0.
+    #[arg(long)]
     iface: String,
+    /// DBC message to forge.
+    #[arg(long, default_value = "SprungSensors")]
     message: String,
+    /// `Signal=value` (physical, or a VAL_ label) carried by every forged frame; repeatable.
+    #[arg(long = "set")]
     sets: Vec<String>,
+    /// `answer`: react to each genuine frame; `own-sequence`: own counter at the cycle time.
+    #[arg(long, value_enum, default_value_t = ForgeMode::Answer)]
     mode: ForgeMode,
+    /// Run time (s), from the first genuine frame.
+    #[arg(long, default_value_t = 3.0)]
     duration_s: f64,
+    /// Stop after this many forged frames.
+    #[arg(long)]
     count: Option<u64>,
+    /// own-sequence: first counter (default: the latest genuine frame's + 1 when it starts,
+    /// one cycle after the first genuine frame).
+    #[arg(long)]
     start_counter: Option<u8>,
+    /// Give up after this long without a genuine frame (ms).
+    #[arg(long, default_value_t = 2000)]
     idle_ms: u64,
 }
 
@@ -478,25 +470,7 @@ fn main() -> ExitCode {
             count,
             idle_ms,
         } => echo(&iface, rx_id, tx_id, count, idle_ms),
-        Cmd::Forge {
-            iface,
-            message,
-            sets,
-            mode,
-            duration_s,
-            count,
-            start_counter,
-            idle_ms,
-        } => forge(ForgeArgs {
-            iface,
-            message,
-            sets,
-            mode,
-            duration_s,
-            count,
-            start_counter,
-            idle_ms,
-        }),
+        Cmd::Forge(a) => forge(a),
         Cmd::Busload { bitrate } => {
             let l = bus_load(bitrate);
             for m in &l.messages {
