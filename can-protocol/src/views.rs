@@ -247,7 +247,7 @@ impl AppMessage for EcuStatus {
     }
 }
 
-/// `EcuSafety`: ECU -> all every 100 ms: the safety monitors (docs/SAFETY.md).
+/// `EcuSafety`: ECU -> all at its DBC cycle time: the safety monitors (docs/SAFETY.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EcuSafety {
     /// Why SAFE (or FAULT) was last entered.

@@ -7,7 +7,7 @@
 //!
 //! - Safety monitors (docs/SAFETY.md): every frame's E2E verdict feeds the second-sender
 //!   detector, every accepted frame the plausibility monitor; a detection holds the supervisor
-//!   in SAFE and ramps the force to zero; `EcuSafety` every 100 ms says why.
+//!   in SAFE and ramps the force to zero; `EcuSafety` (at its DBC cycle time) says why.
 //!
 //! A command is only ever computed from the frame that was just accepted; no heap per cycle.
 
