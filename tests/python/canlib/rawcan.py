@@ -9,6 +9,22 @@ import struct
 CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
 SO_TIMESTAMPNS = 35
 
+# Error frames: <linux/can.h>, <linux/can/error.h> (the Rust side: can_protocol::bus_error::linux)
+CAN_ERR_FLAG = 0x2000_0000
+CAN_ERR_MASK = 0x1FFF_FFFF
+CAN_ERR_CRTL = 0x0004
+CAN_ERR_BUSOFF = 0x0040
+CAN_ERR_RESTARTED = 0x0100
+CAN_ERR_CNT = 0x0200
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+CAN_RAW_ERR_FILTER = getattr(socket, "CAN_RAW_ERR_FILTER", 2)
+
+
+def set_error_mask(s: socket.socket, mask: int) -> None:
+    """Receive the error frames of the classes in `mask` (CAN_RAW_ERR_FILTER)."""
+    s.setsockopt(socket.SOL_CAN_RAW, CAN_RAW_ERR_FILTER, struct.pack("=I", mask))
+
 
 def open_raw(iface: str, filters=None, timestamps=False, recv_own=False) -> socket.socket:
     s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)

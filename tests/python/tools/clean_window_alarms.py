@@ -17,17 +17,24 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib.capture import read_log  # noqa: E402
+from canlib.capture import ARTIFACTS, read_log  # noqa: E402
 from canlib.dbc import message  # noqa: E402
+from canlib.rig import (COMMAND, ECU_IF, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF,  # noqa: E402
+                        SAFETY_REASON, SENSOR)
 
-FAULT_EVENTS = ("fault ", "flood start", "forge start", "inject", " signal ", "route vcan0->vcan1 120 off",
-                "route vcan1->vcan0 110 off", "error-passive", "bus-off")
+# Events (Rig.event) that start a fault: a splice fault, a flood, a forger, an injection, a
+# node's signal, a route cut (the command toward the plant, the sensors toward the ECU), an
+# error frame.
+FAULT_EVENTS = ("fault ", "flood start", "forge start", "inject", " signal ",
+                f"route {ECU_IF}->{PLANT_IF} {message(COMMAND).frame_id:03X} off",
+                f"route {PLANT_IF}->{ECU_IF} {message(SENSOR).frame_id:03X} off", "error-passive", "bus-off")
+ALARMS = {SAFETY_REASON[r] for r in ("IMPLAUSIBLE_SENSOR", "SECOND_SENDER", "STATE_FLAPPING")}
 
 
 def clean_window(d: Path) -> tuple[float, float] | None:
     events = json.loads((d / "events.json").read_text())
     starts = [t for t, e in events if e in ("ecu started",)]
-    faults = [t for t, e in events if any(e.startswith(k) or k in e for k in FAULT_EVENTS)
+    faults = [t for t, e in events if any(k in e for k in FAULT_EVENTS)
               and t > (starts[0] if starts else 0)]
     if not starts:
         return None
@@ -39,30 +46,25 @@ def alarms(d: Path) -> tuple[int, int] | None:
     cap = d / "candump.log"
     if win is None or not cap.exists():
         return None
-    safety_id = message("EcuSafety").frame_id
-    status_id = message("EcuStatus").frame_id
+    safety_id = message(ECU_SAFETY).frame_id
+    status_id = message(ECU_STATUS).frame_id
     frames = read_log(cap)
-    active = message("EcuStatus").get_signal_by_name("EcuState").choices
-    active_value = next(int(v) for v, label in active.items() if str(label) == "ACTIVE")
-    t_active = next((f.t for f in frames if f.channel == "vcan0" and f.id == status_id
-                     and f.decode().get("EcuState") == active_value and f.t >= win[0]), None)
+    t_active = next((f.t for f in frames if f.channel == ECU_IF and f.id == status_id
+                     and f.decode().get("EcuState") == ECU_STATE["ACTIVE"] and f.t >= win[0]), None)
     if t_active is None:
         return None
-    seen = [f.decode() for f in frames if f.channel == "vcan0" and f.id == safety_id and t_active <= f.t < win[1]]
+    seen = [f.decode() for f in frames if f.channel == ECU_IF and f.id == safety_id and t_active <= f.t < win[1]]
     seen = [s for s in seen if s]
     if not seen:
         return (0, 0)
     trips0 = seen[0]["PlausibilityTrips"]
-    reasons = message("EcuSafety").get_signal_by_name("SafetyReason").choices
-    alarm = {int(v) for v, label in reasons.items()
-             if str(label) in ("IMPLAUSIBLE_SENSOR", "SECOND_SENDER", "STATE_FLAPPING")}
     bad = [s for s in seen if s["PlausibilityTrips"] != trips0 or s["FlagSecondSender"] or s["FlagFlapping"]
-           or s["SafetyReason"] in alarm]
+           or s["SafetyReason"] in ALARMS]
     return (len(seen), len(bad))
 
 
 def main() -> int:
-    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "artifacts" / "vcan"
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else ARTIFACTS / "vcan"
     total, frames = 0, 0
     for d in sorted(p for p in root.iterdir() if (p / "events.json").exists()):
         r = alarms(d)

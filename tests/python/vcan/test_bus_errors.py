@@ -15,14 +15,13 @@ their times are the `rig.event` wall-clock stamps, on the capture's clock):
     FlagBusOff);
   - ECU (vcan0): bus-off -> SAFE (EcuStatus and SAFE commands with v = 0), held while valid
     sensor frames keep coming, and ACTIVE again after the restart (M good frames);
-  - ECU EcuSafety (0x204, every 100 ms): FlagErrorPassive, FlagBusOff, SafetyReason BUS_OFF,
+  - ECU EcuSafety (its DBC id and cycle): FlagErrorPassive, FlagBusOff, SafetyReason BUS_OFF,
     BusRestarts.
 """
 
 from __future__ import annotations
 
 import socket
-import struct
 import time
 
 import pytest
@@ -30,25 +29,15 @@ import pytest
 from canlib import rawcan
 from canlib.capture import ARTIFACTS
 from canlib.dbc import e2e_spec, message
-from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_STATE, PLANT_IF, PLANT_STATE, PLANT_STATUS,
-                        SENSOR, Analysis, Rig, missing_prerequisites)
+from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, PLANT_IF, PLANT_STATE,
+                        PLANT_STATUS, SAFETY_REASON, SENSOR, Analysis, Rig, missing_prerequisites)
 
-# <linux/can.h>, <linux/can/error.h>
-CAN_ERR_FLAG = 0x2000_0000
-CAN_ERR_MASK = 0x1FFF_FFFF
-CAN_ERR_CRTL = 0x0004
-CAN_ERR_BUSOFF = 0x0040
-CAN_ERR_RESTARTED = 0x0100
-CAN_ERR_CNT = 0x0200
-CAN_ERR_CRTL_TX_WARNING = 0x08
-CAN_ERR_CRTL_TX_PASSIVE = 0x20
-CAN_ERR_CRTL_ACTIVE = 0x40
-CAN_RAW_ERR_FILTER = getattr(socket, "CAN_RAW_ERR_FILTER", 2)
+from canlib.rawcan import (CAN_ERR_BUSOFF, CAN_ERR_CNT, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
+                           CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_ERR_RESTARTED,
+                           CAN_FRAME, set_error_mask)
 
 START_S = 30.0
 RECOVER_S = 3.0
-CYCLE = e2e_spec(SENSOR).cycle_ms / 1e3
-T_SAFE = e2e_spec(SENSOR).timeout_ms / 1e3
 STATUS_PERIOD = e2e_spec(PLANT_STATUS).cycle_ms / 1e3
 # The emulated VM takes milliseconds to schedule a woken process: a reaction is judged within
 # this of the injection, plus the status period that reports it.
@@ -58,7 +47,7 @@ REACT_S = 0.1
 def error_frame(classes: int, controller: int = 0, tec: int = 0, rec: int = 0) -> bytes:
     """An error frame as a driver sends it (can_change_state / can_bus_off / can_restart)."""
     data = bytes([0, controller, 0, 0, 0, 0, tec, rec])
-    return struct.pack("=IB3x8s", CAN_ERR_FLAG | classes, 8, data)
+    return CAN_FRAME.pack(CAN_ERR_FLAG | classes, 8, data)
 
 
 PASSIVE = error_frame(CAN_ERR_CRTL | CAN_ERR_CNT, CAN_ERR_CRTL_TX_PASSIVE, tec=128)
@@ -68,9 +57,8 @@ RESTARTED = error_frame(CAN_ERR_RESTARTED)
 
 
 def inject(rig: Rig, iface: str, frame: bytes, what: str) -> float:
-    s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    s = rawcan.open_raw(iface, filters=[])
     try:
-        s.bind((iface,))
         t = time.time()
         s.send(frame)
     finally:
@@ -109,20 +97,20 @@ def _recv_all(s: socket.socket, wait_s: float = 0.3) -> list[tuple[int, bytes]]:
             raw = s.recv(16)
         except socket.timeout:
             continue
-        fid, dlc, data = struct.unpack("=IB3x8s", raw)
+        fid, dlc, data = CAN_FRAME.unpack(raw)  # not rawcan.unpack: it masks CAN_ERR_FLAG off
         out.append((fid, data[:dlc]))
     return out
 
 
 def test_vcan_delivers_injected_error_frames_only_to_sockets_with_a_matching_error_mask():
     """The finding the other tests rely on (tests/python/README.md, "Error frames on vcan")."""
-    with_all = rawcan.open_raw(ECU_IF, filters=[(0x101, 0x7FF)])  # id filter as the ECU's
-    with_all.setsockopt(socket.SOL_CAN_RAW, CAN_RAW_ERR_FILTER, struct.pack("=I", CAN_ERR_MASK))
+    with_all = rawcan.open_raw(ECU_IF, filters=[(message(SENSOR).frame_id, 0x7FF)])  # as the ECU's
+    set_error_mask(with_all, CAN_ERR_MASK)
     only_busoff = rawcan.open_raw(ECU_IF, filters=[])
-    only_busoff.setsockopt(socket.SOL_CAN_RAW, CAN_RAW_ERR_FILTER, struct.pack("=I", CAN_ERR_BUSOFF))
+    set_error_mask(only_busoff, CAN_ERR_BUSOFF)
     without = rawcan.open_raw(ECU_IF)  # default: all ids, error mask 0
     other_if = rawcan.open_raw(PLANT_IF, filters=[])
-    other_if.setsockopt(socket.SOL_CAN_RAW, CAN_RAW_ERR_FILTER, struct.pack("=I", CAN_ERR_MASK))
+    set_error_mask(other_if, CAN_ERR_MASK)
     tx = rawcan.open_raw(ECU_IF)
     try:
         tx.send(PASSIVE)
@@ -162,7 +150,8 @@ def test_plant_flags_error_passive_and_goes_to_zero_force_at_bus_off_until_resta
     assert st and all(s["FlagErrorPassive"] and not s["FlagBusOff"] for _t, s in st), st[:3]
     assert all(s["PlantState"] == PLANT_STATE["RUNNING"] for _t, s in st), "error-passive still drives"
     before = [s["ErrorFrames"] for t, s in _plant_status(an, 0, t_passive)]
-    assert st[-1][1]["ErrorFrames"] == (before[-1] + 1) % 256 if before else st[-1][1]["ErrorFrames"] == 1
+    wrap = 2 ** message(PLANT_STATUS).get_signal_by_name("ErrorFrames").length
+    assert st[-1][1]["ErrorFrames"] == (before[-1] + 1) % wrap if before else st[-1][1]["ErrorFrames"] == 1
     # back to error-active: the flag clears
     st = _plant_status(an, t_active + REACT_S + STATUS_PERIOD, t_off)
     assert st and not any(s["FlagErrorPassive"] for _t, s in st), st[:3]
@@ -212,7 +201,6 @@ def test_ecu_goes_safe_at_bus_off_holds_it_until_restarted_then_recovers(artifac
     assert rig.exits["ecu"] == [0], rig.exits
 
 
-ECU_SAFETY = "EcuSafety"
 
 
 def test_ecu_safety_frame_flags_error_passive_bus_off_and_counts_the_restart(artifact_dir):
@@ -221,8 +209,7 @@ def test_ecu_safety_frame_flags_error_passive_bus_off_and_counts_the_restart(art
     fid = message(ECU_SAFETY).frame_id
     safety = [(f.t, f.decode()) for f in rig.frames if f.channel == ECU_IF and f.id == fid]
     assert safety, "no EcuSafety frame on vcan0"
-    reason = message(ECU_SAFETY).get_signal_by_name("SafetyReason").choices
-    bus_off_value = next(int(v) for v, label in reason.items() if str(label) == "BUS_OFF")
+    bus_off_value = SAFETY_REASON["BUS_OFF"]
     passive = [s for t, s in safety if t_passive + REACT_S < t < t_off]
     assert passive and all(s["FlagErrorPassive"] for s in passive), passive[:3]
     off = [s for t, s in safety if t_off + REACT_S < t < t_restart]
