@@ -111,8 +111,7 @@ impl ForgePlan {
         if data.len() != usize::from(self.spec.dlc) {
             return None;
         }
-        let s = self.spec.signals.get(self.spec.counter_signal?)?;
-        (s.get_raw)(data).map(|c| (c as u8) & self.spec.counter_mask())
+        self.spec.counter(data)
     }
 
     /// The forged answer to a genuine frame: its signals, the plan's overwritten, counter + 1
@@ -225,7 +224,7 @@ mod tests {
         let mut rx = Receiver::<SensorSample>::new();
         for c in 0..40u8 {
             let f = p.with_counter(g[0].data(), c).unwrap();
-            let r = rx.receive(f.data(), u64::from(c) * 1000);
+            let r = rx.receive(f.data(), u64::from(c) * SensorSample::SPEC.cycle_time_us());
             assert!(r.check.accepted, "counter {c}: {:?}", r.check);
         }
     }

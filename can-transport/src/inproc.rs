@@ -170,8 +170,7 @@ struct EpState {
     notify: Arc<Notify>,
 }
 
-/// Bus error reports an endpoint keeps until taken (more are dropped, like a full socket).
-const BUS_ERROR_QUEUE: usize = 16;
+use crate::transport::BUS_ERROR_QUEUE;
 
 struct BusState {
     now_us: u64,

@@ -46,8 +46,8 @@ pub const ERROR_CLASSES: u32 = err::CAN_ERR_TX_TIMEOUT
     | err::CAN_ERR_RESTARTED
     | err::CAN_ERR_CNT;
 
-/// Bus error reports kept for the shell; more are counted in `SocketStats::bus_errors_lost`.
-const BUS_ERROR_QUEUE: usize = 16;
+// More bus error reports than the queue holds are counted in `SocketStats::bus_errors_lost`.
+use crate::transport::BUS_ERROR_QUEUE;
 use thiserror::Error;
 
 /// Why a SocketCAN interface could not be opened.

@@ -8,6 +8,10 @@ use std::future::Future;
 use std::time::Instant;
 use thiserror::Error;
 
+/// Bus error reports a transport keeps until the shell takes them; more are dropped (and
+/// counted where the transport has statistics), like frames on a full socket.
+pub(crate) const BUS_ERROR_QUEUE: usize = 16;
+
 /// Transmit error.
 #[derive(Debug, Error)]
 pub enum TxError {
