@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # Build the VM's initramfs: busybox-static, the CAN / 9p / virtio modules of the cached Debian
 # kernel (dependencies resolved from each module's `depends=` field, loaded in order) and
-# tests/vm/init. Cached in .vm-cache/ under a hash of its inputs. Prints the cpio path.
+# tests/vm/init. Cached in .vm-cache/ under a hash of its inputs and the kernel version, so each
+# kernel has its own. Prints the cpio path.
+#
+#   tests/vm/build-initramfs.sh [--rt]   for the generic kernel, or the PREEMPT_RT one
+#                                        (the flag, or VMTEST_KERNEL=rt, is passed to fetch-kernel.sh)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 CACHE="$ROOT/.vm-cache"
-KVER="$("$ROOT/tests/vm/fetch-kernel.sh")"
-MODDIR="$CACHE/kernel/lib/modules/$KVER"
+KVER="$("$ROOT/tests/vm/fetch-kernel.sh" "$@")"
+MODDIR="$("$ROOT/tests/vm/fetch-kernel.sh" "$@" --dir)/lib/modules/$KVER"
 BUSYBOX=/bin/busybox
 [[ -x "$BUSYBOX" ]] && "$BUSYBOX" --list >/dev/null 2>&1 || { echo "build-initramfs: need busybox-static at /bin/busybox" >&2; exit 1; }
 ldd "$BUSYBOX" >/dev/null 2>&1 && { echo "build-initramfs: /bin/busybox is not static (apt-get install busybox-static)" >&2; exit 1; }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run a command where vcan0 exists, with its exit status.
 #
-#   tests/vm/run.sh [--vm|--native] [--steady-clock] [--timeout S] -- CMD [ARGS...]
+#   tests/vm/run.sh [--vm|--native] [--rt] [--steady-clock] [--timeout S] -- CMD [ARGS...]
 #
 # Native when the host kernel has vcan (a user's machine): vcan0/vcan1 are created if missing
 # (needs root; a clear message says so otherwise). Otherwise (CI, our dev machines: no CAN in
@@ -14,26 +14,37 @@
 # shift=1,sleep=off: 2 ns each, a 500 MIPS machine; idle time is skipped), so guest time does not
 # run on while the host leaves the emulator waiting. Real-time code then meets its deadlines in
 # guest time (see tests/vm/README.md), at the price of one slow CPU. Sets VMTEST_ICOUNT in the job's environment.
+#
+# --rt (VM only): boot Debian's PREEMPT_RT kernel (linux-image-rt-amd64, fetched into
+# .vm-cache/kernel-rt/ on first use) instead of the generic one; combines with --steady-clock.
+# Sets VMTEST_KERNEL=rt in the job's environment.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 MODE="${VMTEST_MODE:-auto}"
 TIMEOUT="${VMTEST_TIMEOUT:-1500}"
 INTERACTIVE=0
 WHICH=0
+STEADY=0
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --vm) MODE=vm; shift ;;
         --native) MODE=native; shift ;;
         --interactive) INTERACTIVE=1; shift ;;
-        --steady-clock) export VMTEST_ICOUNT="${VMTEST_ICOUNT:-shift=1,sleep=off}" VMTEST_SMP=1
-                        export VMTEST_APPEND="${VMTEST_APPEND-tsc=reliable preempt=full}"; shift ;;
+        --steady-clock) export VMTEST_ICOUNT="${VMTEST_ICOUNT:-shift=1,sleep=off}" VMTEST_SMP=1; STEADY=1; shift ;;
+        --rt) export VMTEST_KERNEL=rt; shift ;;
         --which) WHICH=1; shift ;;
         --timeout) TIMEOUT="$2"; shift 2 ;;
         --) shift; break ;;
-        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,20p' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) break ;;
     esac
 done
+# The steady clock's command line: preempt=full is the generic kernel's (PREEMPT_DYNAMIC) middle
+# step; the PREEMPT_RT kernel is fully preemptible already and has no such parameter.
+if [[ $STEADY -eq 1 ]]; then
+    if [[ "${VMTEST_KERNEL:-generic}" == rt ]]; then export VMTEST_APPEND="${VMTEST_APPEND-tsc=reliable}"
+    else export VMTEST_APPEND="${VMTEST_APPEND-tsc=reliable preempt=full}"; fi
+fi
 host_has_vcan() {
     [[ -d /sys/class/net/vcan0 ]] && return 0
     [[ -d /sys/module/vcan ]] && return 0
@@ -75,7 +86,8 @@ fi
 if [[ "$MODE" == native ]]; then
     echo "vcan: host kernel has vcan; running natively" >&2
     [[ -n "${VMTEST_ICOUNT:-}" ]] && echo "vcan: --steady-clock is for the VM; natively the host's clock is used" >&2
-    unset VMTEST_ICOUNT
+    [[ -n "${VMTEST_KERNEL:-}" ]] && echo "vcan: --rt is for the VM; natively the host's own kernel runs ($(uname -v))" >&2
+    unset VMTEST_ICOUNT VMTEST_KERNEL
     ensure_native_ifaces
     export VMTEST_WHERE=native
     exec "$@"
@@ -83,8 +95,9 @@ fi
 
 # ---- VM ----
 command -v qemu-system-x86_64 >/dev/null || { echo "vm: qemu-system-x86_64 missing (apt-get install --no-install-recommends qemu-system-x86)" >&2; exit 125; }
+# fetch-kernel.sh and build-initramfs.sh take the flavour from VMTEST_KERNEL (generic or rt)
 KVER="$("$ROOT/tests/vm/fetch-kernel.sh")"
-VMLINUZ="$ROOT/.vm-cache/kernel/boot/vmlinuz-$KVER"
+VMLINUZ="$("$ROOT/tests/vm/fetch-kernel.sh" --dir)/boot/vmlinuz-$KVER"
 INITRD="$("$ROOT/tests/vm/build-initramfs.sh")"
 ART="$ROOT/tests/artifacts"
 RUN="vm/run-$(date +%Y%m%d-%H%M%S)-$$"
