@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install what the test command needs when it is missing; idempotent and fast when set up.
 #   Debian packages: can-utils, qemu-system-x86 (no recommends), busybox-static, kmod, cpio,
-#                    iproute2, python3-venv, fonts-dejavu-core (plots)
+#                    iproute2, python3-venv, fonts-dejavu-core (plots), systemd (systemd-analyze)
 #   .venv/ with the pinned tests/python/requirements.txt (reinstalled when that file changes)
 #   the Debian kernel for the VM tier (.vm-cache/, see tests/vm/fetch-kernel.sh), unless --no-vm
 set -euo pipefail
@@ -10,7 +10,7 @@ cd "$ROOT"
 NO_VM=0
 [[ "${1:-}" == "--no-vm" ]] && NO_VM=1
 
-APT_PKGS=(can-utils iproute2 python3-venv fonts-dejavu-core)
+APT_PKGS=(can-utils iproute2 python3-venv fonts-dejavu-core systemd)  # systemd: systemd-analyze (scripts/check-unit.sh)
 [[ $NO_VM -eq 0 ]] && APT_PKGS+=(qemu-system-x86 busybox-static kmod cpio procps)  # procps: pgrep in tests/vm/run.sh
 missing=()
 for p in "${APT_PKGS[@]}"; do

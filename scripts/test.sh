@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # THE test command: ./scripts/test.sh [--no-vm] [--vm-only] [--fast]
 #   setup (Debian packages, pinned .venv, cached VM kernel), cargo fmt --check, clippy -D warnings,
-#   cargo test --workspace, release build of the binaries, host python tests (cantools
-#   cross-check), and the vcan tier (natively where the host kernel has vcan, else in a qemu VM).
+#   cargo test --workspace, release build, host python tests (cantools cross-check), the systemd
+#   unit check (scripts/check-unit.sh), the vcan tier (natively with vcan, else in a qemu VM).
 #   --no-vm    skip the vcan tier (quick developer loop)
 #   --vm-only  only setup, the release build and the vcan tier
 #   --fast     cross-check with 1,000 instead of 10,000 signal sets per message
@@ -56,6 +56,7 @@ run "cargo build --release --workspace --bins" cargo build --release --workspace
 
 if [[ $VM_ONLY -eq 0 ]]; then
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
+    run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
 fi
 
 if [[ $NO_VM -eq 0 ]]; then
