@@ -28,7 +28,7 @@ use crate::transport::{CanRx, CanTx, RxError, TxError};
 use can_protocol::bus_error::{linux as err, BusErrorReport};
 use can_protocol::frame::{id_parts, CanFrame, RxFrame};
 use embedded_can::{Frame as _, Id};
-use socketcan::{CanFilter, Frame as _, SocketOptions as _};
+use socketcan::{CanFilter, Frame as _};
 use std::collections::VecDeque;
 use std::time::{Duration, SystemTime};
 
@@ -124,6 +124,58 @@ fn filter_for(id: Id) -> CanFilter {
     }
 }
 
+/// The error of opening `ifname`, named by its errno.
+pub(crate) fn open_error(ifname: &str, e: std::io::Error) -> OpenError {
+    match e.raw_os_error() {
+        Some(libc::EAFNOSUPPORT) => OpenError::NoCanSupport {
+            ifname: ifname.into(),
+            source: e,
+        },
+        Some(libc::ENODEV) => OpenError::NoSuchInterface {
+            ifname: ifname.into(),
+            source: e,
+        },
+        _ => OpenError::Io {
+            ifname: ifname.into(),
+            what: "open",
+            source: e,
+        },
+    }
+}
+
+/// Id filters for `ids` (all frames if empty), the error classes, and receive timestamps;
+/// returns whether SO_TIMESTAMPNS could be enabled. One configuration for the tokio socket and
+/// the blocking one ([`crate::blocking`]).
+pub(crate) fn configure<S: socketcan::SocketOptions>(
+    sock: &S,
+    ifname: &str,
+    ids: &[Id],
+) -> Result<bool, OpenError> {
+    if !ids.is_empty() {
+        let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_for(id)).collect();
+        sock.set_filters(&filters).map_err(|e| OpenError::Io {
+            ifname: ifname.into(),
+            what: "set CAN_RAW_FILTER",
+            source: e,
+        })?;
+    }
+    sock.set_error_filter(ERROR_CLASSES)
+        .map_err(|e| OpenError::Io {
+            ifname: ifname.into(),
+            what: "set CAN_RAW_ERR_FILTER",
+            source: e,
+        })?;
+    Ok(sock.set_recv_timestamp(true).is_ok())
+}
+
+/// Microseconds of `now` since `epoch` at which the kernel stamped a frame whose wall-clock
+/// stamp is `wall`, by its age (`SystemTime::now() - wall`): immune to wall-clock steps. `None`
+/// without a stamp, or for an age that is negative or over 1 s (the clock stepped).
+pub(crate) fn stamp_age(wall: Option<SystemTime>) -> Option<Duration> {
+    wall.and_then(|w| SystemTime::now().duration_since(w).ok())
+        .filter(|a| *a <= Duration::from_secs(1))
+}
+
 impl SocketCanTransport {
     /// Open `ifname`, receiving only `ids` (all frames if empty); `t_us` counts from now.
     /// Must be called inside a tokio runtime (an error otherwise).
@@ -146,37 +198,8 @@ impl SocketCanTransport {
                 source,
             });
         }
-        let sock =
-            socketcan::tokio::CanSocket::open(ifname).map_err(|e| match e.raw_os_error() {
-                Some(libc::EAFNOSUPPORT) => OpenError::NoCanSupport {
-                    ifname: ifname.into(),
-                    source: e,
-                },
-                Some(libc::ENODEV) => OpenError::NoSuchInterface {
-                    ifname: ifname.into(),
-                    source: e,
-                },
-                _ => OpenError::Io {
-                    ifname: ifname.into(),
-                    what: "open",
-                    source: e,
-                },
-            })?;
-        if !ids.is_empty() {
-            let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_for(id)).collect();
-            sock.set_filters(&filters).map_err(|e| OpenError::Io {
-                ifname: ifname.into(),
-                what: "set CAN_RAW_FILTER",
-                source: e,
-            })?;
-        }
-        sock.set_error_filter(ERROR_CLASSES)
-            .map_err(|e| OpenError::Io {
-                ifname: ifname.into(),
-                what: "set CAN_RAW_ERR_FILTER",
-                source: e,
-            })?;
-        let kernel_timestamps = sock.set_recv_timestamp(true).is_ok();
+        let sock = socketcan::tokio::CanSocket::open(ifname).map_err(|e| open_error(ifname, e))?;
+        let kernel_timestamps = configure(&sock, ifname, ids)?;
         Ok(Self {
             sock,
             ifname: ifname.into(),
@@ -207,10 +230,7 @@ impl SocketCanTransport {
 
     fn stamp(&mut self, wall: Option<SystemTime>) -> u64 {
         let now = tokio::time::Instant::now();
-        let age = wall
-            .and_then(|w| SystemTime::now().duration_since(w).ok())
-            .filter(|a| *a <= Duration::from_secs(1));
-        match age {
+        match stamp_age(wall) {
             Some(a) => self.mono_us(now.checked_sub(a).unwrap_or(self.epoch)),
             None => {
                 self.stats.timestamp_fallbacks += 1;
@@ -220,7 +240,7 @@ impl SocketCanTransport {
     }
 }
 
-fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
+pub(crate) fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
     if f.is_remote_frame() {
         socketcan::CanFrame::new_remote(f.id(), f.dlc())
     } else {
@@ -229,13 +249,13 @@ fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
 }
 
 /// A received frame: a protocol frame, a bus error report, or neither (not representable).
-enum Received {
+pub(crate) enum Received {
     Frame(CanFrame),
     BusError(BusErrorReport),
     Unusable,
 }
 
-fn from_socketcan(f: &socketcan::CanFrame) -> Received {
+pub(crate) fn from_socketcan(f: &socketcan::CanFrame) -> Received {
     let frame = match f {
         socketcan::CanFrame::Data(d) => CanFrame::new_data(d.id(), d.data()),
         socketcan::CanFrame::Remote(r) => {
