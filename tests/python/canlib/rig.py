@@ -535,7 +535,13 @@ class Analysis:
 
     def reaction_latency(self, t0=None, t1=None) -> dict:
         """Sensor frame in -> command out on vcan0 (candump kernel timestamps), matched by
-        SensorCounterEcho to the latest sensor frame with that counter."""
+        SensorCounterEcho to the latest sensor frame with that counter: summary_us of
+        reaction_times."""
+        return summary_us(self.reaction_times(t0, t1))
+
+    def reaction_times(self, t0=None, t1=None) -> list[float]:
+        """The reaction times of reaction_latency, in seconds (tools/latency.py's percentiles
+        and histogram)."""
         lat = []
         last_by_counter = {}
         events = sorted([(f.t, 0, f) for f, r in self.judged if r.accepted] +
@@ -550,7 +556,7 @@ class Analysis:
                 ts = last_by_counter.pop(s["SensorCounterEcho"], None)
                 if ts is not None and 0 <= t - ts < 0.05:
                     lat.append(t - ts)
-        return summary_us(lat)
+        return lat
 
 
     def true_sprung_rms(self, t0: float, t1: float) -> dict:

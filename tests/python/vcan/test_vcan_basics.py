@@ -14,12 +14,12 @@ import can
 import pytest
 
 from canlib.dbc import e2e_spec, message
-from canlib import rawcan
 from canlib.capture import ARTIFACTS, Candump
 from canlib.gateway import Gateway
 from canlib.rig import RT_PRIO, fifo_prefix
 from canlib.tools import binary
-from canlib.measure import COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, paced_senders, record
+from canlib.measure import (COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, kernel_one_way,
+                            native_echo, paced_senders, record)
 from canlib.stats import summary_us
 
 
@@ -58,22 +58,9 @@ def test_python_can_send_receive_e2e(artifact_dir):
 
 def test_kernel_round_trip():
     """Bare kernel path: raw socket A sends, socket B receives (kernel rx timestamp), and an echo:
-    B answers at once and A receives (both user-space python, stdlib sockets)."""
-    a = rawcan.open_raw("vcan0", filters=[(0x7F1, 0x7FF)], timestamps=True)
-    b = rawcan.open_raw("vcan0", filters=[(0x7F0, 0x7FF)], timestamps=True)
-    one_way, echo = [], []
-    for i in range(2000):
-        t0 = time.time()
-        a.send(rawcan.pack(0x7F0, i.to_bytes(4, "little")))
-        fid, data, t_rx = rawcan.recv_ts(b)
-        assert fid == 0x7F0 and int.from_bytes(data, "little") == i
-        one_way.append(t_rx - t0)
-        b.send(rawcan.pack(0x7F1, data))
-        fid2, _, t_rx2 = rawcan.recv_ts(a)
-        assert fid2 == 0x7F1
-        echo.append(t_rx2 - t_rx)
-    a.close()
-    b.close()
+    B answers at once and A receives (both user-space python, stdlib sockets;
+    canlib.measure.kernel_one_way)."""
+    one_way, echo = kernel_one_way(2000)
     record("kernel_one_way_send_to_rx_timestamp", summary_us(one_way))
     record("kernel_rx_to_echo_rx_python_raw", summary_us(echo))
 
@@ -83,38 +70,12 @@ def test_native_echo_round_trip():
     echo` (Rust, one blocking socket, no processing; at the ECU's SCHED_FIFO priority when run
     as root with chrt) answers each frame, one every ~1 ms as the ECU's sensor frames come. The
     latency is taken as the ECU's is: an observing socket's kernel timestamps of frame and
-    answer (candump's, for the ECU)."""
+    answer (candump's, for the ECU; canlib.measure.native_echo)."""
     exe = binary("canproto")
     if exe is None:
         pytest.skip("target/*/canproto not built (cargo build --release -p can-tools)")
     rt = fifo_prefix(RT_PRIO) if os.geteuid() == 0 else []
-    n = 2000
-    obs = rawcan.open_raw("vcan0", filters=[(0x7F2, 0x7FF), (0x7F3, 0x7FF)], timestamps=True)
-    a = rawcan.open_raw("vcan0", filters=[(0x7F3, 0x7FF)])
-    a.settimeout(2.0)
-    obs.settimeout(2.0)
-    p = subprocess.Popen(rt + [str(exe), "echo", "--iface", "vcan0", "--rx-id", "7F2", "--tx-id", "7F3",
-                               "--count", str(n)], stdout=subprocess.PIPE, text=True)
-    lat = []
-    try:
-        assert p.stdout.readline().strip() == "echo: ready"
-        for i in range(n):
-            a.send(rawcan.pack(0x7F2, i.to_bytes(4, "little")))
-            fid, data = rawcan.unpack(a.recv(16))
-            assert fid == 0x7F3 and int.from_bytes(data, "little") == i
-            # by id: with two CPUs the answer can reach this socket before the frame it answers
-            # (delivery to sockets runs on the sender's CPU); the stamps are taken before that
-            seen = dict((fid, t) for fid, _, t in (rawcan.recv_ts(obs), rawcan.recv_ts(obs)))
-            assert set(seen) == {0x7F2, 0x7F3}, seen
-            lat.append(seen[0x7F3] - seen[0x7F2])
-            time.sleep(0.001)
-        out = p.communicate(timeout=10)[0]
-    finally:
-        if p.poll() is None:
-            p.kill()
-        a.close()
-        obs.close()
-    assert p.returncode == 0, out
+    lat = native_echo(exe, rt, 2000)
     record("kernel_rx_to_echo_rx_native", {**summary_us(lat), "sched_fifo": bool(rt)})
 
 
