@@ -54,6 +54,10 @@ FLOOD_ID = 0x7FE  # no node sends or reads it (the fault matrix's unknown id)
 FLOOD_LOAD = 0.95
 FLOOD_CHUNK_S = 10.0  # `canproto flood` prints its totals at its end: run in chunks, each reports
 CYCLICTEST_HIST_US = 20000
+# The one-way time is measured in blocks, each with fresh sockets: in the steady-clock VM its
+# p50 sat at either ~15.7 or ~26.9 us for a whole block (measured 2026-12-18, the same VM run
+# showing both), so one block alone can land in either mode; the blocks' p50s are kept.
+ONE_WAY_BLOCKS = 4
 # The driver's own priority while it measures the kernel path and drives the echo: below the
 # echo's and the ECU's (RT_PRIO), above the load (SCHED_OTHER), so on one vCPU the echo still
 # preempts it at once and stress-ng cannot delay its sends.
@@ -195,9 +199,14 @@ def run_phase(raw: Path, phase: str, args, own_report: bool) -> dict:
             log(f"{phase}: starting {' '.join(load.stress_cmd)} and the {FLOOD_LOAD * 100:.0f} % flood on vcan0")
             load.start()
             time.sleep(2.0)
-        log(f"{phase}: kernel one-way ({args.samples} frames)")
+        log(f"{phase}: kernel one-way ({args.samples} frames in {ONE_WAY_BLOCKS} blocks)")
         with sched_fifo(DRIVER_PRIO) as rt:
-            samples["one_way"], samples["python_echo"] = kernel_one_way(args.samples)
+            samples["one_way_blocks"], samples["python_echo"] = [], []
+            for _ in range(ONE_WAY_BLOCKS):
+                ow, pe = kernel_one_way(max(1, args.samples // ONE_WAY_BLOCKS))
+                samples["one_way_blocks"].append(ow)
+                samples["python_echo"] += pe
+            samples["one_way"] = [x for b in samples["one_way_blocks"] for x in b]
             info["driver_sched_fifo"] = rt
             log(f"{phase}: native echo ({args.samples} frames)")
             samples["native_echo"] = native_echo(binary("canproto"), fifo_prefix(RT_PRIO) if os.geteuid() == 0 else [],
@@ -318,6 +327,8 @@ def report(args) -> int:
             continue
         s = json.loads((d / "samples.json").read_text())
         put(ROW_ONE_WAY, phase, dist_us(s["one_way"]) if s.get("one_way") else None)
+        if s.get("one_way_blocks") and ROW_ONE_WAY in rows and phase in rows[ROW_ONE_WAY]:
+            rows[ROW_ONE_WAY][phase]["block_p50_us"] = [round(dist_us(b)["p50_us"], 1) for b in s["one_way_blocks"] if b]
         put(ROW_ECHO, phase, dist_us(s["native_echo"]) if s.get("native_echo") else None)
         put("Python raw echo", phase, dist_us(s["python_echo"]) if s.get("python_echo") else None)
         react, cl = judge_closed_loop(d / "closed-loop")
@@ -394,6 +405,10 @@ def print_table(res: dict):
             v = by.get(ph) or {}
             cells.append("".join(f"{fmt(v.get(k)):>9}" for k in ("p50_us", "p99_us", "p999_us", "max_us")) + f"{fmt(v.get('n')):>9}")
         print(f"{row:{w}}  {cells[0]}  {cells[1]}")
+    for ph in PHASES:
+        b = res["rows"].get(ROW_ONE_WAY, {}).get(ph, {}).get("block_p50_us")
+        if b:
+            print(f"  ({ROW_ONE_WAY}, {ph}: p50 per block of {res['meta']['samples'] // ONE_WAY_BLOCKS}: {', '.join(map(str, b))})")
     print("\nratios (same run)" + " " * 44 + f"{'idle':>9}{'loaded':>9}")
     for k, v in res["ratios"].items():
         if any(x is not None for x in v.values()):
