@@ -17,7 +17,7 @@
 //! - [`frame`]: [`CanFrame`] (Copy, id + dlc + `[u8; 8]`, implements `embedded_can::Frame`),
 //!   [`RxFrame`] `{ frame, t_us }`.
 //! - [`views`]: typed application view [`SensorSample`], [`Command`], [`EcuStatus`],
-//!   [`EcuStats`], [`PlantStatus`], [`UnsprungMonitor`], enums [`EcuMode`], [`PlantState`];
+//!   [`EcuStats`], [`EcuLatency`], [`PlantStatus`], [`UnsprungMonitor`], enums [`EcuMode`], [`PlantState`];
 //!   trait [`AppMessage`] (`SPEC`, `encode_with_counter`, `decode_unchecked`);
 //!   [`Sender<T>`] (`encode(&T) -> Result<CanFrame, SignalError>`: saturates to the DBC range,
 //!   fails only on NaN/inf, sets counter + CRC) and [`Receiver<T>`]
@@ -85,6 +85,6 @@ pub use frame::{CanFrame, RxFrame};
 pub use sender_check::{SecondSenderDetector, SenderCheckConfig};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
 pub use views::{
-    AppMessage, Command, EcuMode, EcuSafety, EcuStats, EcuStatus, PlantState, PlantStatus,
-    Received, Receiver, SafetyReason, Sender, SensorSample, UnsprungMonitor,
+    AppMessage, Command, EcuLatency, EcuMode, EcuSafety, EcuStats, EcuStatus, PlantState,
+    PlantStatus, Received, Receiver, SafetyReason, Sender, SensorSample, UnsprungMonitor,
 };

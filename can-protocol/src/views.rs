@@ -361,6 +361,42 @@ impl AppMessage for EcuStats {
     }
 }
 
+/// `EcuLatency`: ECU -> all every 1000 ms, the reaction-time percentiles since start \[us\].
+/// Values saturate at the signal's maximum on encode.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EcuLatency {
+    /// Median.
+    pub p50_us: f64,
+    /// 99th percentile.
+    pub p99_us: f64,
+    /// 99.9th percentile.
+    pub p999_us: f64,
+    /// Largest.
+    pub max_us: f64,
+}
+
+impl AppMessage for EcuLatency {
+    const SPEC: &'static MessageSpec = m::EcuLatency::SPEC;
+    fn write_payload(&self, payload: &mut [u8]) -> Result<(), SignalError> {
+        let mut msg = m::EcuLatency::zeroed();
+        msg.set_reaction_p50_phys_saturating(self.p50_us)?;
+        msg.set_reaction_p99_phys_saturating(self.p99_us)?;
+        msg.set_reaction_p999_phys_saturating(self.p999_us)?;
+        msg.set_reaction_max_phys_saturating(self.max_us)?;
+        copy(payload, msg.raw());
+        Ok(())
+    }
+    fn decode_unchecked(payload: &[u8]) -> Option<Self> {
+        let msg = m::EcuLatency::try_from(payload).ok()?;
+        Some(Self {
+            p50_us: msg.reaction_p50_phys(),
+            p99_us: msg.reaction_p99_phys(),
+            p999_us: msg.reaction_p999_phys(),
+            max_us: msg.reaction_max_phys(),
+        })
+    }
+}
+
 /// `PlantStatus`: plant -> all every 10 ms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlantStatus {

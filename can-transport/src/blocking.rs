@@ -145,7 +145,9 @@ impl BlockingRx for BlockingSocketCan {
             }
             let woke = Instant::now();
             let (f, wall) = match if self.kernel_timestamps {
-                self.sock.read_frame_with_timestamp().map(|(f, t)| (f, Some(t)))
+                self.sock
+                    .read_frame_with_timestamp()
+                    .map(|(f, t)| (f, Some(t)))
             } else {
                 self.sock.read_frame().map(|f| (f, None))
             } {

@@ -51,6 +51,8 @@ pub mod estimator;
 pub mod monitor;
 pub mod node;
 #[cfg(feature = "shell")]
+pub mod rt;
+#[cfg(feature = "shell")]
 pub mod shell;
 pub mod stability;
 pub mod supervisor;

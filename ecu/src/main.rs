@@ -4,12 +4,19 @@
 //! ecu --can can0 --config /etc/ecu/car.toml   run (SIGINT/SIGTERM: SAFE command, exit 0)
 //! ecu --check-config FILE                     validate a configuration and exit
 //! ```
+//!
+//! Real-time timing runs the node in one control thread (`rt-shell`: SCHED_FIFO at
+//! `realtime.sched_fifo_priority`, optional `realtime.cpu`, blocking receive with the deadline,
+//! node and send in one wake-up); logging and statistics run on other threads. Under systemd
+//! (`Type=notify`) it sends READY=1 and WATCHDOG=1 from the control loop's progress.
 use anyhow::{bail, Context, Result};
 use can_protocol::{AppMessage, SensorSample};
 use can_transport::socketcan_transport::SocketCanTransport;
+use can_transport::BlockingSocketCan;
 use clap::Parser;
 use ecu::config::EcuConfig;
 use ecu::node::EcuNode;
+use ecu::rt::{EcuRt, EcuRtStatus};
 use std::path::PathBuf;
 use tracing::{info, warn};
 
@@ -31,6 +38,14 @@ struct Cli {
     /// lockstep` on a host too slow for 1 kHz (the VM test tier).
     #[arg(long, value_enum, default_value = "realtime")]
     timing: Timing,
+    /// Write the control thread's latency figures (reaction percentiles, their breakdown,
+    /// the loop's counters) as JSON to FILE at exit (real-time timing).
+    #[arg(long, value_name = "FILE")]
+    latency_report: Option<PathBuf>,
+    /// Test only: the control thread hangs MS milliseconds after start (the systemd
+    /// watchdog test).
+    #[arg(long, value_name = "MS", hide = true)]
+    stall_control_after_ms: Option<u64>,
     /// Validate FILE and exit (0 = valid).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["can", "config"])]
     check_config: Option<PathBuf>,
@@ -92,6 +107,14 @@ fn run(cli: Cli) -> Result<()> {
     };
     let cfg = EcuConfig::load(&path)?;
     info!(config = %path.display(), iface = %iface, "configuration valid");
+    if cli.timing == Timing::Realtime {
+        return run_realtime(
+            &cfg,
+            &iface,
+            cli.latency_report.as_deref(),
+            cli.stall_control_after_ms,
+        );
+    }
     for w in ecu::shell::setup_realtime(cfg.realtime.sched_fifo_priority, cfg.realtime.mlockall) {
         warn!("{w}");
     }
@@ -104,7 +127,6 @@ fn run(cli: Cli) -> Result<()> {
         let mut bus =
             SocketCanTransport::open_with_epoch(&iface, &[SensorSample::SPEC.can_id()], epoch)?; // OpenError names the interface and the fix
         let mut node = EcuNode::new(&cfg);
-        let now_us = move || epoch.elapsed().as_micros() as u64;
         let shutdown = async {
             let mut term =
                 tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
@@ -114,31 +136,16 @@ fn run(cli: Cli) -> Result<()> {
                 _ = term.recv() => info!("SIGTERM: going SAFE"),
             }
         };
-        info!(
-            period_us = cfg.period_us,
-            "running (event-driven on SprungSensors)"
-        );
-        let rep = match cli.timing {
-            Timing::Realtime => {
-                ecu::shell::run_realtime(&mut node, &mut bus, now_us, cfg.period_us, shutdown)
-                    .await
-            }
-            Timing::Lockstep => {
-                warn!("lockstep timing: the supervisor runs on the plant's virtual clock (tests only)");
-                ecu::shell::run_lockstep(&mut node, &mut bus, cfg.period_us, shutdown).await
-            }
-        }
-        .context("CAN I/O failed")?;
+        warn!("lockstep timing: the supervisor runs on the plant's virtual clock (tests only)");
+        let rep = ecu::shell::run_lockstep(&mut node, &mut bus, cfg.period_us, shutdown)
+            .await
+            .context("CAN I/O failed")?;
         let c = node.counters();
         info!(
             frames_in = rep.frames_in,
             frames_out = rep.frames_out,
             tx_dropped = rep.tx_dropped,
             overruns = rep.overruns,
-            max_latency_us = rep.max_latency_us,
-            max_wake_late_us = rep.max_wake_late_us,
-            late_wakes = rep.late_wakes,
-            mean_latency_us = rep.mean_latency_us,
             good = c.good_frames,
             rejected = c.rejected_frames,
             transitions = node.supervisor().transitions(),
@@ -149,4 +156,124 @@ fn run(cli: Cli) -> Result<()> {
         }
         Ok(())
     })
+}
+
+/// Stack bytes touched before the loop starts (the loop's deepest call is well inside).
+const PREFAULT_STACK_BYTES: usize = 256 * 1024;
+
+/// The ECU in its control thread until SIGINT/SIGTERM.
+fn run_realtime(
+    cfg: &EcuConfig,
+    iface: &str,
+    latency_report: Option<&std::path::Path>,
+    stall_after_ms: Option<u64>,
+) -> Result<()> {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    if cfg.realtime.mlockall {
+        if let Some(w) = rt_shell::thread::lock_memory() {
+            warn!("{w}");
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone())
+            .context("cannot install a signal handler")?;
+    }
+    let notifier = rt_shell::watchdog::Notifier::from_env().context("systemd notify socket")?;
+    if let Some(n) = &notifier {
+        info!(watchdog = n.watchdog_enabled(), "systemd notify socket");
+    }
+    let epoch = std::time::Instant::now();
+    let bus = BlockingSocketCan::open(iface, &[SensorSample::SPEC.can_id()], epoch)?; // OpenError names the interface and the fix
+    if !bus.kernel_timestamps() {
+        warn!("no kernel receive timestamps (SO_TIMESTAMPNS): reaction times start at the read");
+    }
+    let mut node = EcuRt::new(EcuNode::new(cfg), cfg.period_us, 0);
+    if let Some(ms) = stall_after_ms {
+        warn!(after_ms = ms, "test option: the control thread will hang");
+        node = node.stall_at(ms * 1000);
+    }
+    let rt = rt_shell::thread::RtThreadConfig {
+        priority: cfg.realtime.sched_fifo_priority,
+        cpu: cfg.realtime.cpu.map(usize::from),
+        prefault_stack_bytes: PREFAULT_STACK_BYTES,
+    };
+    info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, "running (control thread, event-driven on SprungSensors)");
+    let mut last: Option<EcuRtStatus> = None;
+    let fin = rt_shell::run_threaded(
+        node,
+        bus,
+        epoch,
+        rt_shell::LoopConfig {
+            period_us: cfg.period_us,
+        },
+        rt,
+        notifier,
+        move |st: EcuRtStatus| {
+            match last {
+                None => info!(mode = ?st.mode, "supervisor state"),
+                Some(p) if p.mode != st.mode => {
+                    info!(from = ?p.mode, to = ?st.mode, "supervisor transition")
+                }
+                _ => {}
+            }
+            if last.is_some_and(|p| p.bus != st.bus) {
+                warn!(from = ?last.map(|p| p.bus), to = ?st.bus, "CAN controller state");
+            }
+            last = Some(st);
+        },
+        stop,
+    )
+    .context("cannot start the control thread")?;
+    for w in &fin.thread.warnings {
+        warn!("{w}");
+    }
+    let rep = fin.result.context("CAN I/O failed")?;
+    let node = fin.node.node();
+    let c = node.counters();
+    let r = fin.latency.reaction_us;
+    info!(
+        frames_in = rep.frames_in,
+        frames_out = rep.frames_out,
+        tx_dropped = rep.tx_dropped,
+        overruns = rep.overruns,
+        late_wakes = rep.late_wakes,
+        good = c.good_frames,
+        rejected = c.rejected_frames,
+        missed_cycles = c.missed_cycles,
+        transitions = node.supervisor().transitions(),
+        safe_entries = fin.node.safe_entries(),
+        sched_fifo = fin.thread.sched_fifo,
+        "stopped: SAFE command and final status sent"
+    );
+    info!(
+        count = r.count,
+        p50_us = r.p50,
+        p99_us = r.p99,
+        p999_us = r.p999,
+        max_us = r.max,
+        "reaction time (kernel receive stamp to end of send)"
+    );
+    if let Some(path) = latency_report {
+        let json = serde_json::json!({
+            "reaction_us": fin.latency.reaction_us,
+            "breakdown_us": fin.latency.breakdown_us,
+            "wake_late_us": fin.latency.wake_late_us,
+            "events_dropped": fin.latency.events_dropped,
+            "loop": rep,
+            "deadline_misses": c.missed_cycles,
+            "overruns": c.overruns,
+            "safe_entries": fin.node.safe_entries(),
+            "good_frames": c.good_frames,
+            "thread": {"sched_fifo": fin.thread.sched_fifo, "priority": cfg.realtime.sched_fifo_priority,
+                       "pinned": fin.thread.pinned, "warnings": fin.thread.warnings},
+            "kernel_timestamps": fin.bus.kernel_timestamps(),
+            "socket": {"sent": fin.bus.stats().sent, "queue_full": fin.bus.stats().queue_full,
+                       "received": fin.bus.stats().received, "timestamp_fallbacks": fin.bus.stats().timestamp_fallbacks},
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("cannot write the latency report {}", path.display()))?;
+    }
+    Ok(())
 }

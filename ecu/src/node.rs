@@ -18,8 +18,8 @@ use crate::estimator::{Estimator as _, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
-    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuMode, EcuSafety,
-    EcuStats, EcuStatus, Receiver, RxFrame, SafetyReason, SecondSenderDetector, Sender,
+    AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuLatency, EcuMode,
+    EcuSafety, EcuStats, EcuStatus, Receiver, RxFrame, SafetyReason, SecondSenderDetector, Sender,
     SensorSample,
 };
 use embedded_can::Frame as _;
@@ -55,6 +55,12 @@ impl Outgoing {
     /// No frames.
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+}
+
+impl AsRef<[CanFrame]> for Outgoing {
+    fn as_ref(&self) -> &[CanFrame] {
+        self.as_slice()
     }
 }
 
@@ -116,6 +122,11 @@ pub struct EcuNode {
     tx_status: Sender<EcuStatus>,
     tx_stats: Sender<EcuStats>,
     tx_safety: Sender<EcuSafety>,
+    tx_latency: Sender<EcuLatency>,
+    /// The shell's latest reaction-time summary; `None` (no EcuLatency frame) until a shell
+    /// that measures reports one.
+    latency: Option<EcuLatency>,
+    next_latency_us: Option<u64>,
     monitor: PlausibilityMonitor,
     sender: Option<SecondSenderDetector>,
     /// Command decrement per frame of the SAFE ramp (`None`: a step to zero).
@@ -162,6 +173,9 @@ impl EcuNode {
             tx_status: Sender::new(),
             tx_stats: Sender::new(),
             tx_safety: Sender::new(),
+            tx_latency: Sender::new(),
+            latency: None,
+            next_latency_us: None,
             monitor: PlausibilityMonitor::new(cfg.monitor_settings()),
             sender: cfg.sender_check().map(SecondSenderDetector::new),
             ramp_step: cfg.safe_ramp_per_s().map(|r| r * cfg.dt()),
@@ -443,7 +457,21 @@ impl EcuNode {
                 out.push(f);
             }
         }
+        if let Some(l) = self.latency {
+            let next = *self.next_latency_us.get_or_insert(now_us);
+            if let Some(next) = due(&mut Some(next), now_us, LATENCY_PERIOD_US) {
+                self.next_latency_us = Some(next);
+                if let Ok(f) = self.tx_latency.encode(&l) {
+                    out.push(f);
+                }
+            }
+        }
         out
+    }
+
+    /// The shell's reaction-time percentiles \[us\], reported in EcuLatency from now on.
+    pub fn set_latency(&mut self, latency: EcuLatency) {
+        self.latency = Some(latency);
     }
 
     /// The earliest instant [us] at which [`EcuNode::on_tick`] has something to do: a missed
@@ -456,6 +484,7 @@ impl EcuNode {
             self.next_status_us,
             self.next_stats_us,
             self.next_safety_us,
+            self.latency.and(self.next_latency_us),
         ]
         .into_iter()
         .flatten()
@@ -595,6 +624,8 @@ impl EcuNode {
 pub const STATUS_PERIOD_US: u64 = EcuStatus::SPEC.cycle_time_us();
 /// EcuStats period [us] (DBC `GenMsgCycleTime`).
 pub const STATS_PERIOD_US: u64 = EcuStats::SPEC.cycle_time_us();
+/// EcuLatency period [us] (DBC `GenMsgCycleTime`).
+pub const LATENCY_PERIOD_US: u64 = EcuLatency::SPEC.cycle_time_us();
 /// EcuSafety period [us] (DBC `GenMsgCycleTime`).
 pub const SAFETY_PERIOD_US: u64 = EcuSafety::SPEC.cycle_time_us();
 

@@ -95,3 +95,116 @@ fn no_allocation_with_the_dead_zone_inverse_on() {
     );
     assert_eq!(commands, 10_200);
 }
+
+/// A bus on a virtual clock for the control thread: one sensor frame every period, delivered
+/// at once; counts allocations on the control thread between frame `start` and `end`, then
+/// stops the loop.
+struct FakeBus {
+    tx: Sender<SensorSample>,
+    now_ns: u64,
+    k: u64,
+    start: u64,
+    end: u64,
+    sent: u64,
+    result: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl can_transport::BlockingRx for FakeBus {
+    fn recv_deadline(
+        &mut self,
+        deadline: std::time::Instant,
+    ) -> Result<Option<can_transport::Received>, can_transport::RxError> {
+        let _ = deadline; // a frame is always due before the 1 ms tick: virtual time
+        self.k += 1;
+        if self.k == self.start {
+            ON.with(|c| c.set(true));
+        }
+        if self.k == self.end {
+            ON.with(|c| c.set(false));
+            self.result
+                .store(allocs(), std::sync::atomic::Ordering::SeqCst);
+            self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+        self.now_ns = self.k * 1_000_000;
+        let x = 0.01 * (self.k as f64 * 0.006).sin();
+        let frame = self
+            .tx
+            .encode(&SensorSample {
+                position_m: x,
+                accel_mps2: -0.3 * x,
+            })
+            .unwrap();
+        let t = self.now_ns;
+        self.now_ns += 20_000; // 20 us from stamp to read
+        Ok(Some(can_transport::Received {
+            rx: RxFrame {
+                frame,
+                t_us: t / 1000,
+            },
+            kernel_ns: t,
+            woke_ns: t + 10_000,
+            read_ns: t + 20_000,
+        }))
+    }
+    fn take_bus_error(&mut self) -> Option<(can_protocol::BusErrorReport, u64)> {
+        None
+    }
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+}
+
+impl can_transport::CanTx for FakeBus {
+    fn try_send(&mut self, _f: &can_protocol::CanFrame) -> Result<(), can_transport::TxError> {
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+#[test]
+fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    let cfg = EcuConfig::car();
+    let stop = Arc::new(AtomicBool::new(false));
+    let result = Arc::new(AtomicU64::new(u64::MAX));
+    let bus = FakeBus {
+        tx: Sender::new(),
+        now_ns: 0,
+        k: 0,
+        start: 200,
+        end: 10_200,
+        sent: 0,
+        result: result.clone(),
+        stop: stop.clone(),
+    };
+    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0);
+    let fin = rt_shell::run_threaded(
+        node,
+        bus,
+        std::time::Instant::now(),
+        rt_shell::LoopConfig {
+            period_us: cfg.period_us,
+        },
+        rt_shell::thread::RtThreadConfig {
+            priority: 0,
+            cpu: None,
+            prefault_stack_bytes: 64 * 1024,
+        },
+        None,
+        |_| {},
+        stop,
+    )
+    .unwrap();
+    let rep = fin.result.unwrap();
+    let n = result.load(Ordering::SeqCst);
+    assert_eq!(n, 0, "{n} allocations on the control thread in 10,000 cycles");
+    assert_eq!(rep.frames_in, 10_200);
+    // one per frame, and the SAFE command of the shutdown
+    assert_eq!(fin.node.node().counters().commands, 10_201);
+    // The telemetry thread got the reactions (20 us stamp-to-read, then node and send).
+    assert!(fin.latency.reaction_us.count > 9_000, "{:?}", fin.latency);
+    assert!(fin.latency.breakdown_us.wake.p50 >= 9.9, "{:?}", fin.latency);
+    assert!(fin.bus.sent >= 10_200);
+}

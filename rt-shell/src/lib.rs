@@ -274,23 +274,24 @@ where
     let (mut link, mut sink) = telemetry::channel::<N::Status>(RING_EVENTS);
     let done = std::sync::Arc::new(AtomicBool::new(false));
     let done_t = done.clone();
-    let telemetry_thread = std::thread::Builder::new()
-        .name("telemetry".into())
-        .spawn(move || {
-            let mut published = Instant::now();
-            loop {
-                let last = done_t.load(Ordering::Acquire);
-                sink.drain(&mut on_status);
-                if last || published.elapsed() >= SUMMARY_PERIOD {
-                    sink.publish();
-                    published = Instant::now();
+    let telemetry_thread =
+        std::thread::Builder::new()
+            .name("telemetry".into())
+            .spawn(move || {
+                let mut published = Instant::now();
+                loop {
+                    let last = done_t.load(Ordering::Acquire);
+                    sink.drain(&mut on_status);
+                    if last || published.elapsed() >= SUMMARY_PERIOD {
+                        sink.publish();
+                        published = Instant::now();
+                    }
+                    if last {
+                        return sink;
+                    }
+                    std::thread::sleep(TELEMETRY_PERIOD);
                 }
-                if last {
-                    return sink;
-                }
-                std::thread::sleep(TELEMETRY_PERIOD);
-            }
-        })?;
+            })?;
     let control = std::thread::Builder::new()
         .name("control".into())
         .stack_size(thread::STACK_BYTES)

@@ -167,7 +167,11 @@ mod tests {
         }
         let got = recv_all(&srv);
         assert_eq!(got[0], "READY=1");
-        assert_eq!(got.iter().filter(|m| *m == "WATCHDOG=1").count(), 10, "{got:?}");
+        assert_eq!(
+            got.iter().filter(|m| *m == "WATCHDOG=1").count(),
+            10,
+            "{got:?}"
+        );
         assert_eq!(n.pings(), 10);
         assert_eq!(n.failed(), 0);
     }

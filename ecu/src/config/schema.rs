@@ -194,6 +194,9 @@ pub struct RealtimeConfig {
     pub sched_fifo_priority: u8,
     /// Lock memory (mlockall).
     pub mlockall: bool,
+    /// Pin the control thread to this CPU (absent: the scheduler chooses).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<u16>,
 }
 
 /// Which actuator pre-compensation runs after the law (`[actuator_compensation] kind`).

@@ -206,11 +206,15 @@ impl EcuConfig {
         )?;
         n.int("flap_clear_ms", m.flap_clear_ms, Range::closed(0, 600_000))?;
         n.f64("safe_ramp_ms", m.safe_ramp_ms, Range::closed(0.0, 10_000.0))?;
-        top.section("realtime").int(
+        let rt = top.section("realtime");
+        rt.int(
             "sched_fifo_priority",
             self.realtime.sched_fifo_priority,
             Range::closed(0, 99),
         )?;
+        if let Some(cpu) = self.realtime.cpu {
+            rt.int("cpu", cpu, Range::closed(0, 1023))?; // CPU_SETSIZE
+        }
         if let Some(a) = &self.actuator_compensation {
             a.build_in(origin)?;
         }
