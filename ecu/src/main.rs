@@ -58,6 +58,9 @@ enum Timing {
 }
 
 fn main() {
+    // Started under `chrt -f P`: that priority goes to the control thread alone (the log
+    // thread spawned next would inherit it).
+    let inherited_priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
     // Log lines go through a background thread (lossy when its queue is full): a write to
     // stderr (a pipe to journald, a file on a slow share) never blocks the control loop.
     let (log_writer, log_guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
@@ -72,7 +75,7 @@ fn main() {
         .with_writer(log_writer)
         .init();
     let cli = Cli::parse();
-    let result = run(cli);
+    let result = run(cli, inherited_priority);
     drop(log_guard); // flushes the queued lines
     if let Err(e) = result {
         eprintln!("ecu: error: {e:#}");
@@ -80,7 +83,9 @@ fn main() {
     }
 }
 
-fn run(cli: Cli) -> Result<()> {
+/// `inherited_priority`: the SCHED_FIFO priority the process was started with, used when the
+/// configuration sets none.
+fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
     if let Some(path) = cli.check_config {
         let cfg = EcuConfig::load(&path)?;
         println!(
@@ -105,8 +110,11 @@ fn run(cli: Cli) -> Result<()> {
     let (Some(iface), Some(path)) = (cli.can, cli.config) else {
         bail!("--can and --config are required");
     };
-    let cfg = EcuConfig::load(&path)?;
+    let mut cfg = EcuConfig::load(&path)?;
     info!(config = %path.display(), iface = %iface, "configuration valid");
+    if cfg.realtime.sched_fifo_priority == 0 {
+        cfg.realtime.sched_fifo_priority = inherited_priority;
+    }
     if cli.timing == Timing::Realtime {
         return run_realtime(
             &cfg,

@@ -30,6 +30,8 @@ pub mod paper;
 pub mod params;
 pub mod passive;
 pub mod road;
+#[cfg(feature = "shell")]
+pub mod rt;
 pub mod scenario;
 pub mod sensors;
 #[cfg(feature = "shell")]

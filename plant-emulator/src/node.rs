@@ -107,29 +107,48 @@ impl Default for PlantNodeConfig {
 /// Frames produced by one call (fixed capacity, no heap).
 #[derive(Debug, Clone, Copy)]
 pub struct Outgoing {
-    frames: [Option<CanFrame>; 3],
+    frames: [CanFrame; 3],
+    len: usize,
 }
 
 impl Outgoing {
-    fn new() -> Self {
-        Self { frames: [None; 3] }
+    /// No frames.
+    pub fn new() -> Self {
+        Self {
+            frames: [CanFrame::zeroed(SensorSample::SPEC.can_id(), 0); 3],
+            len: 0,
+        }
     }
-    fn push(&mut self, f: CanFrame) {
-        if let Some(slot) = self.frames.iter_mut().find(|s| s.is_none()) {
-            *slot = Some(f);
+    /// Appends `f` (a full set keeps its three).
+    pub fn push(&mut self, f: CanFrame) {
+        if self.len < self.frames.len() {
+            self.frames[self.len] = f;
+            self.len += 1;
         }
     }
     /// The frames, in send order.
     pub fn iter(&self) -> impl Iterator<Item = &CanFrame> {
-        self.frames.iter().flatten()
+        self.frames[..self.len].iter()
     }
     /// Number of frames.
     pub fn len(&self) -> usize {
-        self.iter().count()
+        self.len
     }
     /// No frames.
     pub fn is_empty(&self) -> bool {
-        self.len() == 0
+        self.len == 0
+    }
+}
+
+impl Default for Outgoing {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl AsRef<[CanFrame]> for Outgoing {
+    fn as_ref(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
     }
 }
 

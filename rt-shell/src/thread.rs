@@ -82,6 +82,26 @@ pub fn enter(cfg: &RtThreadConfig) -> RtThreadState {
     st
 }
 
+/// The SCHED_FIFO priority the calling thread was started with (`chrt -f P cmd`), after
+/// which the calling thread is back at SCHED_OTHER: call it first in `main`, before any
+/// thread is spawned, so only the control thread (given that priority) runs real-time, and
+/// the log and telemetry threads, which would inherit it, do not.
+pub fn take_inherited_priority() -> Option<u8> {
+    // SAFETY: plain syscalls on the calling thread with a valid parameter struct.
+    let (policy, prio) = unsafe {
+        let mut p = libc::sched_param { sched_priority: 0 };
+        (libc::sched_getscheduler(0), {
+            libc::sched_getparam(0, &mut p);
+            p.sched_priority
+        })
+    };
+    if policy != libc::SCHED_FIFO && policy != libc::SCHED_RR {
+        return None;
+    }
+    set_scheduler(libc::SCHED_OTHER, 0).ok()?;
+    u8::try_from(prio).ok().filter(|p| *p > 0)
+}
+
 /// Back to SCHED_OTHER once the loop is over, so what follows (joining, flushing logs) does
 /// not hold a CPU at real-time priority.
 pub fn leave() -> Option<String> {

@@ -10,12 +10,14 @@
 
 use anyhow::{bail, Context, Result};
 use can_protocol::{AppMessage, Command};
+use can_transport::BlockingSocketCan;
 use can_transport::SocketCanTransport;
 use clap::{Parser, Subcommand, ValueEnum};
 use plant_emulator::node::PlantNode;
 use plant_emulator::passive::{passive_tables, render_tables};
+use plant_emulator::rt::{PlantRt, PlantRtStatus};
 use plant_emulator::scenario::{Scenario, TimingMode};
-use plant_emulator::shell::{run_lockstep, run_realtime};
+use plant_emulator::shell::{run_lockstep, ShellError, ShellReport};
 use plant_emulator::trace::{RunSummary, TraceWriter};
 use std::io::BufWriter;
 use std::path::PathBuf;
@@ -128,10 +130,6 @@ fn main() -> Result<()> {
                 Some(Timing::Lockstep) => TimingMode::Lockstep,
                 None => sc.raw.timing.mode,
             };
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .context("tokio runtime")?;
             let hold_cycles = match (cli.hold_until_active_ms, mode) {
                 (Some(_), TimingMode::Lockstep) => {
                     bail!("--hold-until-active-ms is for --timing realtime (lockstep waits for the ECU anyway)")
@@ -139,23 +137,22 @@ fn main() -> Result<()> {
                 (Some(ms), TimingMode::Realtime) => Some(ms * 1000 / sc.raw.timing.cycle_us),
                 (None, _) => None,
             };
-            rt.block_on(run_node(
-                sc,
-                &can,
-                mode,
-                hold_cycles,
-                cli.trace,
-                cli.metrics,
-            ))
+            if mode == TimingMode::Realtime {
+                return run_node_realtime(sc, &can, hold_cycles, cli.trace, cli.metrics);
+            }
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .context("tokio runtime")?;
+            rt.block_on(run_node_lockstep(sc, &can, cli.trace, cli.metrics))
         }
     }
 }
 
-async fn run_node(
+/// Lockstep (tests on slow hosts): the tokio shell on the plant's virtual clock.
+async fn run_node_lockstep(
     sc: Scenario,
     can: &str,
-    mode: TimingMode,
-    hold_cycles: Option<u64>,
     trace: Option<PathBuf>,
     metrics: Option<PathBuf>,
 ) -> Result<()> {
@@ -192,37 +189,32 @@ async fn run_node(
             }
         }
     };
-    let report = match mode {
-        TimingMode::Realtime => {
-            run_realtime(
-                &mut node,
-                &mut io,
-                epoch,
-                sc.cycles(),
-                hold_cycles,
-                stop_rx,
-                &mut on_cycle,
-            )
-            .await?
-        }
-        TimingMode::Lockstep => {
-            run_lockstep(
-                &mut node,
-                &mut io,
-                sc.cycles(),
-                Duration::from_millis(sc.raw.timing.lockstep_timeout_ms),
-                stop_rx,
-                &mut on_cycle,
-            )
-            .await?
-        }
-    };
+    let report = run_lockstep(
+        &mut node,
+        &mut io,
+        sc.cycles(),
+        Duration::from_millis(sc.raw.timing.lockstep_timeout_ms),
+        stop_rx,
+        &mut on_cycle,
+    )
+    .await?;
     if let Some(e) = trace_err {
         return Err(e).context("writing trace");
     }
     if let Some(w) = writer {
         w.finish().context("flushing trace")?;
     }
+    report_run(&sc, &node, &report, metrics)
+}
+
+/// The run's summary and the shell's report: JSON to `metrics` (stdout without), one line to
+/// stderr.
+fn report_run(
+    sc: &Scenario,
+    node: &PlantNode,
+    report: &ShellReport,
+    metrics: Option<PathBuf>,
+) -> Result<()> {
     let summary = RunSummary {
         scenario: sc.file.display().to_string(),
         row: node.sim().metrics().row(),
@@ -232,7 +224,7 @@ async fn run_node(
     let json = format!(
         "{{\"summary\": {}, \"shell\": {}}}",
         summary.to_json(),
-        serde_json::to_string_pretty(&report)?
+        serde_json::to_string_pretty(report)?
     );
     match metrics {
         Some(p) => std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?,
@@ -252,4 +244,95 @@ async fn run_node(
         }
     );
     Ok(())
+}
+
+/// Real time: the plant in rt-shell's control thread (at the priority it was started with,
+/// `chrt -f P`), the trace written by the telemetry thread.
+fn run_node_realtime(
+    sc: Scenario,
+    can: &str,
+    hold_cycles: Option<u64>,
+    trace: Option<PathBuf>,
+    metrics: Option<PathBuf>,
+) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    let priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
+    let node: PlantNode = sc.build_node()?;
+    let cycle_us = node.config().cycle_us;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("signal handler")?;
+    }
+    let epoch = std::time::Instant::now();
+    let bus = BlockingSocketCan::open(can, &[Command::SPEC.can_id()], epoch)
+        .with_context(|| format!("opening CAN interface {can}"))?;
+    let writer = match &trace {
+        Some(p) => Some(TraceWriter::new(BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating trace {}", p.display()))?,
+        ))?),
+        None => None,
+    };
+    // The trace's writer and first error, shared by the telemetry thread (the writer) and this
+    // thread after both threads are joined; the control thread never touches it.
+    type TraceState = (
+        Option<TraceWriter<BufWriter<std::fs::File>>>,
+        Option<std::io::Error>,
+    );
+    let trace_state: Arc<Mutex<TraceState>> = Arc::new(Mutex::new((writer, None)));
+    let ts = trace_state.clone();
+    let mut last_cycles = 0u64;
+    let on_status = move |st: PlantRtStatus| {
+        if st.cycles == last_cycles {
+            return; // a hold cycle or a state change: no new road row
+        }
+        last_cycles = st.cycles;
+        let mut guard = ts.lock().unwrap_or_else(|e| e.into_inner());
+        let (w, err) = &mut *guard;
+        if let (Some(w), Some(o), None) = (w.as_mut(), st.output, err.as_ref()) {
+            if let Err(e) = w.write(&o, st.actuator_enabled, st.state as u8) {
+                *err = Some(e);
+            }
+        }
+    };
+    let fin = rt_shell::run_threaded(
+        PlantRt::new(node, sc.cycles(), hold_cycles),
+        bus,
+        epoch,
+        rt_shell::LoopConfig {
+            period_us: cycle_us,
+        },
+        rt_shell::thread::RtThreadConfig {
+            priority,
+            cpu: None,
+            prefault_stack_bytes: 256 * 1024,
+        },
+        None,
+        on_status,
+        stop.clone(),
+    )
+    .context("cannot start the control thread")?;
+    for w in &fin.thread.warnings {
+        eprintln!("plant-emulator: warning: {w}");
+    }
+    let lp = fin.result.context("CAN I/O failed")?;
+    let plant = fin.node;
+    if plant.hold_timed_out() {
+        return Err(ShellError::HoldTimeout {
+            cycles: plant.total_cycles(),
+        }
+        .into());
+    }
+    let mut report = plant.report();
+    report.frames_sent = lp.frames_out;
+    report.tx_queue_full = lp.tx_dropped;
+    report.stopped_early = stop.load(Ordering::Relaxed);
+    let (writer, err) = std::mem::take(&mut *trace_state.lock().unwrap_or_else(|e| e.into_inner()));
+    if let Some(e) = err {
+        return Err(e).context("writing trace");
+    }
+    if let Some(w) = writer {
+        w.finish().context("flushing trace")?;
+    }
+    report_run(&sc, plant.node(), &report, metrics)
 }
