@@ -199,12 +199,19 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
     .unwrap();
     let rep = fin.result.unwrap();
     let n = result.load(Ordering::SeqCst);
-    assert_eq!(n, 0, "{n} allocations on the control thread in 10,000 cycles");
+    assert_eq!(
+        n, 0,
+        "{n} allocations on the control thread in 10,000 cycles"
+    );
     assert_eq!(rep.frames_in, 10_200);
     // one per frame, and the SAFE command of the shutdown
     assert_eq!(fin.node.node().counters().commands, 10_201);
     // The telemetry thread got the reactions (20 us stamp-to-read, then node and send).
     assert!(fin.latency.reaction_us.count > 9_000, "{:?}", fin.latency);
-    assert!(fin.latency.breakdown_us.wake.p50 >= 9.9, "{:?}", fin.latency);
+    assert!(
+        fin.latency.breakdown_us.wake.p50 >= 9.9,
+        "{:?}",
+        fin.latency
+    );
     assert!(fin.bus.sent >= 10_200);
 }
