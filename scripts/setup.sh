@@ -11,7 +11,7 @@ NO_VM=0
 [[ "${1:-}" == "--no-vm" ]] && NO_VM=1
 
 APT_PKGS=(can-utils iproute2 python3-venv fonts-dejavu-core systemd)  # systemd: systemd-analyze (scripts/check-unit.sh)
-[[ $NO_VM -eq 0 ]] && APT_PKGS+=(qemu-system-x86 busybox-static kmod cpio procps stress-ng rt-tests)  # procps: pgrep in tests/vm/run.sh; stress-ng, rt-tests (cyclictest): scripts/latency.sh
+[[ $NO_VM -eq 0 ]] && APT_PKGS+=(qemu-system-x86 busybox-static kmod cpio procps stress-ng rt-tests strace)  # procps: pgrep in tests/vm/run.sh; stress-ng, rt-tests (cyclictest): scripts/latency.sh; strace: test_unit_syscalls.py
 missing=()
 for p in "${APT_PKGS[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")

@@ -62,7 +62,8 @@ fi
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
-                tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py tests/python/vcan/test_watchdog.py)
+                tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py tests/python/vcan/test_watchdog.py
+                tests/python/vcan/test_unit_syscalls.py)
     WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
     run "vcan tier ($WHERE)" \
         tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"

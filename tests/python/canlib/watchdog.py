@@ -31,8 +31,6 @@ ECU systemd-coredump takes it; here it would be written into the working directo
 from __future__ import annotations
 
 import json
-import os
-import re
 import select
 import shutil
 import signal
@@ -45,6 +43,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
+
+from .unit import timespan_s, unit_settings
 
 # Exit signals Restart=on-failure treats as clean (systemd.service(5)).
 CLEAN_SIGNALS = {signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGPIPE}
@@ -60,31 +60,6 @@ class Event:
     what: str     # "start", "READY=1", "WATCHDOG=1", any other KEY=VALUE, "ignored", "watchdog",
                   # "kill", "start-timeout", "stop", "exit"
     detail: object = None  # start: pid; exit: returncode (negative: signal); watchdog: signal name
-
-
-def timespan_s(text: str) -> float:
-    """A systemd time span ("500ms", "2", "10s", "1min 30s"; a bare number is seconds) in s."""
-    units = {"us": 1e-6, "usec": 1e-6, "ms": 1e-3, "msec": 1e-3, "s": 1.0, "sec": 1.0, "": 1.0,
-             "m": 60.0, "min": 60.0, "h": 3600.0, "hr": 3600.0}
-    parts = re.findall(r"(\d+(?:\.\d+)?)\s*([a-z]*)", text.strip())
-    if not parts or "".join(f"{a}{b}" for a, b in parts) != re.sub(r"\s+", "", text.strip()):
-        raise ValueError(f"not a systemd time span: {text!r}")
-    return sum(float(v) * units[u] for v, u in parts)
-
-
-def unit_settings(path: Path) -> dict[str, str]:
-    """KEY -> value of a unit file's [Service] section (the last assignment of each key)."""
-    out, section = {}, None
-    for line in Path(path).read_text().splitlines():
-        line = line.strip()
-        if not line or line[0] in "#;":
-            continue
-        if line.startswith("["):
-            section = line.strip("[]")
-        elif section == "Service" and "=" in line:
-            k, v = line.split("=", 1)
-            out[k.strip()] = v.strip()
-    return out
 
 
 def _default_spawn(argv: list[str], n: int) -> subprocess.Popen:

@@ -13,7 +13,8 @@ import time
 import pytest
 
 from canlib.dbc import REPO_ROOT
-from canlib.watchdog import Watchdog, timespan_s, unit_settings
+from canlib.unit import timespan_s, unit_settings
+from canlib.watchdog import Watchdog
 
 UNIT = REPO_ROOT / "deploy" / "ecu.service"
 # Scheduling slack on a loaded 2-core host: the child's pings and the emulation's own wake-ups.
