@@ -15,6 +15,8 @@ pub mod drive;
 pub mod linux;
 pub mod node;
 pub mod road_servo;
+#[cfg(feature = "shell")]
+pub mod rt;
 pub mod safety;
 #[cfg(feature = "shell")]
 pub mod shell;

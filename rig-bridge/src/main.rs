@@ -16,7 +16,7 @@ use rig_bridge::bench::Bench;
 use rig_bridge::calibration::{ActuatorModel, Calibration};
 use rig_bridge::linux::LinuxBench;
 use rig_bridge::node::{BridgeNode, RoadPlay};
-use rig_bridge::shell::{run_lockstep, run_realtime, LockstepOptions, RunSummary, ShellOptions};
+use rig_bridge::shell::{run_lockstep, LockstepOptions, RunSummary, ShellOptions, StopReason};
 use rig_bridge::sim::SimBench;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -156,7 +156,12 @@ fn main() -> Result<()> {
     match args.bench {
         BenchKind::Linux => {
             let mut bench = LinuxBench::open(&cal).context("opening the Linux bench")?;
-            rt.block_on(run(&mut bench, cal, road, &args.can, opts, &mut |_, _| {}))?;
+            match opts.timing {
+                Timing::Realtime => run_rt(&mut bench, cal, road, &args.can, opts, &mut |_, _| {})?,
+                Timing::Lockstep => {
+                    rt.block_on(run(&mut bench, cal, road, &args.can, opts, &mut |_, _| {}))?
+                }
+            };
             Ok(())
         }
         BenchKind::Sim => {
@@ -168,14 +173,14 @@ fn main() -> Result<()> {
             .context("building the simulated bench")?;
             let actuator = cal.actuator_model;
             // The metrics' v column is the input the bridge applied (as in Table 5).
-            let (summary, rejected) = rt.block_on(run(
-                &mut bench,
-                cal,
-                road,
-                &args.can,
-                opts,
-                &mut |b: &mut SimBench, act| b.note_command(act.v_applied),
-            ))?;
+            let mut note =
+                |b: &mut SimBench, act: &rig_bridge::node::Actuation| b.note_command(act.v_applied);
+            let (summary, rejected) = match opts.timing {
+                Timing::Realtime => run_rt(&mut bench, cal, road, &args.can, opts, &mut note)?,
+                Timing::Lockstep => {
+                    rt.block_on(run(&mut bench, cal, road, &args.can, opts, &mut note))?
+                }
+            };
             if let Some(path) = &args.metrics {
                 let json = metrics_json(&bench, &summary, rejected, &args, actuator)?;
                 std::fs::write(path, json)
@@ -229,6 +234,7 @@ fn metrics_json(
     Ok(serde_json::to_string_pretty(&v)?)
 }
 
+/// Lockstep (the simulated bench on a slow host): the tokio shell on the plant's virtual clock.
 async fn run<B: Bench>(
     bench: &mut B,
     cal: Calibration,
@@ -258,43 +264,29 @@ async fn run<B: Bench>(
             _ = tokio::signal::ctrl_c() => {}
         }
     };
-    tracing::info!("rig-bridge running on {iface} ({:?})", opts.timing);
+    tracing::info!("rig-bridge running on {iface} (lockstep)");
     let reset_estop = || reset.swap(false, Ordering::SeqCst);
-    let summary = match opts.timing {
-        Timing::Realtime => {
-            run_realtime(
-                &mut node,
-                bench,
-                &mut transport,
-                shutdown,
-                reset_estop,
-                ShellOptions {
-                    max_cycles: opts.max_cycles,
-                    ..ShellOptions::default()
-                },
-                on_cycle,
-            )
-            .await
-        }
-        Timing::Lockstep => {
-            run_lockstep(
-                &mut node,
-                bench,
-                &mut transport,
-                shutdown,
-                reset_estop,
-                LockstepOptions {
-                    cycle_us: CYCLE_US,
-                    timeout: opts.lockstep_timeout,
-                    max_cycles: opts.max_cycles,
-                    start_wait: opts.start_wait,
-                    max_resends: opts.max_resends,
-                },
-                on_cycle,
-            )
-            .await
-        }
-    };
+    let summary = run_lockstep(
+        &mut node,
+        bench,
+        &mut transport,
+        shutdown,
+        reset_estop,
+        LockstepOptions {
+            cycle_us: CYCLE_US,
+            timeout: opts.lockstep_timeout,
+            max_cycles: opts.max_cycles,
+            start_wait: opts.start_wait,
+            max_resends: opts.max_resends,
+        },
+        on_cycle,
+    )
+    .await;
+    log_stopped(&summary);
+    Ok((summary, node.rejected_commands()))
+}
+
+fn log_stopped(summary: &RunSummary) {
     tracing::info!(
         "stopped ({:?}) after {} cycles: {} deadline misses, {} lockstep timeouts, {} re-sent sensor frames, {} bench errors, {} frames sent, {} dropped (queue full), final status sent: {}",
         summary.reason,
@@ -307,5 +299,85 @@ async fn run<B: Bench>(
         summary.tx.queue_full,
         summary.final_status_sent
     );
-    Ok((summary, node.rejected_commands()))
+}
+
+/// Real time: the bridge and its bench in rt-shell's control thread (at the priority the
+/// process was started with, `chrt -f P`); SIGUSR1 resets the e-stop latch, SIGTERM/SIGINT
+/// stop (motor off, final PlantStatus STOPPED).
+fn run_rt<B: Bench + Send>(
+    bench: &mut B,
+    cal: Calibration,
+    road: RoadPlay,
+    iface: &str,
+    opts: RunOptions,
+    on_cycle: &mut (dyn FnMut(&mut B, &rig_bridge::node::Actuation) + Send),
+) -> Result<(RunSummary, u32)> {
+    let priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
+    let stop = Arc::new(AtomicBool::new(false));
+    let reset = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing a signal handler")?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, reset.clone())
+        .context("installing the SIGUSR1 handler")?;
+    let cmd_id = can_protocol::messages::ActuatorCommand::SPEC.can_id();
+    let epoch = std::time::Instant::now();
+    let bus = can_transport::BlockingSocketCan::open(iface, &[cmd_id], epoch)
+        .with_context(|| format!("opening CAN interface {iface}"))?;
+    let node = BridgeNode::new(cal, CYCLE_US, road);
+    let shell_opts = ShellOptions {
+        max_cycles: opts.max_cycles,
+        ..ShellOptions::default()
+    };
+    tracing::info!("rig-bridge running on {iface} (real time, control thread)");
+    let mut last = rig_bridge::rt::RigRtStatus {
+        bench_errors: 0,
+        deadline_misses: 0,
+    };
+    let fin = rt_shell::run_threaded(
+        rig_bridge::rt::RigRt::new(node, bench, on_cycle, &reset, shell_opts),
+        bus,
+        epoch,
+        rt_shell::LoopConfig {
+            period_us: CYCLE_US,
+        },
+        rt_shell::thread::RtThreadConfig {
+            priority,
+            cpu: None,
+            prefault_stack_bytes: 256 * 1024,
+        },
+        None,
+        move |st: rig_bridge::rt::RigRtStatus| {
+            if st.bench_errors > last.bench_errors {
+                tracing::error!(
+                    errors = st.bench_errors,
+                    "bench I/O failed, motor off (FAULT latched)"
+                );
+            }
+            last = st;
+        },
+        stop,
+    )
+    .context("cannot start the control thread")?;
+    for w in &fin.thread.warnings {
+        tracing::warn!("{w}");
+    }
+    let rig = fin.node;
+    if let Some(e) = rig.last_error() {
+        tracing::error!("last bench error: {e}");
+    }
+    let mut summary = rig.summary();
+    match fin.result {
+        Ok(lp) => {
+            summary.tx.sent = lp.frames_out;
+            summary.tx.queue_full = lp.tx_dropped;
+        }
+        Err(e) => {
+            tracing::error!("CAN I/O failed: {e}");
+            summary.reason = StopReason::TransportClosed;
+            summary.final_status_sent = false;
+        }
+    }
+    log_stopped(&summary);
+    Ok((summary, rig.node().rejected_commands()))
 }

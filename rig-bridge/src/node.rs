@@ -35,16 +35,26 @@ pub const STATUS_PERIOD_US: u64 = PlantStatus::SPEC.cycle_time_us();
 pub const MONITOR_PERIOD_US: u64 = UnsprungMonitor::SPEC.cycle_time_us();
 
 /// Up to four frames out of one call, no heap.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct Frames {
-    buf: [Option<CanFrame>; 4],
+    buf: [CanFrame; 4],
     len: usize,
 }
 
+impl Default for Frames {
+    fn default() -> Self {
+        Self {
+            buf: [CanFrame::zeroed(SensorSample::SPEC.can_id(), 0); 4],
+            len: 0,
+        }
+    }
+}
+
 impl Frames {
-    fn push(&mut self, f: CanFrame) {
+    /// Appends `f` (a full set keeps its four).
+    pub fn push(&mut self, f: CanFrame) {
         if self.len < self.buf.len() {
-            self.buf[self.len] = Some(f);
+            self.buf[self.len] = f;
             self.len += 1;
         }
     }
@@ -58,7 +68,13 @@ impl Frames {
     }
     /// The frames in send order.
     pub fn iter(&self) -> impl Iterator<Item = &CanFrame> {
-        self.buf[..self.len].iter().flatten()
+        self.buf[..self.len].iter()
+    }
+}
+
+impl AsRef<[CanFrame]> for Frames {
+    fn as_ref(&self) -> &[CanFrame] {
+        &self.buf[..self.len]
     }
 }
 

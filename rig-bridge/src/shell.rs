@@ -1,8 +1,9 @@
 //! Shells that run a [`BridgeNode`] on a bench and a CAN transport (SocketCAN or the in-process
 //! bus). They own time, I/O and signals; the node stays pure.
 //!
-//! * [`run_realtime`]: absolute 1 ms deadlines on tokio's clock (a physical bench, or the
-//!   simulated bench on a machine fast enough to hold 1 kHz).
+//! * Real time (a physical bench, or the simulated bench on a machine fast enough to hold
+//!   1 kHz) is [`crate::rt::RigRt`] on rt-shell's control thread, the ECU's and the plant's
+//!   shell; [`ShellOptions`] are its options.
 //! * [`run_lockstep`] (simulated bench only; plant-emulator's lockstep timing): deterministic
 //!   virtual time `k T`. After sending sensor frame k it waits for the valid command whose
 //!   SensorCounterEcho answers it ([`BridgeNode::answered`]), at most `timeout` of wall time,
@@ -16,8 +17,7 @@
 
 use crate::bench::{Bench, BenchDrive};
 use crate::node::{Actuation, BridgeNode};
-use can_protocol::AppMessage as _;
-use can_protocol::{CanFrame, Command};
+use can_protocol::CanFrame;
 use can_transport::{CanRx, CanTx, TxStats};
 
 /// Feeds every waiting bus error report to the node (at `now_us`, or at the report's receive
@@ -74,7 +74,7 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
-    fn new() -> RunSummary {
+    pub(crate) fn new() -> RunSummary {
         RunSummary {
             reason: StopReason::Cycles,
             cycles: 0,
@@ -92,7 +92,7 @@ impl RunSummary {
 /// [`Bench::end_cycle`] (e.g. to tell the simulated bench which v was applied, for its metrics).
 pub type OnCycle<'a, B> = &'a mut dyn FnMut(&mut B, &Actuation);
 
-/// Options of [`run_realtime`].
+/// Options of the real-time cycle ([`crate::rt::RigRt`]).
 #[derive(Debug, Clone, Copy)]
 pub struct ShellOptions {
     /// Bus period.
@@ -185,84 +185,6 @@ fn stop<B: Bench, T: CanTx>(
     if let Some(f) = frame {
         s.final_status_sent = send(transport, &mut s.tx, &f);
     }
-}
-
-/// Runs the node until `shutdown` completes (or `max_cycles`), then turns the motor off and
-/// sends the final PlantStatus (state STOPPED). `reset_estop` is polled each cycle: when it
-/// returns true the node's e-stop latch is reset (if the input is released).
-pub async fn run_realtime<B, T, S>(
-    node: &mut BridgeNode,
-    bench: &mut B,
-    transport: &mut T,
-    shutdown: S,
-    mut reset_estop: impl FnMut() -> bool,
-    opts: ShellOptions,
-    on_cycle: OnCycle<'_, B>,
-) -> RunSummary
-where
-    B: Bench,
-    T: CanTx + CanRx,
-    S: Future<Output = ()>,
-{
-    tokio::pin!(shutdown);
-    let epoch = Instant::now();
-    let mut next = epoch;
-    let mut s = RunSummary::new();
-    let now_us = |t: Instant| t.saturating_duration_since(epoch).as_micros() as u64;
-    'run: loop {
-        if opts.max_cycles.is_some_and(|m| s.cycles >= m) {
-            break;
-        }
-        tokio::select! {
-            biased;
-            _ = &mut shutdown => { s.reason = StopReason::Signal; break 'run; }
-            _ = tokio::time::sleep_until(next.into()) => {}
-        }
-        let t = now_us(Instant::now());
-        if reset_estop() {
-            node.reset_estop();
-        }
-        sense_and_send(node, bench, transport, &mut s, t);
-        let deadline = next + opts.command_wait;
-        loop {
-            match transport.recv_until(deadline).await {
-                Ok(Some(rx)) => {
-                    let is_cmd = rx.frame.raw_id() == Command::SPEC.id;
-                    node.on_frame(&rx);
-                    if is_cmd {
-                        break;
-                    }
-                }
-                Ok(None) if take_bus_errors(node, transport, Some(now_us(Instant::now()))) => {}
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::error!("CAN receive failed: {e}");
-                    s.reason = StopReason::TransportClosed;
-                    break 'run;
-                }
-            }
-        }
-        actuate_and_apply(
-            node,
-            bench,
-            transport,
-            &mut s,
-            now_us(Instant::now()),
-            on_cycle,
-        );
-        next += opts.period;
-        let late = Instant::now();
-        if late > next {
-            s.deadline_misses += 1;
-            node.note_deadline_miss();
-            // Skip the missed slots: keep absolute deadlines, never burst to catch up.
-            while next < late {
-                next += opts.period;
-            }
-        }
-    }
-    stop(node, bench, transport, &mut s, now_us(Instant::now()));
-    s
 }
 
 /// Options of [`run_lockstep`].

@@ -7,6 +7,7 @@
 //!   lock-free ring ([`telemetry`]), the latest latency summary comes back through a triple
 //!   buffer, a full transmit queue is counted and reported to the node.
 //! - [`thread`]: SCHED_FIFO, affinity, a pre-faulted stack, `mlockall`.
+//! - [`virtual_bus`]: a virtual-time bus for tests of nodes on the loop.
 //! - [`watchdog`]: systemd's `READY=1` and `WATCHDOG=1`, the pings driven by the loop's own
 //!   progress.
 //!
@@ -16,6 +17,7 @@
 
 pub mod telemetry;
 pub mod thread;
+pub mod virtual_bus;
 pub mod watchdog;
 
 use can_protocol::{BusErrorReport, CanFrame, RxFrame};
@@ -253,8 +255,9 @@ const RING_EVENTS: usize = 8192;
 
 /// Runs `node` on `bus` in a control thread set up by `rt`, with a telemetry thread (normal
 /// priority) that hands the node's status changes to `on_status` (logging) and keeps the
-/// histograms. Returns once `stop` is set or the node is finished, and both threads joined.
-/// The caller's thread only waits: the shells of the ECU, the plant and the rig are this.
+/// histograms. Returns once `stop` is set or the node is finished, and both threads joined
+/// (scoped threads: the node may borrow, e.g. a bench). The caller's thread only waits: the
+/// shells of the ECU, the plant and the rig are this.
 #[allow(clippy::too_many_arguments)]
 pub fn run_threaded<N, B, F>(
     mut node: N,
@@ -267,20 +270,20 @@ pub fn run_threaded<N, B, F>(
     stop: std::sync::Arc<AtomicBool>,
 ) -> std::io::Result<Finished<N, B>>
 where
-    N: RtNode + Send + 'static,
-    B: BlockingRx + CanTx + Send + 'static,
-    F: FnMut(N::Status) + Send + 'static,
+    N: RtNode + Send,
+    B: BlockingRx + CanTx + Send,
+    F: FnMut(N::Status) + Send,
 {
     let (mut link, mut sink) = telemetry::channel::<N::Status>(RING_EVENTS);
-    let done = std::sync::Arc::new(AtomicBool::new(false));
-    let done_t = done.clone();
-    let telemetry_thread =
-        std::thread::Builder::new()
+    let done = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let telemetry_thread = std::thread::Builder::new()
             .name("telemetry".into())
-            .spawn(move || {
+            .spawn_scoped(scope, || {
+                let _ = thread::leave(); // never real-time, whatever the spawning thread was
                 let mut published = Instant::now();
                 loop {
-                    let last = done_t.load(Ordering::Acquire);
+                    let last = done.load(Ordering::Acquire);
                     sink.drain(&mut on_status);
                     if last || published.elapsed() >= SUMMARY_PERIOD {
                         sink.publish();
@@ -292,47 +295,48 @@ where
                     std::thread::sleep(TELEMETRY_PERIOD);
                 }
             })?;
-    let control = std::thread::Builder::new()
-        .name("control".into())
-        .stack_size(thread::STACK_BYTES)
-        .spawn(move || {
-            let state = thread::enter(&rt);
-            let mut notifier = notifier;
-            let result = run(
-                &mut node,
-                &mut bus,
-                epoch,
-                cfg,
-                &mut link,
-                notifier.as_mut(),
-                &stop,
-            );
-            let mut state = state;
-            if state.sched_fifo {
-                state.warnings.extend(thread::leave());
+        let control = std::thread::Builder::new()
+            .name("control".into())
+            .stack_size(thread::STACK_BYTES)
+            .spawn_scoped(scope, || {
+                let mut state = thread::enter(&rt);
+                let mut notifier = notifier;
+                let result = run(
+                    &mut node,
+                    &mut bus,
+                    epoch,
+                    cfg,
+                    &mut link,
+                    notifier.as_mut(),
+                    &stop,
+                );
+                if state.sched_fifo {
+                    state.warnings.extend(thread::leave());
+                }
+                (result, state, link.dropped())
+            });
+        let control = match control {
+            Ok(h) => h,
+            Err(e) => {
+                done.store(true, Ordering::Release);
+                let _ = telemetry_thread.join();
+                return Err(e);
             }
-            (node, bus, result, state, link.dropped())
-        });
-    let control = match control {
-        Ok(h) => h,
-        Err(e) => {
-            done.store(true, Ordering::Release);
-            let _ = telemetry_thread.join();
-            return Err(e);
-        }
-    };
-    let joined = control.join();
-    done.store(true, Ordering::Release);
-    let sink = telemetry_thread
-        .join()
-        .map_err(|_| std::io::Error::other("telemetry thread panicked"))?;
-    let (node, bus, result, thread, dropped) =
-        joined.map_err(|_| std::io::Error::other("control thread panicked"))?;
-    Ok(Finished {
+        };
+        let joined = control.join();
+        done.store(true, Ordering::Release);
+        let sink = telemetry_thread
+            .join()
+            .map_err(|_| std::io::Error::other("telemetry thread panicked"))?;
+        let (result, thread, dropped) =
+            joined.map_err(|_| std::io::Error::other("control thread panicked"))?;
+        Ok((result, sink.report(dropped), thread))
+    })
+    .map(|(result, latency, thread)| Finished {
         node,
         bus,
         result,
-        latency: sink.report(dropped),
+        latency,
         thread,
     })
 }
