@@ -32,7 +32,7 @@ fn int_attr(d: &Dbc, m: &can_dbc::Message, name: &str) -> i64 {
 #[test]
 fn every_signal_has_unit_range_and_comment() {
     let d = dbc();
-    assert_eq!(d.messages.len(), 7);
+    assert_eq!(d.messages.len(), 8);
     let mut n = 0;
     for m in &d.messages {
         for s in &m.signals {

@@ -4,6 +4,7 @@
 //! 1. at `k T`: sample the bench, send the sensor frame;
 //! 2. the command that answers it (or `command_wait` after `k T`, without one): actuate, write
 //!    the drive, send the status frames, end the bench cycle.
+//!
 //! A cycle that ends after `(k + 1) T` is a deadline miss; the missed slots are skipped (absolute
 //! deadlines, never a burst to catch up). Bench I/O errors latch FAULT (motor off) and are
 //! counted in the status the telemetry thread logs; the control thread does not log.
