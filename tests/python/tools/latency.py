@@ -256,7 +256,9 @@ def measure(args) -> int:
             "where": os.environ.get("VMTEST_WHERE", "native"), "flavour": os.environ.get("VMTEST_KERNEL", "generic"),
             "steady_clock": STEADY_CLOCK, "cpus": os.cpu_count(), "duration_s": args.duration,
             "samples": args.samples, "cyclictest_loops": args.cyclictest_loops, "ecu_latency_report": own,
-            "rt_prio": RT_PRIO, "driver_prio": DRIVER_PRIO, "binaries": {b: str(binary(b)) for b in ("ecu", "plant-emulator", "canproto")},
+            "rt_prio": RT_PRIO, "driver_prio": DRIVER_PRIO, "commit": git_commit(),
+            "binaries": {b: {"path": str(binary(b)), "built": datetime.datetime.fromtimestamp(
+                binary(b).stat().st_mtime).isoformat(timespec="seconds")} for b in ("ecu", "plant-emulator", "canproto")},
             "started": datetime.datetime.now().isoformat(timespec="seconds")}
     log(f"kernel {meta['kernel']} ({'PREEMPT_RT' if meta['preempt_rt'] else 'not RT'}), {meta['cpus']} CPU(s), "
         f"steady clock {STEADY_CLOCK}, ECU latency report {'yes' if own else 'not available in this ecu'}")
@@ -342,7 +344,7 @@ def report(args) -> int:
             for stage, p in (rep.get("breakdown_us") or {}).items():
                 put(f"  stage {stage} (own)", phase, from_own(p))
             put("ECU timed wake-up lateness (own)", phase, from_own(rep.get("wake_late_us")))
-            for k in ("deadline_misses", "safe_entries", "events_dropped"):
+            for k in ("deadline_misses", "safe_entries", "overruns", "events_dropped", "good_frames"):
                 if k in rep:
                     cl[f"ecu_{k}"] = rep[k]
         if (d / "cyclictest.txt").exists():
@@ -368,7 +370,7 @@ def report(args) -> int:
     config = f"{meta.get('flavour', 'generic')}-{clock}" if meta.get("where") == "vm" else "native"
     result = {"config": config, "meta": meta, "wall_s": args.wall_s, "rows": rows, "ratios": ratios,
               "loaded_p999_over_idle_p99": spread, "closed_loop": closed, "ecu_report": own_reports,
-              "generated": datetime.datetime.now().isoformat(timespec="seconds"), "commit": git_commit()}
+              "generated": datetime.datetime.now().isoformat(timespec="seconds"), "commit": meta.get("commit")}
     print_table(result)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -381,8 +383,15 @@ def report(args) -> int:
 
 
 def git_commit() -> str | None:
-    r = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return r.stdout.strip() or None
+    """HEAD, with "+changes" when the work tree differs from it (the binaries measured are
+    whatever target/release holds: their build times are in meta.json)."""
+    try:
+        r = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+        d = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True)
+    except OSError:
+        return None
+    return (r.stdout.strip() + ("+changes" if d.stdout.strip() else "")) or None
 
 
 def fmt(v, nd=1):
@@ -420,7 +429,8 @@ def print_table(res: dict):
     print("\nclosed loop" + " " * 50 + f"{'idle':>9}{'loaded':>9}")
     for k, label in (("plant_deadline_misses", "plant deadline misses"), ("plant_max_lateness_us", "plant max lateness (us)"),
                      ("ecu_deadline_misses", "ECU deadline misses (own)"), ("safe_entries_capture", "SAFE entries (capture, after first ACTIVE)"),
-                     ("ecu_safe_entries", "SAFE entries (own, whole process)"), ("answered_fraction", "sensor frames answered"),
+                     ("ecu_safe_entries", "SAFE entries (own, whole process)"), ("ecu_overruns", "ECU overruns (own)"),
+                     ("answered_fraction", "sensor frames answered"),
                      ("window_s", "window judged (s)")):
         vals = [res["closed_loop"].get(ph, {}).get(k) for ph in PHASES]
         if any(v is not None for v in vals):
@@ -447,6 +457,7 @@ def plot(path: str, config: str, meta: dict, react: dict[str, list[float]], cycl
         if react.get(ph):
             ax.hist([x * 1e6 for x in react[ph]], bins=bins, histtype="step", color=colour, log=True,
                     label=f"{ph} (n={len(react[ph])})")
+    ax.set_xlim(0, hi * 1.05 + 1)
     ax.set_xlabel("ECU reaction, sensor frame to command (us, candump stamps)")
     ax.set_ylabel("count (log)")
     ax.set_title("ECU reaction time")
@@ -471,6 +482,7 @@ def plot(path: str, config: str, meta: dict, react: dict[str, list[float]], cycl
         if ph in hist_pts:
             ax.hist([x for x, _ in hist_pts[ph]], weights=[n for _, n in hist_pts[ph]], bins=cbins, histtype="step",
                     color=colour, log=True, label=f"{ph} (n={sum(n for _, n in hist_pts[ph])})")
+    ax.set_xlim(0, top * 1.05 + 1)
     ax.set_xlabel("cyclictest wake-up latency (us)")
     ax.set_title("cyclictest (SCHED_FIFO 90, 1 ms)")
     ax.legend()
