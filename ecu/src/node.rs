@@ -285,8 +285,10 @@ impl EcuNode {
         // in step: a stale frame skipped before the check would make the next, fresh frame
         // look like a counter jump and be rejected too.
         let r = self.rx.receive(rx.frame.data(), rx.t_us);
+        let mut second_sender = false;
         if let Some(d) = &mut self.sender {
-            if d.on_frame(r.check.verdict, rx.t_us) {
+            second_sender = d.on_frame(r.check.verdict, rx.t_us);
+            if second_sender {
                 let v = self.core.v_applied();
                 self.hold(SafetyReason::SecondSender, v);
             } else {
@@ -325,8 +327,12 @@ impl EcuNode {
         // samples, and its innovation then measures the timing, not the sensors, until it has
         // settled again.
         let since_last_us = self.sup.last_good_us().map(|t| rx.t_us.saturating_sub(t));
+        // While a second sender is detected the accepted frames are a mixture of two streams
+        // (their timing can look steady): the innovation then measures the mixture, and a
+        // plausibility latch from it would outlive the intruder.
         let steady = cycles == 1
             && self.predicted_cycles == 0
+            && !second_sender
             && since_last_us.is_some_and(|d| d.abs_diff(self.period_us) * 2 < self.period_us);
         if !steady {
             self.monitor.on_estimator_reinit();
