@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # THE test command: ./scripts/test.sh [--no-vm] [--vm-only] [--fast]
+#   (in the VM, the steady-clock tier runs in the background from the release build on)
 #   setup (Debian packages, pinned .venv, cached VM kernel), cargo fmt --check, clippy -D warnings,
 #   cargo test --workspace, release build, host python tests (cantools cross-check), the systemd
 #   unit check (scripts/check-unit.sh), the vcan tier (natively with vcan, else in a qemu VM).
@@ -46,15 +47,37 @@ setup_args=()
 if ! run "setup" scripts/setup.sh "${setup_args[@]}"; then summary; exit 1; fi
 PY="$ROOT/.venv/bin/python"
 
+# Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...).
+run "cargo build --release --workspace --bins" cargo build --release --workspace --bins
+
+if [[ $NO_VM -eq 0 ]]; then
+    WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
+    # The fault matrix and the real-time closed loop (asserted within 10 % of in-process) need
+    # real time: in the VM they run in the steady-clock VM (tests/vm/run.sh --steady-clock), whose
+    # clock counts emulated instructions, so neither the host's stalls nor its load move it. That
+    # is what lets it run in the background, beside the cargo sections and the default VM (CI
+    # time). With the kernel round trips first (the reaction's ratio to them, same run); the
+    # default tier writes its own measurement files (CANTEST_RUN=default). Natively the host's
+    # clock is the clock: there the tiers run one after the other, after the cargo sections.
+    RT_TESTS=(tests/python/vcan/test_vcan_basics.py::test_kernel_round_trip
+              tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip
+              tests/python/vcan/test_fault_matrix.py tests/python/vcan/test_bus_errors.py
+              tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop tests/python/vcan/test_watchdog.py)
+    if [[ "$WHERE" == vm ]]; then
+        STEADY_NAME="vcan tier, steady-clock VM (fault matrix, real-time closed loop, watchdog; in the background)"
+        STEADY_LOG="$ROOT/tests/artifacts/steady-tier.log"
+        mkdir -p "$ROOT/tests/artifacts"
+        STEADY_T0=$SECONDS
+        tests/vm/run.sh --steady-clock --timeout 3600 -- "$PY" -m pytest "${RT_TESTS[@]}" >"$STEADY_LOG" 2>&1 &
+        STEADY_PID=$!
+        echo "test.sh: $STEADY_NAME started (pid $STEADY_PID, log $STEADY_LOG)"
+    fi
+fi
+
 if [[ $VM_ONLY -eq 0 ]]; then
     run "cargo fmt --all --check" cargo fmt --all --check
     run "cargo clippy --workspace --all-targets -- -D warnings" cargo clippy --workspace --all-targets -- -D warnings
     run "cargo test --workspace" cargo test --workspace
-fi
-# Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...).
-run "cargo build --release --workspace --bins" cargo build --release --workspace --bins
-
-if [[ $VM_ONLY -eq 0 ]]; then
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
     run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
 fi
@@ -62,22 +85,22 @@ fi
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
-                tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py tests/python/vcan/test_watchdog.py
+                tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py
                 tests/python/vcan/test_unit_syscalls.py)
-    WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
-    run "vcan tier ($WHERE)" \
-        tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}"
-    # The fault matrix and the real-time closed loop (asserted within 10 % of in-process) need
-    # real time: in the VM they run in the steady-clock VM (tests/vm/run.sh --steady-clock), whose
-    # clock the host's stalls do not move; natively the kernel's own clock does. The basics
-    # again first: the latency test's kernel round trips must come from the same run. With the
-    # safety rows and the bus-error tests it outgrew run.sh's default 1500 s on a loaded host.
-    RT_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_fault_matrix.py
-              tests/python/vcan/test_bus_errors.py tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop)
     if [[ "$WHERE" == vm ]]; then
-        run "vcan tier, steady-clock VM (fault matrix, real-time closed loop)" \
-            tests/vm/run.sh --steady-clock --timeout 3600 -- "$PY" -m pytest "${RT_TESTS[@]}"
+        # the steady tier runs these (and their artifact directories are per test name)
+        DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop
+                  --deselect tests/python/vcan/test_vcan_basics.py::test_kernel_round_trip
+                  --deselect tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip)
+        CANTEST_RUN=default run "vcan tier ($WHERE)" tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}" "${DESELECT[@]}"
+        section "$STEADY_NAME"
+        wait "$STEADY_PID"
+        rc=$?
+        cat "$STEADY_LOG"
+        dt=$((SECONDS - STEADY_T0))
+        if [[ $rc -eq 0 ]]; then RESULTS+=("PASS  ${dt}s  $STEADY_NAME"); else RESULTS+=("FAIL  ${dt}s  $STEADY_NAME (exit $rc)"); FAILED=1; fi
     else
+        run "vcan tier ($WHERE)" tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}" tests/python/vcan/test_watchdog.py
         run "vcan tier (native): fault matrix" tests/vm/run.sh -- "$PY" -m pytest tests/python/vcan/test_fault_matrix.py \
             tests/python/vcan/test_bus_errors.py
     fi

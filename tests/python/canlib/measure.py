@@ -22,7 +22,10 @@ from .tools import binary
 SENSOR_ID = message("SprungSensors").frame_id
 COMMAND_ID = message("ActuatorCommand").frame_id
 
-MEASUREMENTS = ARTIFACTS / "vcan-measurements.json"
+# One file per concurrent VM run: scripts/test.sh runs the default tier (CANTEST_RUN=default)
+# beside the steady-clock one, whose files keep the plain names.
+RUN_SUFFIX = f"-{os.environ['CANTEST_RUN']}" if os.environ.get("CANTEST_RUN") else ""
+MEASUREMENTS = ARTIFACTS / f"vcan-measurements{RUN_SUFFIX}.json"
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 from .capture import ARTIFACTS
-from .measure import MEASUREMENTS
+from .measure import MEASUREMENTS, RUN_SUFFIX
 
-FAULT_RESULTS = ARTIFACTS / "fault-matrix.jsonl"
+FAULT_RESULTS = ARTIFACTS / f"fault-matrix{RUN_SUFFIX}.jsonl"
 
 
 def record_fault(row: dict):
@@ -31,7 +31,7 @@ def print_summary(write):
     if MEASUREMENTS.exists():
         data = json.loads(MEASUREMENTS.read_text())
         write("")
-        write("==== vcan tier measurements (this VM run; see tests/artifacts/vcan-measurements.json) ====")
+        write(f"==== vcan tier measurements (this VM run; see tests/artifacts/{MEASUREMENTS.name}) ====")
         for key, val in data.items():
             write(f"{key}: {json.dumps(val)}")
         ecu = data.get("ecu_reaction_latency")
