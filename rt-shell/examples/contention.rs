@@ -8,9 +8,12 @@
 //!   telemetry thread);
 //! - `hammer`: the consumer drains and publishes in a tight loop, without pause.
 //!
+//! The two alternate in ten blocks each (a change in the machine's other load falls on both).
 //! Prints each run's p50 / p99 / p99.9 of the iteration time and the ratio of the p99s (the
 //! goal: the hammer changes the p99 by less than 5 %). A measurement, not a test: run it with
-//! `cargo run --release -p rt-shell --example contention [ITERATIONS]`.
+//! `cargo build --release -p rt-shell --example contention` and
+//! `chrt -f 50 target/release/examples/contention [ITERATIONS]` (the control side at SCHED_FIFO,
+//! the consumer back at SCHED_OTHER, as in the shell).
 
 use rt_shell::telemetry::{channel, Event, Stages};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -31,6 +34,7 @@ fn run(iterations: usize, hammer: bool) -> Vec<u64> {
     let done = Arc::new(AtomicBool::new(false));
     let d = done.clone();
     let consumer = std::thread::spawn(move || {
+        let _ = rt_shell::thread::leave(); // the lower-priority side, as in the shell
         while !d.load(Ordering::Relaxed) {
             sink.drain(|_| {});
             sink.publish();
@@ -75,8 +79,15 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(100_000);
     let _ = run(n / 10, false); // warm-up
-    let normal = run(n, false);
-    let hammer = run(n, true);
+    // Alternating blocks, so that a change in the machine's other load falls on both alike.
+    let rounds = 10;
+    let (mut normal, mut hammer) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..rounds {
+        normal.extend(run(n / rounds, false));
+        hammer.extend(run(n / rounds, true));
+    }
+    normal.sort_unstable();
+    hammer.sort_unstable();
     for (name, t) in [("normal", &normal), ("hammer", &hammer)] {
         println!(
             "{name:<7} iterations {n}: p50 {:.3} us, p99 {:.3} us, p99.9 {:.3} us, max {:.3} us",
