@@ -18,8 +18,8 @@
 //! crate's own [`BlockingRx`]; sending is the crate's [`CanTx`] (non-blocking, `QueueFull`).
 
 use crate::socketcan_transport::{
-    configure, from_socketcan, open_error, stamp_age, to_socketcan, OpenError, Received as Read,
-    SocketStats,
+    configure, counted, from_socketcan, open_error, representable, stamp_age, OpenError,
+    Received as Read, SocketStats,
 };
 use crate::transport::{CanTx, RxError, TxError, BUS_ERROR_QUEUE};
 use can_protocol::bus_error::BusErrorReport;
@@ -203,26 +203,8 @@ impl BlockingRx for BlockingSocketCan {
 
 impl CanTx for BlockingSocketCan {
     fn try_send(&mut self, frame: &can_protocol::frame::CanFrame) -> Result<(), TxError> {
-        let f = to_socketcan(frame).ok_or_else(|| {
-            TxError::Io(std::io::Error::new(
-                std::io::ErrorKind::InvalidInput,
-                "frame not representable",
-            ))
-        })?;
-        match self.sock.write_frame(&f) {
-            Ok(()) => {
-                self.stats.sent += 1;
-                Ok(())
-            }
-            Err(e)
-                if e.kind() == std::io::ErrorKind::WouldBlock
-                    || e.raw_os_error() == Some(libc::ENOBUFS) =>
-            {
-                self.stats.queue_full += 1;
-                Err(TxError::QueueFull)
-            }
-            Err(e) => Err(TxError::Io(e)),
-        }
+        let f = representable(frame)?;
+        counted(self.sock.write_frame(&f), &mut self.stats)
     }
 }
 

@@ -240,7 +240,7 @@ impl SocketCanTransport {
     }
 }
 
-pub(crate) fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
+fn to_socketcan(f: &CanFrame) -> Option<socketcan::CanFrame> {
     if f.is_remote_frame() {
         socketcan::CanFrame::new_remote(f.id(), f.dlc())
     } else {
@@ -275,26 +275,36 @@ pub(crate) fn from_socketcan(f: &socketcan::CanFrame) -> Received {
 
 impl CanTx for SocketCanTransport {
     fn try_send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
-        let f = to_socketcan(frame).ok_or_else(|| {
-            TxError::Io(std::io::Error::new(
-                std::io::ErrorKind::InvalidInput,
-                "frame not representable",
-            ))
-        })?;
-        match self.sock.try_write_frame(f) {
-            Ok(()) => {
-                self.stats.sent += 1;
-                Ok(())
-            }
-            Err(e)
-                if e.kind() == std::io::ErrorKind::WouldBlock
-                    || e.raw_os_error() == Some(libc::ENOBUFS) =>
-            {
-                self.stats.queue_full += 1;
-                Err(TxError::QueueFull)
-            }
-            Err(e) => Err(TxError::Io(e)),
+        let f = representable(frame)?;
+        counted(self.sock.try_write_frame(f), &mut self.stats)
+    }
+}
+
+/// `frame` as socketcan's, or the error of a frame it cannot carry.
+pub(crate) fn representable(frame: &CanFrame) -> Result<socketcan::CanFrame, TxError> {
+    to_socketcan(frame).ok_or_else(|| {
+        TxError::Io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "frame not representable",
+        ))
+    })
+}
+
+/// A non-blocking write's result, counted: `EWOULDBLOCK` / `ENOBUFS` is `QueueFull`.
+pub(crate) fn counted(r: std::io::Result<()>, stats: &mut SocketStats) -> Result<(), TxError> {
+    match r {
+        Ok(()) => {
+            stats.sent += 1;
+            Ok(())
         }
+        Err(e)
+            if e.kind() == std::io::ErrorKind::WouldBlock
+                || e.raw_os_error() == Some(libc::ENOBUFS) =>
+        {
+            stats.queue_full += 1;
+            Err(TxError::QueueFull)
+        }
+        Err(e) => Err(TxError::Io(e)),
     }
 }
 

@@ -123,9 +123,16 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
             cli.stall_control_after_ms,
         );
     }
-    for w in ecu::shell::setup_realtime(cfg.realtime.sched_fifo_priority, cfg.realtime.mlockall) {
-        warn!("{w}");
+    // Lockstep (tests): the tokio shell on this thread, real-time if configured.
+    if cfg.realtime.mlockall {
+        warn_all(rt_shell::thread::lock_memory());
     }
+    let rt_state = rt_shell::thread::enter(&rt_shell::thread::RtThreadConfig {
+        priority: cfg.realtime.sched_fifo_priority,
+        cpu: cfg.realtime.cpu.map(usize::from),
+        prefault_stack_bytes: 0,
+    });
+    warn_all(rt_state.warnings);
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -159,11 +166,19 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
             transitions = node.supervisor().transitions(),
             "stopped: SAFE command and final status sent"
         );
-        if let Some(w) = ecu::shell::leave_realtime() {
-            warn!("{w}");
+        if rt_state.sched_fifo {
+            // Back to normal scheduling before the log writer's thread is flushed: on one CPU a
+            // shutdown handshake with it at SCHED_FIFO holds off the plant's real-time loop.
+            warn_all(rt_shell::thread::leave());
         }
         Ok(())
     })
+}
+
+fn warn_all(ws: impl IntoIterator<Item = String>) {
+    for w in ws {
+        warn!("{w}");
+    }
 }
 
 /// Stack bytes touched before the loop starts (the loop's deepest call is well inside).
@@ -179,9 +194,7 @@ fn run_realtime(
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
     if cfg.realtime.mlockall {
-        if let Some(w) = rt_shell::thread::lock_memory() {
-            warn!("{w}");
-        }
+        warn_all(rt_shell::thread::lock_memory());
     }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -234,9 +247,7 @@ fn run_realtime(
         stop,
     )
     .context("cannot start the control thread")?;
-    for w in &fin.thread.warnings {
-        warn!("{w}");
-    }
+    warn_all(fin.thread.warnings.iter().cloned());
     let rep = fin.result.context("CAN I/O failed")?;
     let node = fin.node.node();
     let c = node.counters();

@@ -28,7 +28,8 @@ fn answers_each_frame_at_its_instant_goes_safe_on_silence_and_on_stop() {
     }
     let stop = Arc::new(AtomicBool::new(false));
     bus.stop_at(400_000_000, stop.clone()); // 100 ms of silence after the last frame
-    let mut last_mode = None;
+    let modes = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = modes.clone();
     let fin = rt_shell::run_threaded(
         EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0),
         bus,
@@ -38,7 +39,7 @@ fn answers_each_frame_at_its_instant_goes_safe_on_silence_and_on_stop() {
         },
         rt_shell::thread::RtThreadConfig::default(),
         None,
-        move |st: ecu::rt::EcuRtStatus| last_mode = Some(st.mode),
+        move |st: ecu::rt::EcuRtStatus| seen.lock().unwrap().push(st.mode),
         stop,
     )
     .unwrap();
@@ -78,5 +79,15 @@ fn answers_each_frame_at_its_instant_goes_safe_on_silence_and_on_stop() {
         .count();
     assert!(status >= 39, "{status} EcuStatus frames in 400 ms");
     assert_eq!(fin.node.safe_entries(), 1, "SAFE once: on the silence");
+    // the telemetry thread was told every state, in order
+    assert_eq!(
+        *modes.lock().unwrap(),
+        vec![
+            EcuMode::Init,
+            EcuMode::Active,
+            EcuMode::Degraded,
+            EcuMode::Safe
+        ]
+    );
     assert_eq!(fin.node.node().counters().good_frames, frames);
 }
