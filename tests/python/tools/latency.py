@@ -506,7 +506,9 @@ def compare(args) -> int:
             continue
         if isinstance(r, dict) and "config" in r and "rows" in r:
             runs.append(r)
-    runs.sort(key=lambda r: ORDER.index(r["config"]) if r["config"] in ORDER else len(ORDER))
+    runs.sort(key=lambda r: (ORDER.index(r["config"]) if r["config"] in ORDER else len(ORDER), r["meta"]["duration_s"]))
+    for r in runs:  # a run's label: its configuration and, in the tables, its duration
+        r["label"] = f"{r['config']}, {r['meta']['duration_s']:g} s"
     if not runs:
         print(f"latency: no run's JSON in {args.dir} (scripts/latency.sh [--rt] [--steady-clock] first)", file=sys.stderr)
         return 1
@@ -536,7 +538,7 @@ def compare(args) -> int:
     ]
     for r in runs:
         m = r["meta"]
-        out.append(f"| {r['config']} | {m['kernel']}{' (PREEMPT_RT)' if m.get('preempt_rt') else ''} | {m['cpus']} | "
+        out.append(f"| {r['label']} | {m['kernel']}{' (PREEMPT_RT)' if m.get('preempt_rt') else ''} | {m['cpus']} | "
                    f"{m['duration_s']:g} s | {'yes' if m.get('ecu_latency_report') else 'not available'} | "
                    f"{r.get('commit') or '-'} | {m.get('started', '-')[:16]} | "
                    f"{fmt(r.get('wall_s'), 0) + ' s' if r.get('wall_s') else '-'} |")
@@ -555,7 +557,7 @@ def compare(args) -> int:
             ld = cl.get("load") or {}
             spread_ecu = r["loaded_p999_over_idle_p99"].get(ROW_ECU) if ph == "loaded" else None
             spread_ct = r["loaded_p999_over_idle_p99"].get(ROW_CYCLIC) if ph == "loaded" else None
-            out.append(f"| {r['config']} | {ph} | {fmt(rt.get(f'{ROW_ECU} p99 / {ROW_ONE_WAY} p99', {}).get(ph), 2)} | "
+            out.append(f"| {r['label']} | {ph} | {fmt(rt.get(f'{ROW_ECU} p99 / {ROW_ONE_WAY} p99', {}).get(ph), 2)} | "
                        f"{fmt(rt.get(f'{ROW_ECU} p99 / {ROW_ECHO} p99', {}).get(ph), 2)} | "
                        f"{fmt(rt.get(f'{ROW_ECU_OWN} p99 / {ROW_ONE_WAY} p99', {}).get(ph), 2)} | "
                        f"{fmt(spread_ecu, 2)} | {fmt(spread_ct, 2)} | {fmt(cl.get('plant_deadline_misses'))} | "
@@ -574,9 +576,11 @@ def compare(args) -> int:
                 v = r["rows"].get(n, {}).get(ph)
                 cells.append(" / ".join(fmt(v.get(k), 0 if (v.get(k) or 0) >= 100 else 1)
                                         for k in ("p50_us", "p99_us", "p999_us", "max_us")) if v else "-")
-            out.append(f"| {r['config']} | {ph} | " + " | ".join(cells) + " |")
+            out.append(f"| {r['label']} | {ph} | " + " | ".join(cells) + " |")
     out += ["", "Per run: `tests/artifacts/latency/<run>.json` (all figures), `<run>.png` (the reaction-time and",
-            "cyclictest distributions, idle vs loaded, log scale), `<run>/` (captures, node logs, cyclictest output).", ""]
+            "cyclictest distributions, idle vs loaded, log scale), `<run>/` (captures, node logs, cyclictest output).",
+            "Each `scripts/latency.sh` run replaces its configuration's files; a run's files copied aside under",
+            "another name in that folder (such as a long run's `generic-default-clock-600s.json`) are included too.", ""]
     Path(args.md).write_text("\n".join(out))
     print(f"latency: {len(runs)} run(s) -> {args.md}")
     return 0
