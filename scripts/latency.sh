@@ -8,6 +8,8 @@
 #       --rt            the PREEMPT_RT kernel (fetched into .vm-cache/kernel-rt/ on first use)
 #       --steady-clock  the one-vCPU VM whose clock counts instructions (tests/vm/README.md)
 #       --duration S    closed loop per phase, seconds of road (default 20; 600 works)
+#       --loaded-duration S   the loaded phase's closed loop alone (default: --duration), e.g.
+#                       --steady-clock --loaded-duration 600: the 10-minute loaded run
 #       --samples N     frames for the one-way and echo measurements (default 2000)
 #       --cyclictest-loops N   1 ms loops per phase (default 10000)
 #   scripts/latency.sh --compare
@@ -25,6 +27,7 @@ OUT=tests/artifacts/latency
 RUN_ARGS=()
 MEASURE_ARGS=()
 DURATION=20
+LOADED_DURATION=""
 COMPARE=0
 RT=0
 STEADY=0
@@ -33,6 +36,7 @@ while [[ $# -gt 0 ]]; do
         --rt) RT=1; RUN_ARGS+=(--rt); shift ;;
         --steady-clock) STEADY=1; RUN_ARGS+=(--steady-clock); shift ;;
         --duration) DURATION="$2"; shift 2 ;;
+        --loaded-duration) LOADED_DURATION="$2"; MEASURE_ARGS+=("$1" "$2"); shift 2 ;;
         --samples|--cyclictest-loops) MEASURE_ARGS+=("$1" "$2"); shift 2 ;;
         --compare) COMPARE=1; shift ;;
         -h|--help) sed -n '2,20p' "${BASH_SOURCE[0]}"; exit 0 ;;
@@ -60,7 +64,7 @@ fi
 RAW="$OUT/$name"
 mkdir -p "$OUT"
 rm -rf "$RAW"
-timeout_s="${VMTEST_TIMEOUT:-$(awk -v d="$DURATION" 'BEGIN { printf "%d", 900 + 8 * d }')}"
+timeout_s="${VMTEST_TIMEOUT:-$(awk -v d="$DURATION" -v l="${LOADED_DURATION:-$DURATION}" 'BEGIN { printf "%d", 900 + 4 * (d + l) }')}"
 echo "latency: $name, closed loop ${DURATION} s per phase, VM time limit ${timeout_s} s"
 t0=$EPOCHREALTIME
 set +e

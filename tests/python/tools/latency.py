@@ -50,6 +50,13 @@ from canlib.stats import percentile  # noqa: E402
 from canlib.tools import binary  # noqa: E402
 
 PHASES = ("idle", "loaded")
+
+
+def phase_duration(args, phase: str) -> float:
+    """Seconds of road of a phase's closed loop: `--loaded-duration` for the loaded one if given."""
+    if phase == "loaded" and getattr(args, "loaded_duration", None):
+        return args.loaded_duration
+    return args.duration
 FLOOD_ID = 0x7FE  # no node sends or reads it (the fault matrix's unknown id)
 FLOOD_LOAD = 0.95
 FLOOD_CHUNK_S = 10.0  # `canproto flood` prints its totals at its end: run in chunks, each reports
@@ -211,12 +218,13 @@ def run_phase(raw: Path, phase: str, args, own_report: bool) -> dict:
             log(f"{phase}: native echo ({args.samples} frames)")
             samples["native_echo"] = native_echo(binary("canproto"), fifo_prefix(RT_PRIO) if os.geteuid() == 0 else [],
                                                  args.samples)
-        log(f"{phase}: real-time closed loop, {args.duration:g} s of road")
+        duration = phase_duration(args, phase)
+        log(f"{phase}: real-time closed loop, {duration:g} s of road")
         fd, rep_tmp = tempfile.mkstemp(prefix="ecu-latency-", suffix=".json")
         os.close(fd)
         os.unlink(rep_tmp)
         t0 = time.time()
-        cl = realtime_closed_loop(d / "closed-loop", args.duration,
+        cl = realtime_closed_loop(d / "closed-loop", duration,
                                   ["--latency-report", rep_tmp] if own_report else [],
                                   capture=[SENSOR, COMMAND, ECU_STATUS], capture_prio=CAPTURE_PRIO)
         info["closed_loop_s"] = round(time.time() - t0, 1)
@@ -255,6 +263,7 @@ def measure(args) -> int:
             "preempt_rt": Path("/sys/kernel/realtime").exists() and Path("/sys/kernel/realtime").read_text().strip() == "1",
             "where": os.environ.get("VMTEST_WHERE", "native"), "flavour": os.environ.get("VMTEST_KERNEL", "generic"),
             "steady_clock": STEADY_CLOCK, "cpus": os.cpu_count(), "duration_s": args.duration,
+            "loaded_duration_s": phase_duration(args, "loaded"),
             "samples": args.samples, "cyclictest_loops": args.cyclictest_loops, "ecu_latency_report": own,
             "rt_prio": RT_PRIO, "driver_prio": DRIVER_PRIO, "commit": git_commit(),
             "binaries": {b: {"path": str(binary(b)), "built": datetime.datetime.fromtimestamp(
@@ -403,7 +412,8 @@ def fmt(v, nd=1):
 def print_table(res: dict):
     m = res["meta"]
     print(f"\nlatency: {res['config']}: kernel {m['kernel']}{' (PREEMPT_RT)' if m.get('preempt_rt') else ''}, "
-          f"{m['cpus']} CPU(s), closed loop {m['duration_s']:g} s per phase; emulated us (VM: compare ratios)")
+          f"{m['cpus']} CPU(s), closed loop {m['duration_s']:g} s idle, {m.get('loaded_duration_s', m['duration_s']):g} s "
+          f"loaded; emulated us (VM: compare ratios)")
     w = max(len(r) for r in res["rows"]) if res["rows"] else 10
     head = "".join(f"{c:>9}" for c in ("p50", "p99", "p99.9", "max", "n"))
     print(f"{'':{w}}  {'idle':^45}  {'loaded':^45}")
@@ -592,6 +602,8 @@ def main() -> int:
     m = sub.add_parser("measure", help="inside the VM: measure both phases into --raw")
     m.add_argument("--raw", required=True)
     m.add_argument("--duration", type=float, default=20.0, help="closed loop per phase, s of road (default 20)")
+    m.add_argument("--loaded-duration", type=float, default=None,
+                   help="the loaded phase's closed loop, s of road (default: --duration)")
     m.add_argument("--samples", type=int, default=2000, help="frames for the one-way and echo measurements")
     m.add_argument("--cyclictest-loops", type=int, default=10000, help="cyclictest loops of 1 ms per phase")
     r = sub.add_parser("report", help="on the host: judge --raw, print the table, write JSON and PNG")
