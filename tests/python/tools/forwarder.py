@@ -203,8 +203,13 @@ def main():
     except KeyboardInterrupt:
         pass
     finally:
+        # The run can end by its --duration just as the test's SIGTERM comes (a loaded host):
+        # the stats are written whole, never cut off by the signal, and appear at once.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if args.stats:
-            Path(args.stats).write_text(json.dumps(stats))
+            tmp = Path(args.stats + ".tmp")
+            tmp.write_text(json.dumps(stats))
+            tmp.replace(args.stats)
     os._exit(0)
 
 
