@@ -78,8 +78,9 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(100_000);
-    let _ = run(n / 10, false); // warm-up
-    // Alternating blocks, so that a change in the machine's other load falls on both alike.
+    // A warm-up, then alternating blocks, so that a change in the machine's other load falls on
+    // both alike.
+    let _ = run(n / 10, false);
     let rounds = 10;
     let (mut normal, mut hammer) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for _ in 0..rounds {
