@@ -62,8 +62,8 @@ FLOOD_LOAD = 0.95
 FLOOD_CHUNK_S = 10.0  # `canproto flood` prints its totals at its end: run in chunks, each reports
 CYCLICTEST_HIST_US = 20000
 # The one-way time is measured in blocks, each with fresh sockets: in the steady-clock VM its
-# p50 sat at either ~15.7 or ~26.9 us for a whole block (measured 2026-12-18, the same VM run
-# showing both), so one block alone can land in either mode; the blocks' p50s are kept.
+# p50 is bimodal per block (one VM run can show both modes; docs/LATENCY.md), so one block
+# alone can land in either mode; the blocks' p50s are kept.
 ONE_WAY_BLOCKS = 4
 # The driver's own priority while it measures the kernel path and drives the echo: below the
 # echo's and the ECU's (RT_PRIO), above the load (SCHED_OTHER), so on one vCPU the echo still
