@@ -61,6 +61,9 @@ else
     [[ $RT -eq 1 ]] && tests/vm/fetch-kernel.sh --rt >/dev/null
     name="$([[ $RT -eq 1 ]] && echo rt || echo generic)-$([[ $STEADY -eq 1 ]] && echo steady || echo default)-clock"
 fi
+# A run with non-default durations keeps its own files beside the 20-second runs.
+[[ "$DURATION" == 20 ]] || name+="-${DURATION}s"
+[[ -z "$LOADED_DURATION" ]] || name+="-loaded-${LOADED_DURATION}s"
 RAW="$OUT/$name"
 mkdir -p "$OUT"
 rm -rf "$RAW"

@@ -32,6 +32,28 @@ pub struct SupervisorConfig {
     pub flap_clear_us: u64,
 }
 
+/// The supervisor's graph: every transition it can make, as data (the diagram above). `go`
+/// checks it in debug builds, and the fuzz target of the node checks every transition against
+/// it (`fuzz/`).
+pub const TRANSITIONS: [(EcuMode, EcuMode); 11] = [
+    (EcuMode::Init, EcuMode::Active),
+    (EcuMode::Init, EcuMode::Safe),
+    (EcuMode::Init, EcuMode::Fault),
+    (EcuMode::Active, EcuMode::Degraded),
+    (EcuMode::Active, EcuMode::Safe),
+    (EcuMode::Active, EcuMode::Fault),
+    (EcuMode::Degraded, EcuMode::Active),
+    (EcuMode::Degraded, EcuMode::Safe),
+    (EcuMode::Degraded, EcuMode::Fault),
+    (EcuMode::Safe, EcuMode::Active),
+    (EcuMode::Safe, EcuMode::Fault),
+];
+
+/// Whether `from -> to` is an edge of [`TRANSITIONS`].
+pub fn is_transition(from: EcuMode, to: EcuMode) -> bool {
+    TRANSITIONS.contains(&(from, to))
+}
+
 /// The window over which ACTIVE -> DEGRADED transitions are counted [us].
 pub const FLAP_WINDOW_US: u64 = 100_000;
 
@@ -207,6 +229,11 @@ impl Supervisor {
 
     fn go(&mut self, to: EcuMode) {
         if to != self.state {
+            debug_assert!(
+                is_transition(self.state, to),
+                "supervisor: {:?} -> {to:?} is not in TRANSITIONS",
+                self.state
+            );
             self.matrix[idx(self.state)][idx(to)] += 1;
             self.transitions += 1;
             self.state = to;
