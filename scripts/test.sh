@@ -3,7 +3,8 @@
 #   (in the VM, the steady-clock tier runs in the background from the release build on)
 #   setup (Debian packages, pinned .venv, cached VM kernel), cargo fmt --check, clippy -D warnings,
 #   cargo test --workspace, release build, host python tests (cantools cross-check), the systemd
-#   unit check (scripts/check-unit.sh), the vcan tier (natively with vcan, else in a qemu VM).
+#   unit check (scripts/check-unit.sh), every fuzz target for FUZZ_TIME s (default 10,
+#   scripts/fuzz.sh), the vcan tier (natively with vcan, else in a qemu VM).
 #   --no-vm    skip the vcan tier (quick developer loop)
 #   --vm-only  only setup, the release build and the vcan tier
 #   --fast     cross-check with 1,000 instead of 10,000 signal sets per message
@@ -80,6 +81,8 @@ if [[ $VM_ONLY -eq 0 ]]; then
     run "cargo test --workspace" cargo test --workspace
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
     run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
+    # Every fuzz target for a bounded time over its seeds and crash regressions; a crash fails.
+    run "fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)" scripts/fuzz.sh --time "${FUZZ_TIME:-10}"
 fi
 
 if [[ $NO_VM -eq 0 ]]; then

@@ -3,7 +3,10 @@
 //! (`fuzz/seeds/captures/`) to seed their corpora.
 //!
 //! ```text
-//! record   := head:u8 dt_us:u16le body
+//! record   := head:u8 dt:u16le body
+//! dt       := bit 15 clear: receive time dt us after the previous record's time;
+//!             bit 15 set: a stamp (dt & 0x7fff) us *before* it (a backdated or reordered
+//!             stamp; the timeline itself does not go back)
 //! head     := kind (bits 0-1) | lag (bits 2-7, processing delay after receipt, 64 us units)
 //! kind 0   := a frame as given:          id:u16le len:u8 data[len % 9]
 //! kind 1   := a frame a correct sender protects (the target writes counter and CRC):  same body
@@ -35,11 +38,13 @@ pub enum Event {
     BusError(BusErrorReport),
 }
 
-/// One record: the time since the previous one, the processing delay, the event.
+/// One record: its time against the previous one, the processing delay, the event.
 #[derive(Debug, Clone, Copy)]
 pub struct Record {
-    /// Receive time since the previous record [us].
+    /// Receive time after the previous record's [us] (0 when `back_us` is set).
     pub dt_us: u64,
+    /// Receive stamp this much before the previous record's time [us]; the timeline stays.
+    pub back_us: u64,
     /// Processing time after receipt [us] (a stale frame when above the node's limit).
     pub lag_us: u64,
     /// The event.
@@ -69,7 +74,12 @@ fn take<'a>(data: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
 
 fn next(data: &mut &[u8]) -> Option<Record> {
     let h = take(data, 3)?;
-    let (head, dt_us) = (h[0], u64::from(u16::from_le_bytes([h[1], h[2]])));
+    let (head, dt) = (h[0], u16::from_le_bytes([h[1], h[2]]));
+    let (dt_us, back_us) = if dt & 0x8000 != 0 {
+        (0, u64::from(dt & 0x7fff))
+    } else {
+        (u64::from(dt), 0)
+    };
     let lag_us = u64::from(head >> 2) * 64;
     let event = match head & 3 {
         kind @ (0 | 1) => {
@@ -96,13 +106,14 @@ fn next(data: &mut &[u8]) -> Option<Record> {
     };
     Some(Record {
         dt_us,
+        back_us,
         lag_us,
         event,
     })
 }
 
 /// The records of a capture's data frames on `channel`, as received (kind 0, no lag), with the
-/// capture's own spacing (clamped to 65,535 us); remote frames are left out.
+/// capture's own spacing (clamped to 32,767 us); remote frames are left out.
 pub fn from_capture(entries: &[LogEntry], channel: &str) -> Vec<u8> {
     let mut out = Vec::new();
     let mut last: Option<u64> = None;
@@ -112,7 +123,7 @@ pub fn from_capture(entries: &[LogEntry], channel: &str) -> Vec<u8> {
         }
         let dt = last
             .map_or(0, |t| e.timestamp_us.saturating_sub(t))
-            .min(0xffff) as u16;
+            .min(0x7fff) as u16;
         last = Some(e.timestamp_us);
         let (raw, extended) = id_parts(e.frame.id());
         let id = if extended {

@@ -42,17 +42,22 @@ impl Protector {
     }
 }
 
-/// Frames of the sequence with their receive and processing times.
+/// The sequence's events with their receive stamps and processing times: the processing times
+/// never go back, the stamps may (`records`: backdated stamps, processing delays).
 fn timeline(data: &[u8]) -> impl Iterator<Item = (u64, u64, Event)> {
     let mut t = 0u64;
+    let mut now = 0u64;
     let mut protector = Protector::new();
     records::parse(data).into_iter().map(
         move |Record {
                   dt_us,
+                  back_us,
                   lag_us,
                   event,
               }| {
             t += dt_us;
+            let stamp = t.saturating_sub(back_us);
+            now = now.max(stamp + lag_us);
             let event = match event {
                 Event::Frame {
                     mut frame,
@@ -66,7 +71,7 @@ fn timeline(data: &[u8]) -> impl Iterator<Item = (u64, u64, Event)> {
                 }
                 e => e,
             };
-            (t, t + lag_us, event)
+            (stamp, now, event)
         },
     )
 }
@@ -406,14 +411,14 @@ pub fn ecu_node(data: &[u8]) {
         assert!(node.v_applied().is_finite());
         assert_ne!(node.mode(), EcuMode::Fault, "FAULT from frames");
     };
-    let mut now = 0u64;
-    for (t_rx, t_now, event) in timeline(data) {
-        now = now.max(t_now);
+    let mut clock = 0u64; // the last time handed to the node: the shell's clock never goes back
+    for (t_rx, now, event) in timeline(data) {
         // The shell's due calls before this wake-up (bounded, as the shell's per wake-up).
         for _ in 0..4 {
             match node.next_due_us() {
                 Some(due) if due <= now => {
-                    let out = node.on_tick(due.max(t_rx.min(now)));
+                    clock = clock.max(due);
+                    let out = node.on_tick(clock);
                     assert_commands(&out, &node);
                 }
                 _ => break,
