@@ -82,10 +82,13 @@ for t in "${TARGETS[@]}"; do
     corpus=$(find "fuzz/corpus/$t" -type f | wc -l)
     eps=$(awk -v e="$execs" -v d="$dt" 'BEGIN { printf "%d", (d > 0 ? e / d : 0) }')
     status=ok
-    if [[ $rc -ne 0 ]] || grep -q "SUMMARY: libFuzzer" "$log"; then
+    if grep -q "failed to build fuzz script" "$log"; then
+        status="BUILD FAILED"; crashed=1
+        tail -20 "$log" >&2
+    elif [[ $rc -ne 0 ]] || grep -q "SUMMARY: libFuzzer" "$log"; then
         status=CRASH; crashed=1
         grep -m1 -A3 "panicked at" "$log" >&2 || tail -20 "$log" >&2
-        ls -t "fuzz/artifacts/$t"/* 2>/dev/null | head -1 | sed 's/^/fuzz: crash input: /' >&2
+        { ls -t "fuzz/artifacts/$t"/* 2>/dev/null || true; } | head -1 | sed 's/^/fuzz: crash input: /' >&2
     fi
     row="$(printf '| %s | %s | %s | %s | %s | %s s | %s | %s | %s |' "$t" "$execs" "$eps" "$cov" "$corpus" \
         "$dt" "$status" "$(git rev-parse --short HEAD)$(git diff --quiet -- fuzz ':!fuzz/corpus' || echo '+changes')" "$(date -u +%Y-%m-%d)")"
