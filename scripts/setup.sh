@@ -3,6 +3,7 @@
 #   Debian packages: can-utils, qemu-system-x86 (no recommends), busybox-static, kmod, cpio,
 #                    iproute2, python3-venv, fonts-dejavu-core (plots), systemd (systemd-analyze)
 #   .venv/ with the pinned tests/python/requirements.txt (reinstalled when that file changes)
+#   and python/suspension-inject installed editable (pip install -e)
 #   the Debian kernel for the VM tier (.vm-cache/, see tests/vm/fetch-kernel.sh), unless --no-vm
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -44,10 +45,19 @@ if [[ "$(cat .venv/.requirements.sha256 2>/dev/null)" != "$want" ]] || ! .venv/b
     .venv/bin/python -m pip install -q --disable-pip-version-check -r "$REQ"
     echo "$want" > .venv/.requirements.sha256
 fi
+# The scenario-injection package (python/suspension-inject: the tests' library and the
+# suspension-inject command), editable; reinstalled when its pyproject.toml changes.
+PKG="python/suspension-inject"
+pkg_want="$(sha256sum "$PKG/pyproject.toml" | cut -d' ' -f1)"
+if [[ "$(cat .venv/.suspension-inject.sha256 2>/dev/null)" != "$pkg_want" ]] || ! .venv/bin/python -c 'import suspension_inject.paths' 2>/dev/null; then
+    echo "setup: installing $PKG into .venv (editable)"
+    .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e "$PKG"
+    echo "$pkg_want" > .venv/.suspension-inject.sha256
+fi
 
 if [[ $NO_VM -eq 0 ]]; then
     kver="$(tests/vm/fetch-kernel.sh)"
     tests/vm/build-initramfs.sh >/dev/null
     echo "setup: VM kernel $kver cached in .vm-cache/"
 fi
-echo "setup: ok ($(.venv/bin/python -c 'import can, cantools, pytest; print("python-can", can.__version__, "cantools", cantools.__version__, "pytest", pytest.__version__)'))"
+echo "setup: ok ($(.venv/bin/python -c 'import can, cantools, pytest, suspension_inject; print("python-can", can.__version__, "cantools", cantools.__version__, "pytest", pytest.__version__, "suspension-inject", suspension_inject.__version__)'))"

@@ -1,6 +1,5 @@
-"""Scenario library for the python-can / cantools test suite.
-
-Everything about frame layouts comes from ``dbc/suspension.dbc`` through cantools (``canlib.dbc``);
-the E2E parameters (data id, timeout, max delta counter) come from the DBC's attributes.
-Submodules import lazily: ``canlib.rawcan`` does not pull in cantools (slow to import in the VM).
-"""
+"""Helpers of the python-can / cantools test tier only (measurements, the tier's summary, the
+systemd unit and watchdog emulation, generators). The library they build on, the DBC-driven E2E
+encoder and judge, the can-gw fault injector, the node launcher and the capture analysis, is
+the suspension_inject package (python/suspension-inject, installed into .venv by
+scripts/setup.sh). Submodules import lazily."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import random
 
-from .dbc import e2e_spec, message
+from suspension_inject.dbc import e2e_spec, message
 
 
 def raw_range(sig):

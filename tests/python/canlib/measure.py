@@ -11,12 +11,14 @@ import sys
 import time
 from pathlib import Path
 
-from . import rawcan
-from .capture import ARTIFACTS, Candump
-from .dbc import REPO_ROOT, message
-from .rig import ECU_IF, RT_PRIO, Node, ecu_config, fifo_prefix
-from .stats import summary_us
-from .tools import binary
+from suspension_inject import rawcan
+from suspension_inject.capture import Candump
+from suspension_inject.dbc import REPO_ROOT, message
+from suspension_inject.rig import ECU_IF, PLANT_IF, RT_PRIO, Node, ecu_config, fifo_prefix
+from suspension_inject.paths import binary
+from suspension_inject.stats import summary_us
+
+from .paths import ARTIFACTS, TOOLS
 
 # The two 1 kHz streams use the DBC's sensor and command ids, never literals.
 SENSOR_ID = message("SprungSensors").frame_id
@@ -26,7 +28,6 @@ COMMAND_ID = message("ActuatorCommand").frame_id
 # beside the steady-clock one, whose files keep the plain names.
 RUN_SUFFIX = f"-{os.environ['CANTEST_RUN']}" if os.environ.get("CANTEST_RUN") else ""
 MEASUREMENTS = ARTIFACTS / f"vcan-measurements{RUN_SUFFIX}.json"
-TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 
 def record(key: str, value):
@@ -192,7 +193,7 @@ def sched_fifo(prio: int):
 def realtime_closed_loop(out: Path, duration_s: float, ecu_args: list[str] | None = None,
                          capture: list[str] | None = None, hold_ms: int = 30_000, capture_prio: int = 0) -> dict:
     """The real-time closed loop as test_closed_loop.py's test_realtime_closed_loop runs it:
-    ecu (SCHED_FIFO through its config, canlib.rig.ecu_config) and plant-emulator (`chrt -f`
+    ecu (SCHED_FIFO through its config, suspension_inject.rig.ecu_config) and plant-emulator (`chrt -f`
     5 below) both on vcan0 in real time, road 1 with the dead zone for duration_s, the car
     parked until the ECU is ACTIVE (--hold-until-active-ms). A `candump -L` capture of vcan0
     (`capture`: message names, default all frames) goes to out/candump.log, node logs to
@@ -226,7 +227,10 @@ def realtime_closed_loop(out: Path, duration_s: float, ecu_args: list[str] | Non
 
 
 class Captured:
-    """A capture judged without a Rig: canlib.rig.Analysis reads `frames` and `on()`."""
+    """A capture judged without a Rig: suspension_inject.rig.Analysis reads `frames`, `on()` and
+    the interfaces."""
+
+    ecu_if, plant_if = ECU_IF, PLANT_IF
 
     def __init__(self, frames, events=None, directory: Path | None = None):
         self.frames = list(frames)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from .capture import ARTIFACTS
 from .measure import MEASUREMENTS, RUN_SUFFIX
+from .paths import ARTIFACTS
 
 FAULT_RESULTS = ARTIFACTS / f"fault-matrix{RUN_SUFFIX}.jsonl"
 

@@ -1,4 +1,4 @@
-"""One fault of tools/splice.py against a stand-in sensor source (tools/sensor_gen.py), for the
+"""One fault of suspension_inject.splice against a stand-in sensor source (tools/sensor_gen.py), for the
 injector's self-tests: vcan1 -> vcan0 through the splice, both captured."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import sys
 import time
 from pathlib import Path
 
-from .capture import ARTIFACTS, Candump, Frame
-from .dbc import e2e_spec
+from suspension_inject.capture import Candump, Frame
+from suspension_inject.dbc import e2e_spec
 
-TOOLS = ARTIFACTS.parents[1] / "tests" / "python" / "tools"
+from .paths import TOOLS
 
 
 def splice_one_fault(out_dir: Path, cmd: dict, rate_hz: int = 500, seconds: int = 3) -> tuple[dict, list[Frame]]:
@@ -21,7 +21,7 @@ def splice_one_fault(out_dir: Path, cmd: dict, rate_hz: int = 500, seconds: int 
     out_dir.mkdir(parents=True, exist_ok=True)
     subprocess.run(["cangw", "-F"], capture_output=True)
     cap = Candump(out_dir / "candump.log", ["vcan0", "vcan1"])
-    sp = subprocess.Popen([sys.executable, str(TOOLS / "splice.py"), "--src", "vcan1", "--dst", "vcan0",
+    sp = subprocess.Popen([sys.executable, "-m", "suspension_inject.splice", "--src", "vcan1", "--dst", "vcan0",
                            "--id", str(e2e_spec("SprungSensors").frame_id)],
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert sp.stdout.readline().strip() == "ready"

@@ -1,4 +1,4 @@
-"""Analysis (canlib/rig.py) on synthetic captures: the issue-18 rules. SAFE commands that ramp
+"""Analysis (suspension_inject.rig) on synthetic captures: the issue-18 rules. SAFE commands that ramp
 |v| toward 0 are legitimate, growing ones are not; only E2E-accepted frames count as valid;
 frames on the ECU's side the plant never sent are foreign, and commands computed from them are
 found; the plant trace's true sprung acceleration is matched to the capture by sensor values."""
@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import csv
 
-from canlib.capture import Frame
-from canlib.dbc import e2e_spec, message
-from canlib.rig import COMMAND, ECU_IF, ECU_MODE, PLANT_IF, SENSOR, Analysis, Rig
+from suspension_inject.capture import Frame
+from suspension_inject.dbc import e2e_spec, message
+from suspension_inject.rig import COMMAND, ECU_IF, ECU_MODE, PLANT_IF, SENSOR, Analysis, Rig
 
 SENS, CMD = e2e_spec(SENSOR), e2e_spec(COMMAND)
 CYCLE = SENS.cycle_ms / 1000.0
@@ -17,6 +17,7 @@ CYCLE = SENS.cycle_ms / 1000.0
 
 class _Rig:
     on = Rig.on
+    ecu_if, plant_if = ECU_IF, PLANT_IF
 
     def __init__(self, frames, d=None):
         self.frames = sorted(frames, key=lambda f: f.t)

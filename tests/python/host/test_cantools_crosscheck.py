@@ -19,9 +19,9 @@ import subprocess
 import can
 import pytest
 
-from canlib.dbc import DB, REPO_ROOT, e2e_spec, message
+from suspension_inject.dbc import DB, REPO_ROOT, e2e_spec, message
 from canlib.gen import candump_line, random_grid_values, random_physical_values
-from canlib.tools import binary
+from suspension_inject.paths import binary
 
 N = int(os.environ.get("CANTEST_CROSSCHECK_N", "10000"))
 MESSAGES = [m.name for m in DB.messages]

@@ -1,4 +1,4 @@
-"""Differential test: the Python E2E judge (canlib/e2echeck.py) against can-protocol's
+"""Differential test: the Python E2E judge (suspension_inject.e2echeck) against can-protocol's
 E2eChecker (through `canproto decode --json`) on random frame sequences of both protected
 messages: valid, corrupted (bit flips in CRC or payload, random bytes), reordered, lost,
 repeated and stuck, counter jumps, wrong lengths, out-of-range values, and receive-time gaps
@@ -16,9 +16,9 @@ import subprocess
 
 import pytest
 
-from canlib.dbc import DB, REPO_ROOT, bit_range, e2e_spec, message, raw_range
-from canlib.e2echeck import Checker
-from canlib.tools import binary
+from suspension_inject.dbc import DB, REPO_ROOT, bit_range, e2e_spec, message, raw_range
+from suspension_inject.e2echeck import Checker
+from suspension_inject.paths import binary
 
 FRAMES_PER_MESSAGE = int(os.environ.get("CANTEST_E2E_DIFF_N", "12000"))
 PROTECTED = [m.name for m in DB.messages if e2e_spec(m.name).protected]

@@ -1,10 +1,10 @@
-"""The capture judge's E2E classification (canlib/e2echeck.py) on known sequences, the same
+"""The capture judge's E2E classification (suspension_inject.e2echeck) on known sequences, the same
 cases as can-protocol's E2eChecker unit tests (the differential test compares the two at scale)."""
 
 from __future__ import annotations
 
-from canlib.dbc import e2e_spec
-from canlib.e2echeck import Checker
+from suspension_inject.dbc import e2e_spec
+from suspension_inject.e2echeck import Checker
 
 SENS = e2e_spec("SprungSensors")
 TIMEOUT_S = SENS.timeout_ms / 1000.0

@@ -1,11 +1,11 @@
-"""Analysis.rejected_between (canlib/rig.py): EcuStatus.RejectedFrames is a count modulo 256
+"""Analysis.rejected_between (suspension_inject.rig): EcuStatus.RejectedFrames is a count modulo 256
 per ECU process; the frames rejected in a window sum its steps and restart at a new process."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
-from canlib.rig import Analysis
+from suspension_inject.rig import Analysis
 
 
 class _Capture:

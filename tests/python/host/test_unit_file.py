@@ -8,7 +8,7 @@ import shutil
 
 import pytest
 
-from canlib.dbc import REPO_ROOT
+from suspension_inject.dbc import REPO_ROOT
 from canlib.unit import allowed_syscalls
 
 UNIT = REPO_ROOT / "deploy" / "ecu.service"

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from canlib.dbc import REPO_ROOT
+from suspension_inject.dbc import REPO_ROOT
 from canlib.unit import timespan_s, unit_settings
 from canlib.watchdog import Watchdog
 

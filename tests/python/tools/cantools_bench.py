@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib.dbc import e2e_spec, message  # noqa: E402
-from canlib.e2echeck import Checker  # noqa: E402
+from suspension_inject.dbc import e2e_spec, message  # noqa: E402
+from suspension_inject.e2echeck import Checker  # noqa: E402
 
 
 def per_call_ns(fn, min_s=1.0):

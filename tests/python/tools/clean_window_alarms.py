@@ -17,9 +17,10 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib.capture import ARTIFACTS, read_log  # noqa: E402
-from canlib.dbc import message  # noqa: E402
-from canlib.rig import (COMMAND, ECU_IF, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF,  # noqa: E402
+from canlib.paths import ARTIFACTS  # noqa: E402
+from suspension_inject.capture import read_log  # noqa: E402
+from suspension_inject.dbc import message  # noqa: E402
+from suspension_inject.rig import (COMMAND, ECU_IF, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF,  # noqa: E402
                         SAFETY_REASON, SENSOR)
 
 # Events (Rig.event) that start a fault: a splice fault, a flood, a forger, an injection, a

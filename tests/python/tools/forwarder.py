@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib import rawcan  # noqa: E402
+from suspension_inject import rawcan  # noqa: E402
 
 
 class Faults:

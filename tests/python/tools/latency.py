@@ -14,7 +14,7 @@
              scheduling latency;
         the raw figures and captures go to DIR/<phase>/.
     latency.py report --raw DIR --json FILE --png FILE [--wall-s S]
-        on the host: judges DIR (reaction times from the candump stamps, canlib.rig.Analysis),
+        on the host: judges DIR (reaction times from the candump stamps, suspension_inject.rig.Analysis),
         prints the table and the ratios, writes FILE.json and the histogram FILE.png.
     latency.py compare --dir tests/artifacts/latency --md docs/LATENCY.md
         the Markdown table of every run's JSON there.
@@ -41,13 +41,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib.capture import read_log  # noqa: E402
-from canlib.dbc import REPO_ROOT  # noqa: E402
+from suspension_inject.capture import read_log  # noqa: E402
+from suspension_inject.dbc import REPO_ROOT  # noqa: E402
 from canlib.measure import Captured, kernel_one_way, native_echo, realtime_closed_loop, sched_fifo  # noqa: E402
-from canlib.rig import (COMMAND, ECU_MODE, ECU_STATUS, RT_PRIO, SENSOR, STEADY_CLOCK, Analysis,  # noqa: E402
+from suspension_inject.rig import (COMMAND, ECU_MODE, ECU_STATUS, RT_PRIO, SENSOR, STEADY_CLOCK, Analysis,  # noqa: E402
                         fifo_prefix)
-from canlib.stats import percentile  # noqa: E402
-from canlib.tools import binary  # noqa: E402
+from suspension_inject.stats import percentile  # noqa: E402
+from suspension_inject.paths import binary  # noqa: E402
 
 PHASES = ("idle", "loaded")
 
@@ -119,7 +119,7 @@ def parse_cyclictest(text: str) -> dict:
     cum = sorted(bins.items())
 
     def q(frac):
-        k = max(1, int(round(frac * total + 0.5)))  # nearest rank, as canlib.stats.percentile
+        k = max(1, int(round(frac * total + 0.5)))  # nearest rank, as suspension_inject.stats.percentile
         acc = 0
         for v, n in cum:
             acc += n

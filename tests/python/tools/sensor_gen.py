@@ -11,8 +11,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib import rawcan  # noqa: E402
-from canlib.dbc import e2e_spec  # noqa: E402
+from suspension_inject import rawcan  # noqa: E402
+from suspension_inject.dbc import e2e_spec  # noqa: E402
 
 
 def main():

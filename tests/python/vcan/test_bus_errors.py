@@ -26,13 +26,13 @@ import time
 
 import pytest
 
-from canlib import rawcan
-from canlib.capture import ARTIFACTS
-from canlib.dbc import e2e_spec, message
-from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, PLANT_IF, PLANT_STATE,
+from suspension_inject import rawcan
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import e2e_spec, message
+from suspension_inject.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, PLANT_IF, PLANT_STATE,
                         PLANT_STATUS, SAFETY_REASON, SENSOR, Analysis, Rig, missing_prerequisites)
 
-from canlib.rawcan import (CAN_ERR_BUSOFF, CAN_ERR_CNT, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
+from suspension_inject.rawcan import (CAN_ERR_BUSOFF, CAN_ERR_CNT, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
                            CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_ERR_RESTARTED,
                            CAN_FRAME, set_error_mask)
 

@@ -21,11 +21,13 @@ import subprocess
 
 import pytest
 
-from canlib.capture import ARTIFACTS, Candump
-from canlib.dbc import REPO_ROOT, message
+from canlib.paths import ARTIFACTS
+
+from suspension_inject.capture import Candump
+from suspension_inject.dbc import REPO_ROOT, message
 from canlib.measure import record
-from canlib.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, ecu_config, fifo_prefix, missing_prerequisites
-from canlib.tools import binary
+from suspension_inject.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, ecu_config, fifo_prefix, missing_prerequisites
+from suspension_inject.paths import binary
 
 SCENARIO = REPO_ROOT / "scenarios" / "road1-dead-zone.toml"
 METRICS = ("rms_accel", "wrms_accel", "peak_accel", "rms_rtf", "peak_rsd", "rms_v")

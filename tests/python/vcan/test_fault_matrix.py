@@ -22,9 +22,9 @@ criteria: see _safety_criteria.
 Timing: CI runs this in the steady-clock VM (tests/vm/run.sh --steady-clock; scripts/test.sh),
 whose guest clock counts emulated instructions, so the host's stalls do not show in guest time:
 there both nodes run in real time and the ECU runs car.toml's own supervision values (only its
-SCHED_FIFO priority is set; canlib/rig.py). In the default two-vCPU VM, and natively unless
+SCHED_FIFO priority is set; suspension_inject.rig). In the default two-vCPU VM, and natively unless
 CANTEST_TIMING=realtime is set, the plant runs in lockstep (scenarios/vcan-faults.toml) and the
-ECU's frame age and missed-cycle slack are raised (canlib/rig.py): that VM's guest clock runs on
+ECU's frame age and missed-cycle slack are raised (suspension_inject.rig): that VM's guest clock runs on
 through multi-ms emulator stalls (tests/vm/stall-probe.sh measures them), and 14-17 of the 18
 faults passed per run there.
 """
@@ -38,11 +38,11 @@ import time
 
 import pytest
 
-from canlib.capture import ARTIFACTS
-from canlib.dbc import DB, e2e_spec, message
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import DB, e2e_spec, message
 from canlib.measure import record
 from canlib.report import record_fault
-from canlib.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF, PLANT_STATE,
+from suspension_inject.rig import (COMMAND, ECU_IF, ECU_MODE, ECU_SAFETY, ECU_STATE, ECU_STATUS, PLANT_IF, PLANT_STATE,
                         PLANT_STATUS, PLAUSIBILITY_FLAGS, RT_PRIO, SAFETY_REASON, SENSOR, Analysis, Rig, binary,
                         fifo_prefix, missing_prerequisites)
 

@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from canlib.capture import ARTIFACTS
+from canlib.paths import ARTIFACTS
 from canlib.measure import record
-from canlib.rig import ECU_IF, PLANT_IF, PLANT_STATE, SENSOR, Analysis, Rig, binary, scenario_path
+from suspension_inject.rig import ECU_IF, PLANT_IF, PLANT_STATE, SENSOR, Analysis, Rig, binary, scenario_path
 
 
 @pytest.fixture(autouse=True)

@@ -23,7 +23,7 @@ frames past max_frame_age_us, gaps past T_safe) and the RMS ends far from the in
 ECU's real-time supervision is what the fault matrix tests.
 
 ECU config: ecu/config/rig.toml (Section 6's values) with two keys set for this run, as the
-tier does for car.toml (canlib/rig.py): max_frame_age_us raised to the tier's VM value and
+tier does for car.toml (suspension_inject.rig): max_frame_age_us raised to the tier's VM value and
 sched_fifo_priority to the tier's. T_safe, the estimator's position_step_m (checked to be the
 bench's encoder step, 1 / sprung_counts_per_metre of the calibration, as
 suspension::table5::rig_ecu_config tells the in-process ECU) and every controller value are
@@ -43,11 +43,13 @@ from pathlib import Path
 
 import pytest
 
-from canlib.capture import ARTIFACTS, Candump
-from canlib.dbc import REPO_ROOT, message
+from canlib.paths import ARTIFACTS
+
+from suspension_inject.capture import Candump
+from suspension_inject.dbc import REPO_ROOT, message
 from canlib.measure import record
-from canlib.rig import ECU_IF, ECU_MODE, PLANT_STATE, RT_PRIO, VM_MAX_FRAME_AGE_US, fifo_prefix
-from canlib.tools import binary
+from suspension_inject.rig import ECU_IF, ECU_MODE, PLANT_STATE, RT_PRIO, VM_MAX_FRAME_AGE_US, fifo_prefix
+from suspension_inject.paths import binary
 
 CALIBRATION = REPO_ROOT / "rig-bridge" / "config" / "sim-bench.toml"
 RIG_TOML = REPO_ROOT / "ecu" / "config" / "rig.toml"

@@ -1,4 +1,4 @@
-"""Self-test of the sensor-path fault injector (tools/splice.py) with a stand-in sensor source:
+"""Self-test of the sensor-path fault injector (suspension_inject.splice) with a stand-in sensor source:
 each fault affects exactly the frames it reports, and the handover between can-gw and Python
 neither loses nor doubles a frame."""
 
@@ -8,9 +8,9 @@ import json
 
 import pytest
 
-from canlib.capture import ARTIFACTS
-from canlib.dbc import e2e_spec, message
-from canlib.e2echeck import Checker
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import e2e_spec, message
+from suspension_inject.e2echeck import Checker
 from canlib.splicerun import splice_one_fault
 
 SENS = e2e_spec("SprungSensors")

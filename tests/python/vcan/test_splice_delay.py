@@ -1,4 +1,4 @@
-"""Sensor delay through tc netem on vcan0 (tools/splice.py op "delay").
+"""Sensor delay through tc netem on vcan0 (suspension_inject.splice op "delay").
 
 NOT wired into scripts/test.sh: in the VM, frames are lost when the netem qdisc is added,
 changed or removed (1 to 7 of 1,500 in the runs so far), so the delay faults of the matrix are
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import json
 
-from canlib.capture import ARTIFACTS
-from canlib.dbc import e2e_spec
-from canlib.e2echeck import Checker
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import e2e_spec
+from suspension_inject.e2echeck import Checker
 from canlib.splicerun import splice_one_fault
 
 SENS = e2e_spec("SprungSensors")

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import pytest
 
-from canlib.capture import ARTIFACTS
-from canlib.dbc import REPO_ROOT
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import REPO_ROOT
 from canlib.measure import record
-from canlib.rig import ECU_IF, binary
+from suspension_inject.rig import ECU_IF, binary
 from canlib.unit import allowed_syscalls, timespan_s, unit_settings
 
 UNIT = REPO_ROOT / "deploy" / "ecu.service"

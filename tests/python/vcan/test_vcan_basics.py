@@ -13,14 +13,15 @@ import time
 import can
 import pytest
 
-from canlib.dbc import e2e_spec, message
-from canlib.capture import ARTIFACTS, Candump
+from suspension_inject.dbc import e2e_spec, message
+from canlib.paths import ARTIFACTS
+from suspension_inject.capture import Candump
 from canlib.gateway import Gateway
-from canlib.rig import RT_PRIO, fifo_prefix
-from canlib.tools import binary
+from suspension_inject.rig import RT_PRIO, fifo_prefix
+from suspension_inject.paths import binary
 from canlib.measure import (COMMAND_ID, SENSOR_ID, forwarder_capacity, forwarder_throughput, kernel_one_way,
                             native_echo, paced_senders, record)
-from canlib.stats import summary_us
+from suspension_inject.stats import summary_us
 
 
 def test_cansend_candump(artifact_dir):

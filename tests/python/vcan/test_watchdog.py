@@ -19,10 +19,10 @@ import time
 
 import pytest
 
-from canlib.capture import ARTIFACTS
-from canlib.dbc import REPO_ROOT
+from canlib.paths import ARTIFACTS
+from suspension_inject.dbc import REPO_ROOT
 from canlib.measure import record
-from canlib.rig import ECU_IF, Node, binary
+from suspension_inject.rig import ECU_IF, Node, binary
 from canlib.watchdog import Watchdog
 
 UNIT = REPO_ROOT / "deploy" / "ecu.service"

@@ -1,4 +1,4 @@
-"""`candump -L` captures kept per test in tests/artifacts/, and reading them back."""
+"""`candump -L` captures kept as a run's artifact, and reading them back."""
 
 from __future__ import annotations
 
@@ -10,9 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .dbc import DB, REPO_ROOT, e2e_spec
-
-ARTIFACTS = REPO_ROOT / "tests" / "artifacts"
+from .dbc import DB, e2e_spec
 
 
 @dataclasses.dataclass

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
-
 import cantools
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
-DBC_PATH = REPO_ROOT / "dbc" / "suspension.dbc"
+from .paths import REPO_ROOT, dbc_path
+
+DBC_PATH = dbc_path()
 
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)
 

@@ -1,12 +1,11 @@
-#!/usr/bin/env python3
 """Sensor-path fault switcher: owns the can-gw rule that forwards one message SRC -> DST and
 applies faults by replacing that rule's modifications in place (a rule with a uid; rtnetlink,
-canlib/cgw.py), atomically between two frames. The kernel forwards every frame; Python only
+suspension_inject.cgw), atomically between two frames. The kernel forwards every frame; Python only
 decides, right after a frame arrived, what happens to the following ones. A dropped frame is
 diverted to an id no node listens to (DIVERT_ID), so the capture shows it. (A Python forwarder cannot carry 2,000 frames/s in the emulated VM:
 see the forwarder_* figures of tests/artifacts/vcan-measurements.json.)
 
-    splice.py --src vcan1 --dst vcan0 --id 0x110
+    python -m suspension_inject.splice --src vcan1 --dst vcan0 --id 0x110
 
 Commands are JSON lines on stdin; the answer is "ok <json>" (what was done, with the kernel
 receive times on SRC of the affected frames) or "error <json>".
@@ -31,11 +30,9 @@ import random
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from canlib import cgw, rawcan  # noqa: E402
-from canlib.dbc import CRC8, e2e_spec, message  # noqa: E402
+from . import cgw, rawcan
+from .dbc import CRC8, e2e_spec, message
 
 
 def crc_prefix_state(data_id: int) -> int:
