@@ -1,5 +1,5 @@
 """Differential test on invalid input: can-protocol's decoder and E2E checker (through
-`canproto decode --json`) against cantools and the Python judge (canlib/e2echeck.py), on frames
+`canproto decode --json`) against cantools and the Python judge (suspension_inject.e2echeck), on frames
 that are mostly not valid: random bytes at random lengths 0-8 on every id of the DBC, random
 unknown standard ids, extended ids (those equal to a DBC id included), frames whose CRC is right
 but whose values are random, and valid frames with one bit, byte or length damaged.
@@ -22,10 +22,10 @@ import subprocess
 import cantools
 import pytest
 
-from canlib.dbc import DB, REPO_ROOT, e2e_spec
-from canlib.e2echeck import Checker
 from canlib.gen import random_grid_values
-from canlib.tools import binary
+from suspension_inject.dbc import DB, REPO_ROOT, e2e_spec
+from suspension_inject.e2echeck import Checker
+from suspension_inject.paths import binary
 
 FRAMES = int(os.environ.get("CANTEST_INVALID_DIFF_N", "60000"))
 KNOWN = {(m.frame_id, m.is_extended_frame): m for m in DB.messages}
