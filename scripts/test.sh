@@ -81,9 +81,13 @@ if [[ $VM_ONLY -eq 0 ]]; then
     run "cargo test --workspace" cargo test --workspace
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
     run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
-    # Every fuzz target for a bounded time over its seeds and crash regressions; a crash fails.
-    run "fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)" scripts/fuzz.sh --time "${FUZZ_TIME:-10}"
 fi
+# Every fuzz target for a bounded time over its seeds and crash regressions; a crash fails. In
+# the VM it runs while the steady-clock tier finishes (that tier keeps one core busy; this takes
+# the other), else here.
+FUZZ_NAME="fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)"
+fuzz_section() { run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}"; }
+[[ $VM_ONLY -eq 0 && ( $NO_VM -eq 1 || "${WHERE:-}" != vm ) ]] && fuzz_section
 
 if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
@@ -96,6 +100,7 @@ if [[ $NO_VM -eq 0 ]]; then
                   --deselect tests/python/vcan/test_vcan_basics.py::test_kernel_round_trip
                   --deselect tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip)
         CANTEST_RUN=default run "vcan tier ($WHERE)" tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}" "${DESELECT[@]}"
+        [[ $VM_ONLY -eq 0 ]] && fuzz_section
         section "$STEADY_NAME"
         wait "$STEADY_PID"
         rc=$?
