@@ -11,7 +11,7 @@ import dataclasses
 import math
 import cantools
 
-from .paths import REPO_ROOT, dbc_path
+from .paths import REPO_ROOT, dbc_path  # noqa: F401  (REPO_ROOT re-exported)
 
 DBC_PATH = dbc_path()
 
