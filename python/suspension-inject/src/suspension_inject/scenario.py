@@ -319,6 +319,9 @@ def _fault(t: _Table, index: int, nodes_started: tuple[str, ...]) -> Fault:
         if ids is not None and (not isinstance(ids, list) or not all(isinstance(x, int) and 0 <= x <= 0x7FF
                                                                       and not isinstance(x, bool) for x in ids)):
             t.fail("ids", ids, "a list of standard ids (integers 0..0x7FF)")
+        if t.has("messages"):
+            names = t.list_of_str("messages", (), choices=tuple(m.name for m in dbc.DB.messages))
+            ids = (ids or []) + [dbc.message(n).frame_id for n in names]
         p["ids"] = ids
         from .capture import read_log
 
