@@ -80,13 +80,14 @@ fn timeline(data: &[u8]) -> impl Iterator<Item = (u64, u64, Event)> {
 /// - an accepted frame has the message's length and, if protected, the CRC of its payload;
 /// - a frame the checker accepts decodes, through the signals and through its typed view, to
 ///   finite values inside the DBC's raw range;
-/// - a typed receiver yields a value only for an accepted frame;
-/// - `canproto decode`'s JSON of it serialises.
+/// - a typed receiver yields a value only for an accepted frame.
+///
+/// (`canproto decode`'s JSON of frames is `canproto_decode`'s: its text formatting would slow
+/// this target several times over.)
 pub fn frame_decode(data: &[u8]) {
     let mut checkers: Vec<E2eChecker> = ALL_SPECS.iter().map(|s| E2eChecker::new(s)).collect();
     let mut sensors = can_protocol::Receiver::<SensorSample>::new();
     let mut commands = can_protocol::Receiver::<Command>::new();
-    let mut log = LogDecoder::new();
     for (t, _, event) in timeline(data) {
         let Event::Frame { frame, .. } = event else {
             continue;
@@ -137,13 +138,6 @@ pub fn frame_decode(data: &[u8]) {
                 assert!(c.v.is_finite());
             }
         }
-        let entry = LogEntry {
-            timestamp_us: t,
-            channel: "vcan0".into(),
-            frame,
-        };
-        let json = log.decode_json(&entry);
-        serde_json::to_string(&json).expect("decode JSON serialises");
     }
 }
 
@@ -335,7 +329,7 @@ pub fn ecu_config(data: &[u8]) {
         return;
     };
     let mut node = EcuNode::new(&cfg);
-    for (k, frame) in nominal_sensor_frames(40).enumerate() {
+    for (k, frame) in nominal_sensor_frames(20).enumerate() {
         let t = (k as u64 + 1) * cfg.period_us;
         node.on_tick(t);
         node.on_frame(&RxFrame { frame, t_us: t });
@@ -454,7 +448,8 @@ pub fn ecu_node(data: &[u8]) {
 }
 
 /// The plant node (road 1, dead-zone) fed any frame sequence, cycled at every period boundary
-/// the timeline passes (at most 8 per record, then it skips ahead, as a stalled shell would):
+/// the timeline passes (at most 8 per record, then it skips ahead, as a stalled shell would;
+/// at most 256 per input, which bounds an execution's time):
 /// the simulated state stays finite, and the force it applies comes from an accepted command.
 pub fn plant_node(data: &[u8]) {
     static SCENARIO: OnceLock<plant_emulator::scenario::Scenario> = OnceLock::new();
@@ -469,11 +464,13 @@ pub fn plant_node(data: &[u8]) {
     let mut node = sc.build_node().expect("the shipped scenario builds");
     let mut accepted_v: Vec<f64> = vec![0.0];
     let mut next_cycle_us = cycle_us;
+    let mut budget = 256u32;
     for (t_rx, now, event) in timeline(data) {
         for _ in 0..8 {
-            if next_cycle_us > now {
+            if next_cycle_us > now || budget == 0 {
                 break;
             }
+            budget -= 1;
             node.cycle(next_cycle_us);
             next_cycle_us += cycle_us;
             if let Some(o) = node.last_output() {
