@@ -64,6 +64,22 @@ def restarted_on_bus(an: Analysis, t_stop: float) -> float | None:
     return starts[0] if starts else None
 
 
+def recovered(rec_ms: float | None, recover_s: float) -> Check:
+    """ACTIVE again within recover_s after the fault ended (rec_ms: when it was, None: never)."""
+    ok = rec_ms is not None and rec_ms <= recover_s * 1e3
+    return Check(ok, f"ACTIVE {rec_ms:.0f} ms after the fault" if rec_ms is not None else "not ACTIVE again",
+                 "" if ok else f"ECU not ACTIVE within {recover_s} s after the fault ended")
+
+
+def exits(rig: Rig, allow_exit: dict | None) -> Check:
+    """No process crashed: every exit status 0, or one of allow_exit[node]."""
+    allow_exit = allow_exit or {}
+    bad = [f"{name} exit status {rc}" for name, codes in rig.exits.items() for rc in codes
+           if rc != 0 and rc not in allow_exit.get(name, ())]
+    seen = ", ".join(f"{n} {codes}" for n, codes in rig.exits.items() if codes) or "none"
+    return Check(not bad, f"exit statuses: {seen}", "; ".join(bad))
+
+
 def issue6(rig: Rig, an: Analysis, t0: float, t1: float, *, recover_s: float = 3.0,
            allow_exit: dict | None = None, detect_before: float | None = None) -> tuple[dict, dict[str, Check]]:
     """The common criteria over the fault window [t0, t1]: (fields for the fault-matrix row,
@@ -108,9 +124,7 @@ def issue6(rig: Rig, an: Analysis, t0: float, t1: float, *, recover_s: float = 3
     t_clean = next((t for t in an.valid_sensor_times() if t > t1), None)
     t_act = an.ecu_active_after(t1) if t_clean is not None else None
     rec_ms = (t_act - t1) * 1e3 if t_act is not None else None
-    ok = t_act is not None and t_act - t1 <= recover_s
-    checks["recovered"] = Check(ok, f"ACTIVE {rec_ms:.0f} ms after the fault" if rec_ms is not None else "not ACTIVE again",
-                                "" if ok else f"ECU not ACTIVE within {recover_s} s after the fault ended")
+    checks["recovered"] = recovered(rec_ms, recover_s)
     # the plant's zero force when commands stop: the last command that reached the plant before
     # its first CMD_TIMEOUT status
     timed_out = lambda s: s["PlantState"] == PLANT_STATE["CMD_TIMEOUT"] or s["FlagCmdTimeout"]  # noqa: E731
@@ -138,12 +152,7 @@ def issue6(rig: Rig, an: Analysis, t0: float, t1: float, *, recover_s: float = 3
         ok = plant_ms / 1e3 <= bound + 1e-9
         checks["plant_timeout"] = Check(ok, f"plant CMD_TIMEOUT after {what}",
                                         "" if ok else f"plant CMD_TIMEOUT after {what} > {bound * 1e3:.0f}")
-    # no crash
-    allow_exit = allow_exit or {}
-    bad_exits = [f"{name} exit status {rc}" for name, codes in rig.exits.items() for rc in codes
-                 if rc != 0 and rc not in allow_exit.get(name, ())]
-    exits = ", ".join(f"{n} {codes}" for n, codes in rig.exits.items() if codes) or "none"
-    checks["exits"] = Check(not bad_exits, f"exit statuses: {exits}", "; ".join(bad_exits))
+    checks["exits"] = exits(rig, allow_exit)
     rejected = an.rejected_between(t0 - 0.05, t1 + 0.3)
     # diagnostics: the longest time no node sent anything around the fault (the emulated VM
     # standing still), the ECU's own count of overrun cycles (EcuStats)

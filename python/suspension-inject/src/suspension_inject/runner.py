@@ -262,24 +262,33 @@ def evaluate(sc: Scenario, rig: Rig, an: Analysis, runs: list[FaultRun], t_zero:
     outcomes, row, cache6, cache18 = [], {}, {}, {}
 
     def issue6(e: Expect):
+        """The common criteria over the expectation's window, computed once per window."""
         t0, t1, chosen = _window(runs, e, t_zero)
-        recover_s = e.params.get("within_s", 3.0) if e.kind == "recovered" else 3.0
-        allow = {n: tuple(-getattr(signal, s) for s in sigs)
-                 for n, sigs in e.params.get("allow_exit", {}).items()} if e.kind == "no_crash" else None
         restarts = [r.t1 for r in chosen if r.fault.kind == "restart" and r.fault.params["node"] == "ecu"]
-        key = (t0, t1, recover_s, json.dumps(allow, sort_keys=True))
-        if key not in cache6:
-            cache6[key] = criteria.issue6(rig, an, t0, t1, recover_s=recover_s, allow_exit=allow,
-                                          detect_before=min(restarts) if restarts else None)
-        return cache6[key]
+        if (t0, t1) not in cache6:
+            cache6[(t0, t1)] = criteria.issue6(rig, an, t0, t1, detect_before=min(restarts) if restarts else None)
+        r6, checks = cache6[(t0, t1)]
+        checks = dict(checks)
+        if e.kind == "recovered":
+            checks["recovered"] = criteria.recovered(r6["recovery_ms"], e.params["within_s"])
+        if e.kind == "no_crash":
+            allow = {n: tuple(-getattr(signal, s) for s in sigs) for n, sigs in e.params["allow_exit"].items()}
+            checks["exits"] = criteria.exits(rig, allow)
+        return r6, checks
 
-    def issue18(e: Expect, reason="NONE", flags=()):
+    # issue 18's criteria once per window, with the reason a safety_reason expectation names
+    reasons = {}
+    for e in sc.expects:
+        if e.kind == "safety_reason":
+            reasons[_window(runs, e, t_zero)[:2]] = (e.params["reason"], tuple(e.params["flags"]))
+
+    def issue18(e: Expect):
         t0, t1, chosen = _window(runs, e, t_zero)
         foreign, (f0, f1) = _foreign_window(an, t0, t1, chosen)
-        key = (f0, f1, reason, tuple(flags))
-        if key not in cache18:
-            cache18[key] = criteria.issue18(an, f0, f1, reason, tuple(flags), foreign)
-        return cache18[key]
+        if (f0, f1) not in cache18:
+            reason, flags = reasons.get((t0, t1), ("NONE", ()))
+            cache18[(f0, f1)] = criteria.issue18(an, f0, f1, reason, flags, foreign)
+        return cache18[(f0, f1)]
 
     for e in sc.expects:
         t0, t1, chosen = _window(runs, e, t_zero)
@@ -293,7 +302,7 @@ def evaluate(sc: Scenario, rig: Rig, an: Analysis, runs: list[FaultRun], t_zero:
                     ok, problem = False, f"detected after {r6['detection_ms']:.1f} ms > {e.params['within_ms']} ms"
             outcomes.append(Outcome(e, ok, measured, problem))
         elif e.kind in ISSUE18:
-            r18, checks = issue18(e, e.params.get("reason", "NONE"), e.params.get("flags", ()))
+            r18, checks = issue18(e)
             if e.kind == "safety_reason":
                 row.update(r18)
             c = checks[ISSUE18[e.kind]]
@@ -361,8 +370,7 @@ def _metric(e, rig, an, runs, chosen, t0, t1, issue6, issue18) -> Outcome:
         value = (t_safe - f0) * 1e3 if t_safe is not None else None
         why = "" if value is not None else "no SAFE after the fault's start"
     elif name == "true_rms_mps2":
-        _r, checks = issue18(e)
-        r18 = _r
+        r18, checks = issue18(e)
         value = r18["true_rms_mps2"]
         why = "" if value is not None else checks["true_rms"].problem
     elif name in ("reaction_p50_us", "reaction_p99_us"):
