@@ -89,11 +89,15 @@ def write(res: RunResult, plots: bool = True) -> Path:
                      f"{_cell(o.problem)} |")
     if not res.outcomes:
         lines.append("| | (not evaluated) | | |")
-    lines += ["", "## Timeline", "", "| # | fault | starts [s] | window [ms] | note |", "| --- | --- | --- | --- | --- |"]
+    lines += ["", "## Timeline", "", "| # | fault | scheduled | started [s from fault 1] | window [ms] | note |",
+              "| --- | --- | --- | --- | --- | --- |"]
     t_first = min((r.t_start for r in res.faults), default=None)
     for r in res.faults:
         win = f"{(r.t1 - r.t0) * 1e3:.1f}" if r.t0 is not None and r.t1 is not None else "-"
-        lines.append(f"| {r.fault.index} | {_cell(r.fault.label)} | {r.t_start - t_first:.3f} | {win} | {_cell(r.note)} |")
+        f = r.fault
+        when = (f"at {f.at_s:g} s" if f.at_s is not None
+                else f"{f.after_previous_s:g} s after fault {f.index - 1}" if f.after_previous_s is not None else "-")
+        lines.append(f"| {f.index} | {_cell(f.label)} | {when} | {r.t_start - t_first:.3f} | {win} | {_cell(r.note)} |")
     if plots and res.analysis is not None and res.faults and all(r.t0 is not None and r.t1 is not None for r in res.faults):
         lines += ["", "## Fault windows", "",
                   "Sensor position (sent and received), command v, ECU state and the E2E verdict of each sensor "
