@@ -449,8 +449,8 @@ pub fn ecu_node(data: &[u8]) {
 
 /// The plant node (road 1, dead-zone) fed any frame sequence, cycled at every period boundary
 /// the timeline passes (at most 8 per record, then it skips ahead, as a stalled shell would;
-/// at most 256 per input, which bounds an execution's time):
-/// the simulated state stays finite, and the force it applies comes from an accepted command.
+/// at most 128 per input, which bounds an execution's time; 256 ran at half the executions per
+/// second and reached no more edges, 64 lost some): the simulated state stays finite, and the force it applies comes from an accepted command.
 pub fn plant_node(data: &[u8]) {
     static SCENARIO: OnceLock<plant_emulator::scenario::Scenario> = OnceLock::new();
     let sc = SCENARIO.get_or_init(|| {
@@ -464,7 +464,7 @@ pub fn plant_node(data: &[u8]) {
     let mut node = sc.build_node().expect("the shipped scenario builds");
     let mut accepted_v: Vec<f64> = vec![0.0];
     let mut next_cycle_us = cycle_us;
-    let mut budget = 256u32;
+    let mut budget = 128u32;
     for (t_rx, now, event) in timeline(data) {
         for _ in 0..8 {
             if next_cycle_us > now || budget == 0 {
