@@ -19,22 +19,11 @@ import subprocess
 import can
 import pytest
 
-from suspension_inject.dbc import DB, REPO_ROOT, e2e_spec, message
+from suspension_inject.dbc import DB, e2e_spec, message
 from canlib.gen import candump_line, random_grid_values, random_physical_values
-from suspension_inject.paths import binary
 
 N = int(os.environ.get("CANTEST_CROSSCHECK_N", "10000"))
 MESSAGES = [m.name for m in DB.messages]
-
-
-@pytest.fixture(scope="module")
-def canproto():
-    exe = binary("canproto")
-    if exe is None and not (REPO_ROOT / "can-tools" / "src" / "bin" / "canproto.rs").exists():
-        pytest.skip("can-protocol has no canproto binary yet (can-protocol/src/bin/canproto.rs)")
-    if exe is None:
-        pytest.fail("canproto binary not built: cargo build --release -p can-tools --bin canproto")
-    return exe
 
 
 def _close(a: float, b: float, sig) -> bool:

@@ -14,23 +14,13 @@ import os
 import random
 import subprocess
 
-import pytest
 
-from suspension_inject.dbc import DB, REPO_ROOT, bit_range, e2e_spec, message, raw_range
+from suspension_inject.dbc import DB, bit_range, e2e_spec, message, raw_range
 from suspension_inject.e2echeck import Checker
-from suspension_inject.paths import binary
 
 FRAMES_PER_MESSAGE = int(os.environ.get("CANTEST_E2E_DIFF_N", "12000"))
 PROTECTED = [m.name for m in DB.messages if e2e_spec(m.name).protected]
 CHANNEL = "vcan0"
-
-
-@pytest.fixture(scope="module")
-def canproto():
-    exe = binary("canproto")
-    if exe is None:
-        pytest.fail("canproto binary not built: cargo build --release -p can-tools --bin canproto")
-    return exe
 
 
 class Sender:

@@ -20,24 +20,14 @@ import random
 import subprocess
 
 import cantools
-import pytest
 
 from canlib.gen import random_grid_values
 from suspension_inject.dbc import DB, REPO_ROOT, e2e_spec
 from suspension_inject.e2echeck import Checker
-from suspension_inject.paths import binary
 
 FRAMES = int(os.environ.get("CANTEST_INVALID_DIFF_N", "60000"))
 KNOWN = {(m.frame_id, m.is_extended_frame): m for m in DB.messages}
 UNKNOWN_IDS = [i for i in range(0x800) if (i, False) not in KNOWN]
-
-
-@pytest.fixture(scope="module")
-def canproto():
-    exe = binary("canproto")
-    if exe is None:
-        pytest.fail("canproto binary not built: cargo build --release -p can-tools --bin canproto")
-    return exe
 
 
 def _line(t_us: int, can_id: int, extended: bool, data: bytes) -> str:
