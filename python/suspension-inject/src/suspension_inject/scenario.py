@@ -159,7 +159,7 @@ class _Table:
             return default
         p = (self.file.parent / v).resolve()
         if not p.is_file():
-            self.fail(k, v, f"a file (relative to {self.file.parent}; {p} does not exist)")
+            self.fail(k, v, f"a file (relative to the scenario file, {self.file.parent.resolve()}; {p} does not exist)")
         return p
 
     def list_of_str(self, k, default=(), choices=None):
