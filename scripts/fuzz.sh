@@ -48,6 +48,22 @@ if [[ $DOC -eq 1 ]]; then
         echo
         printf '%s\n' "${HEADER[@]}"
         cat "${rows[@]}"
+        echo
+        echo "A long run, one target: \`scripts/fuzz.sh --runs 10000000 --time 4200 TARGET\` (10^7 executions,"
+        echo "at most 70 minutes; the slowest target above, in executions per second, sets the time)."
+        echo
+        echo "## Crash regressions"
+        echo
+        echo "Inputs that once crashed a target, kept in \`fuzz/regressions/<target>/\` and run first by every"
+        echo "run (CI's included); each also has a unit test in the crate that was fixed (\`fuzz/README.md\`)."
+        echo
+        echo "| target | regression inputs |"
+        echo "| --- | ---: |"
+        for r in "${rows[@]}"; do
+            t="$(basename "$r" .row)"
+            n=$(find "fuzz/regressions/$t" -type f 2>/dev/null | wc -l)
+            echo "| $t | $n |"
+        done
     } >docs/FUZZING.md
     echo "fuzz: wrote docs/FUZZING.md (${#rows[@]} targets)"
     exit 0
