@@ -80,6 +80,8 @@ cargo run --quiet --release --manifest-path fuzz/Cargo.toml --example write_seed
 t0=$SECONDS
 "${FUZZ[@]}" build --fuzz-dir fuzz -s none
 BUILD_S=$((SECONDS - t0))
+# the commit the targets were built from (a long run outlives later commits)
+REV="$(git rev-parse --short HEAD)$(git diff --quiet -- fuzz ':!fuzz/corpus' || echo '+changes')"
 
 rows=(); crashed=0; total_s=0
 for t in "${TARGETS[@]}"; do
@@ -107,7 +109,7 @@ for t in "${TARGETS[@]}"; do
         { ls -t "fuzz/artifacts/$t"/* 2>/dev/null || true; } | head -1 | sed 's/^/fuzz: crash input: /' >&2
     fi
     row="$(printf '| %s | %s | %s | %s | %s | %s s | %s | %s | %s |' "$t" "$execs" "$eps" "$cov" "$corpus" \
-        "$dt" "$status" "$(git rev-parse --short HEAD)$(git diff --quiet -- fuzz ':!fuzz/corpus' || echo '+changes')" "$(date -u +%Y-%m-%d)")"
+        "$dt" "$status" "$REV" "$(date -u +%Y-%m-%d)")"
     echo "$row" >"$OUT/$t.row"
     rows+=("$row")
     echo "fuzz: $t: $execs executions in ${dt} s ($eps/s), coverage $cov edges, corpus $corpus, $status"
