@@ -449,9 +449,9 @@ pub fn ecu_node(data: &[u8]) {
 
 /// The plant node (road 1, dead-zone) fed any frame sequence, cycled at every period boundary
 /// the timeline passes (at most 8 per record, then it skips ahead, as a stalled shell would;
-/// at most 128 per input, which bounds an execution's time; 256 ran at half the executions per
-/// second and reached no more edges, 64 lost some): the simulated state stays finite, and the
-/// force it applies comes from an accepted command.
+/// at most 128 per input, more than the node's longest period (UnsprungMonitor's), which bounds
+/// an execution's time): the simulated state stays finite, and the force it applies comes from
+/// an accepted command.
 pub fn plant_node(data: &[u8]) {
     static SCENARIO: OnceLock<plant_emulator::scenario::Scenario> = OnceLock::new();
     let sc = SCENARIO.get_or_init(|| {

@@ -19,8 +19,7 @@ SCHED_FIFO priority is set; the scenarios' ecu_config_tuning = "test-tier",
 suspension_inject.rig.ecu_config). In the default two-vCPU VM, and natively unless
 CANTEST_TIMING=realtime is set, the plant runs in lockstep (tests/python/scenarios/vcan-faults.toml)
 and the ECU's frame age and missed-cycle slack are raised: that VM's guest clock runs on through
-multi-ms emulator stalls (tests/vm/stall-probe.sh measures them), and 14-17 of the 18 faults
-passed per run there.
+multi-ms emulator stalls (tests/vm/stall-probe.sh measures them).
 """
 
 from __future__ import annotations
@@ -75,8 +74,10 @@ def test_fault_scenario(artifact_dir, path):
     res = runner.run(sc, artifact_dir)
     record_fault(res.row)
     report.write(res, plots=False)
-    (artifact_dir / "verdict.txt").write_text("\n".join(f"{o.expect.kind}: {o.problem}" for o in res.outcomes
-                                                       if not o.passed) + (res.error or "") or "pass")
+    problems = [f"{o.expect.kind}: {o.problem}" for o in res.outcomes if not o.passed]
+    if res.error:
+        problems.append(res.error)
+    (artifact_dir / "verdict.txt").write_text("\n".join(problems) or "pass")
     assert res.passed, res.row["note"]
 
 

@@ -13,6 +13,15 @@ VERDICT_ROWS = ("accepted", "ok (recovering)", "repeated", "counter_jump", "crc_
 MARGIN_BEFORE_S, MARGIN_AFTER_S = 0.05, 0.3
 
 
+def _scheduled(f) -> str:
+    """When the scenario file schedules fault f."""
+    if f.at_s is not None:
+        return f"at {f.at_s:g} s"
+    if f.after_previous_s is not None:
+        return f"{f.after_previous_s:g} s after fault {f.index - 1}"
+    return "-"
+
+
 def _plot_window(res: RunResult, t0: float, t1: float, title: str, path: Path):
     import matplotlib
 
@@ -95,9 +104,8 @@ def write(res: RunResult, plots: bool = True) -> Path:
     for r in res.faults:
         win = f"{(r.t1 - r.t0) * 1e3:.1f}" if r.t0 is not None and r.t1 is not None else "-"
         f = r.fault
-        when = (f"at {f.at_s:g} s" if f.at_s is not None
-                else f"{f.after_previous_s:g} s after fault {f.index - 1}" if f.after_previous_s is not None else "-")
-        lines.append(f"| {f.index} | {_cell(f.label)} | {when} | {r.t_start - t_first:.3f} | {win} | {_cell(r.note)} |")
+        lines.append(f"| {f.index} | {_cell(f.label)} | {_scheduled(f)} | {r.t_start - t_first:.3f} | {win} | "
+                     f"{_cell(r.note)} |")
     if plots and res.analysis is not None and res.faults and all(r.t0 is not None and r.t1 is not None for r in res.faults):
         lines += ["", "## Fault windows", "",
                   "Sensor position (sent and received), command v, ECU state and the E2E verdict of each sensor "
