@@ -21,6 +21,8 @@ echo "$t0 $t1" | awk '{printf "%.2f\n", $2 - $1}' > "$W/tables.secs"
 "$S" sweep > "$W/sweep.txt" 2>/dev/null
 "$S" sweep --full > "$W/sweep-full.txt" 2>/dev/null
 "$S" sweep --full --accel-noise 0 2>/dev/null | tail -1 > "$W/sweep-full-quiet.txt"
+"$S" sweep --full --ecu-preset car-production > "$W/sweep-full-production.txt" 2>/dev/null
+"$S" sensors > "$W/sensors.txt" 2>/dev/null
 "$S" faults > "$W/faults.txt" 2>/dev/null
 for d in 0 3e-4 1e-3 2e-3; do "$S" run --accel-noise "$d" --json > "$W/noise-$d.json"; done
 for a in dead-zone hysteresis; do
@@ -82,6 +84,11 @@ SWEEP_ROW = re.compile(r"^(.*?)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(-?[\d.]+)\s+([\
 sweep_cells = [(m.group(1).strip(), ["", *m.groups()[1:7], m.group(8).split()[-1]])
                for m in (SWEEP_ROW.match(l) for l in sweep) if m]
 acc = [float(v[4]) for _, v in sweep_cells if v[-1] != "-"]
+def worst_cell(name):
+    rows = [(float(m.group(5)), m.group(1).strip(), m.group(2))
+            for m in (SWEEP_ROW.match(l) for l in rd(name).splitlines()[1:]) if m]
+    return min(rows)
+worst_car, worst_prod = worst_cell("sweep-full.txt"), worst_cell("sweep-full-production.txt")
 max_rsd = max([abs(r[5]) for t in T.values() for k, r in t.items() if "ratio" not in k and r[5] is not None]
               + [float(v[5]) for _, v in sweep_cells])
 max_rtf = max([abs(r[6]) for t in T.values() for k, r in t.items() if "ratio" not in k and r[6] is not None]
@@ -122,6 +129,8 @@ p(f"| stack, default sensors, road 1 cut | dead-zone {cut(t2, 'Dead-zone'):.1f} 
 p(f"| stack, paper road 2 cut | dead-zone {cut(t3, 'Dead-zone'):.1f} %, hysteresis {cut(t3, 'Hysteresis'):.1f} % | goal 85 % | `tables` |")
 p(f"| largest \\|RSD\\| / peak RTF, every table row and sweep cell | {max_rsd:.4f} / {max_rtf:.4f} | < 1 | `tables`, `sweep` |")
 p(f"| sweep, parameters unchanged (acceptance cells) | {min(acc):.1f} % to {max(acc):.1f} % | 85 % | `sweep` |")
+p(f"| `sweep --full`, worst cell against passive | `car` {worst_car[0]:.1f} % ({worst_car[1]}, {worst_car[2]}); "
+  f"`car-production` {worst_prod[0]:.1f} % ({worst_prod[1]}, {worst_prod[2]}) | goal > 0 % | `sweep --full [--ecu-preset car-production]` |")
 p(f"| speed, 15 s road 1, lockstep, in-process bus (wall clock) | {speed.group(2)}x real time ({speed.group(1)} s) | 200x | `run` |")
 p(f"| `tables` runtime (wall clock) | {float(rd('tables.secs')):.2f} s | 1 min | `tables` |")
 p(f"| Table 5 (simulated bench), hysteresis cut | {rig['Hysteresis LDO-SMC']:.1f} % | 90 % | `tables --rig` |")
@@ -168,7 +177,7 @@ PY
   echo
   echo '## The full grid: `cargo run --release -- sweep --full`'
   echo
-  echo 'ISO A-C at 10-30 m/s, hysteresis shapes, accelerometer noise, 0.5 and 2 ms periods; the'
+  echo 'ISO A-D at 10-30 m/s, hysteresis shapes, accelerometer noise, 0.5 and 2 ms periods; the'
   echo 'controller is never retuned.'
   echo
   echo '```'
@@ -179,6 +188,25 @@ PY
   echo
   echo '```'
   cat "$W/sweep-full-quiet.txt"
+  echo '```'
+  echo
+  echo '## The production observer: `cargo run --release -- sweep --full --ecu-preset car-production`'
+  echo
+  echo 'The same grid with `ecu/config/car-production.toml`: the internal-model observer'"'"'s severity'
+  echo 'schedule on (`ecu/docs/never-worse-than-passive.md`); the law and its gains unchanged.'
+  echo
+  echo '```'
+  cat "$W/sweep-full-production.txt"
+  echo '```'
+  echo
+  echo '## What a better accelerometer buys: `cargo run --release -- sensors`'
+  echo
+  echo 'Body accelerometer plus encoder (the DBC'"'"'s set), the accelerometer at two datasheet classes, the'
+  echo 'ECU told the part'"'"'s noise density; `car` and `car-production` observers; passive with the'
+  echo 'dead-zone actuator. A wheel accelerometer and a ride-height sensor are not modelled yet.'
+  echo
+  echo '```'
+  cat "$W/sensors.txt"
   echo '```'
   echo
   echo '## Safety fault matrix in process: `cargo run --release -- faults`'

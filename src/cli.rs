@@ -21,8 +21,18 @@ pub enum Command {
     Tables(TablesArgs),
     /// Robustness runs over a grid, the controller never retuned.
     Sweep(SweepArgs),
+    /// Sensor-set study: each accelerometer class on every road, the ECU told its noise.
+    Sensors(SensorsArgs),
     /// The safety fault matrix in process: sensor faults E2E cannot see, a second sender.
     Faults(FaultsArgs),
+}
+
+/// `sensors` options.
+#[derive(Debug, clap::Args)]
+pub struct SensorsArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `faults` options.
@@ -240,6 +250,10 @@ pub struct SweepArgs {
     /// Only the acceptance grid of issue 5 (default), or the full grid.
     #[arg(long)]
     pub full: bool,
+    /// ECU configuration preset: `car` (the paper's tables) or `car-production` (the
+    /// observer's severity schedule on); the grid's own changes (period, lead) apply on top.
+    #[arg(long, default_value = "car")]
+    pub ecu_preset: String,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

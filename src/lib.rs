@@ -9,6 +9,7 @@ pub mod harness;
 pub mod plot;
 pub mod report;
 pub mod safety_matrix;
+pub mod sensor_study;
 pub mod spec;
 pub mod sweep;
 pub mod table5;

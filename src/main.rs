@@ -18,6 +18,7 @@ fn main() {
         Command::Run(a) => cmd_run(&a),
         Command::Tables(a) => cmd_tables(&a),
         Command::Sweep(a) => cmd_sweep(&a),
+        Command::Sensors(a) => cmd_sensors(&a),
         Command::Faults(a) => cmd_faults(&a),
     };
     if let Err(e) = r {
@@ -213,9 +214,26 @@ fn cmd_faults(a: &FaultsArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_sensors(a: &suspension::cli::SensorsArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let rows = suspension::sensor_study::run_study(1)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&rows)?);
+    } else {
+        print!("{}", suspension::sensor_study::render(&rows));
+    }
+    eprintln!(
+        "sensors: {} rows in {:.1} s",
+        rows.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 fn cmd_sweep(a: &SweepArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
-    let cells = sweep::run_sweep(a.full, a.accel_noise, 1)?;
+    let ecu = ecu::config::EcuConfig::validated_preset(&a.ecu_preset)?;
+    let cells = sweep::run_sweep(a.full, a.accel_noise, 1, &ecu)?;
     if a.json {
         println!("{}", serde_json::to_string(&cells)?);
     } else {

@@ -118,7 +118,10 @@ fn grid(full: bool) -> Vec<CellDef> {
     ];
     if full {
         for v in [10.0, 20.0, 30.0] {
-            for class in ['A', 'B', 'C'] {
+            for class in ['A', 'B', 'C', 'D'] {
+                if class == 'D' && v > 10.0 {
+                    continue; // ISO D at 20 and 30 m/s are acceptance cells above
+                }
                 cells.push(def(
                     &format!("ISO {class} (cal. as road 2), {v} m/s"),
                     false,
@@ -182,8 +185,14 @@ fn scale_suspension(s: &mut RunSpec, f: f64) {
     s.params.b_snl_n_s2_per_m2 *= f;
 }
 
-/// Run the grid (all cores), returning one row per (cell, actuator).
-pub fn run_sweep(full: bool, accel_noise: f64, seed: u64) -> Result<Vec<Cell>> {
+/// Run the grid (all cores), returning one row per (cell, actuator), with the ECU configured
+/// as `ecu` (the car preset's gains; `car-production` for the production observer).
+pub fn run_sweep(
+    full: bool,
+    accel_noise: f64,
+    seed: u64,
+    ecu: &ecu::config::EcuConfig,
+) -> Result<Vec<Cell>> {
     let defs = grid(full);
     let mut jobs = Vec::new();
     for (i, d) in defs.iter().enumerate() {
@@ -200,6 +209,7 @@ pub fn run_sweep(full: bool, accel_noise: f64, seed: u64) -> Result<Vec<Cell>> {
                 actuator: *act,
             };
             let mut s = case_spec(&case, d.road, PathChoice::Stack, seed)?;
+            s.ecu = *ecu;
             s.sensors.accel_noise_density = accel_noise;
             (d.modify)(&mut s);
             Ok(s)

@@ -166,7 +166,7 @@ fn stack_with_default_sensors_cuts_road1_by_93_5pct_road2_by_79_5pct_and_keeps_r
 }
 
 fn robustness_cells(select: impl Fn(&sweep::Cell) -> bool) {
-    let cells = sweep::run_sweep(false, 1e-3, 1).expect("sweep");
+    let cells = sweep::run_sweep(false, 1e-3, 1, &ecu::config::EcuConfig::car()).expect("sweep");
     let table = sweep::render(&cells);
     let mut checked = 0;
     for c in cells.iter().filter(|c| c.acceptance && select(c)) {
@@ -199,4 +199,55 @@ fn robustness_plant_and_actuator_variations_keep_85pct_cut_with_unchanged_parame
 #[test]
 fn robustness_iso_class_d_keeps_85pct_cut_with_unchanged_parameters() {
     robustness_cells(|c| c.name.starts_with("ISO class D"));
+}
+
+/// Issue 16's "never worse than passive": with the production observer (`car-production`:
+/// the internal model's severity schedule on), every cell of `sweep --full` (ISO A-D at
+/// 10-30 m/s, every actuator variant, the parameter variations, accelerometer noise, 0.5 and
+/// 2 ms periods) beats passive. Worst cell ISO A at 10 m/s, dead-zone: 14.4 % (goal > 0 %;
+/// the `car` preset, which reproduces the tables, reaches -21.6 % there). Floor 12 %.
+#[test]
+fn production_preset_beats_passive_in_every_full_sweep_cell() {
+    let ecu = ecu::config::EcuConfig::validated_preset("car-production").expect("preset");
+    let cells = sweep::run_sweep(true, 1e-3, 1, &ecu).expect("sweep");
+    let table = sweep::render(&cells);
+    assert!(cells.len() >= 47, "{table}");
+    for c in &cells {
+        assert!(
+            c.cut_pct >= 12.0,
+            "{} {}: {:.1} %\n{table}",
+            c.name,
+            c.actuator,
+            c.cut_pct
+        );
+        assert!(
+            c.max_abs_rsd < 1.0 && c.peak_rtf < 1.0,
+            "{} {}\n{table}",
+            c.name,
+            c.actuator
+        );
+        assert_eq!(c.final_mode, "ACTIVE", "{} {}", c.name, c.actuator);
+    }
+}
+
+/// Issue 16's sensor-set study: with a 25 ug/sqrt(Hz) accelerometer (ADXL355 class) and the
+/// ECU told its noise, the cut goals of default sensors (road 1 >= 95 %, paper road 2 >= 85 %)
+/// are met; the default 100 ug/sqrt(Hz) part misses them (asserted in `tables`' tests).
+/// Measured: road 1 97.6 % (car) / 97.8 % (car-production), paper road 2 90.9 % / 90.5 %
+/// (dead-zone); floors 97 % and 90 %.
+#[test]
+fn adxl355_class_accelerometer_meets_the_road_1_and_road_2_cut_goals() {
+    let rows = suspension::sensor_study::run_study(1).expect("study");
+    let table = suspension::sensor_study::render(&rows);
+    let adxl = suspension::sensor_study::PARTS[1].name;
+    for r in rows.iter().filter(|r| r.part == adxl) {
+        let floor = match r.road.as_str() {
+            "road 1 (bump-dip)" => 97.0,
+            "paper road 2" => 90.0,
+            _ => 0.0, // every other road: better than passive
+        };
+        for cut in r.cut_pct {
+            assert!(cut > floor, "{} {}: {cut:.1} %\n{table}", r.road, r.preset);
+        }
+    }
 }

@@ -87,13 +87,15 @@ fn a_second_sender_is_named_as_such() {
 
 #[test]
 fn the_sweep_raises_no_false_alarm() {
-    let cells = suspension::sweep::run_sweep(true, 1e-3, 1).expect("sweep");
+    let cells =
+        suspension::sweep::run_sweep(true, 1e-3, 1, &ecu::config::EcuConfig::car()).expect("sweep");
     let alarms: Vec<_> = cells
         .iter()
         .filter(|c| c.safety_alarms > 0)
         .map(|c| format!("{} {}: {}", c.name, c.actuator, c.safety_alarms))
         .collect();
     assert!(alarms.is_empty(), "false alarms: {alarms:?}");
-    let quiet = suspension::sweep::run_sweep(true, 0.0, 1).expect("noise-free sweep");
+    let quiet = suspension::sweep::run_sweep(true, 0.0, 1, &ecu::config::EcuConfig::car())
+        .expect("noise-free sweep");
     assert!(quiet.iter().all(|c| c.safety_alarms == 0));
 }

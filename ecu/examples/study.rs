@@ -119,6 +119,7 @@ fn main() {
                         aa,
                         1e-4,
                     ),
+                schedule: None,
             }),
     );
     if get("est", "") == "ideal" {

@@ -190,7 +190,31 @@ pub struct InternalModel {
     pub q_drift: f64,
     /// Measurement-noise variance per sample [(m/s^2)^2].
     pub r: f64,
+    /// Severity schedule of `q_hop` and `q_drift` (none: fixed at the values above).
+    pub schedule: Option<SeveritySchedule>,
 }
+
+/// Severity schedule of the internal model (a production option; the tables' configuration
+/// leaves it off): the driving-noise intensities follow the road, so a smooth road gets a
+/// narrow filter that passes little accelerometer noise into eq (29), and a rough one a wide
+/// filter that follows it. The road's severity is the power of the measured d1 (eq 23) in a
+/// band-pass at the wheel hop, less the part of the accelerometer's stated noise that the band
+/// passes, averaged over `time_constant_s`. The oscillator of intensity `q` has variance
+/// `q / (4 zeta w_h^3)`; matched to that band power, `q = 4 zeta w_h^3 P`, and both
+/// intensities are scaled by `q / q_hop`. The gains for `q` between `q_min` and `q_max`
+/// (log-spaced, [`SCHEDULE_LEVELS`] levels) are solved at construction and interpolated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeveritySchedule {
+    /// Lowest oscillator intensity [(m/s^4)^2/Hz] (smoothest road).
+    pub q_min: f64,
+    /// Highest oscillator intensity [(m/s^4)^2/Hz].
+    pub q_max: f64,
+    /// Averaging time constant of the band power [s].
+    pub time_constant_s: f64,
+}
+
+/// Number of gain levels of a [`SeveritySchedule`] (solved once, at construction).
+pub const SCHEDULE_LEVELS: usize = 16;
 
 impl InternalModel {
     /// Measurement variance of a white accelerometer noise `density` [(m/s^2)/sqrt(Hz)] seen
@@ -210,6 +234,7 @@ impl Default for InternalModel {
             q_hop: 1e4,
             q_drift: 1e4,
             r: Self::accel_variance(1e-3, 500.0, 1e-4),
+            schedule: None,
         }
     }
 }
@@ -222,11 +247,128 @@ type V4 = nalgebra::SVector<f64, 4>;
 struct ImFilter {
     model: InternalModel,
     f: M4,
+    /// The gain in use (the fixed one, or the schedule's at the current severity).
     k: V4,
     /// Output row with the lead: `d1(t_k + lead) = out . x`.
     out_lead: V4,
     x: V4,
     pending: V4,
+    severity: Severity,
+}
+
+/// The severity schedule's state and its precomputed gains (see [`SeveritySchedule`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Severity {
+    on: bool,
+    /// Gains at `q_levels`.
+    gains: [V4; SCHEDULE_LEVELS],
+    ln_q_min: f64,
+    ln_q_step: f64,
+    /// Band-pass at the wheel hop (unit gain there): `y = b0 (u_k - u_{k-2}) - a1 y_{k-1} - a2 y_{k-2}`.
+    b0: f64,
+    a1: f64,
+    a2: f64,
+    /// Stated accelerometer noise variance after the band-pass [(m/s^2)^2].
+    noise_power: f64,
+    /// `4 zeta w_h^3`: band power to oscillator intensity.
+    power_to_q: f64,
+    /// EWMA weight per period.
+    alpha: f64,
+    /// Band-pass history (u_{k-1}, u_{k-2}, y_{k-1}, y_{k-2}) and averaged power, committed.
+    state: [f64; 5],
+    pending: [f64; 5],
+}
+
+impl Severity {
+    fn off() -> Self {
+        Self {
+            on: false,
+            gains: [V4::zeros(); SCHEDULE_LEVELS],
+            ln_q_min: 0.0,
+            ln_q_step: 0.0,
+            b0: 0.0,
+            a1: 0.0,
+            a2: 0.0,
+            noise_power: 0.0,
+            power_to_q: 0.0,
+            alpha: 0.0,
+            state: [0.0; 5],
+            pending: [0.0; 5],
+        }
+    }
+
+    /// Feeds one measured d1 into `pending`; returns the scheduled gain.
+    fn update(&mut self, d1: f64) -> V4 {
+        let [u1, u2, y1, y2, power] = self.state;
+        let y = self.b0 * (d1 - u2) - self.a1 * y1 - self.a2 * y2;
+        let power = power + self.alpha * (y * y - power);
+        self.pending = [d1, u1, y, y1, power];
+        self.gain(power)
+    }
+
+    /// The gain at averaged band power `power`, interpolated in log q between the levels.
+    fn gain(&self, power: f64) -> V4 {
+        let q = self.power_to_q * (power - self.noise_power).max(0.0);
+        let u = if q > 0.0 {
+            ((q.ln() - self.ln_q_min) / self.ln_q_step).clamp(0.0, (SCHEDULE_LEVELS - 1) as f64)
+        } else {
+            0.0
+        };
+        let i = (u as usize).min(SCHEDULE_LEVELS - 2);
+        let frac = u - i as f64;
+        self.gains[i] * (1.0 - frac) + self.gains[i + 1] * frac
+    }
+
+    /// The oscillator intensity the schedule uses now [(m/s^4)^2/Hz].
+    fn q_now(&self) -> f64 {
+        let q = self.power_to_q * (self.state[4] - self.noise_power).max(0.0);
+        q.clamp(
+            self.ln_q_min.exp(),
+            (self.ln_q_min + self.ln_q_step * (SCHEDULE_LEVELS - 1) as f64).exp(),
+        )
+    }
+}
+
+/// Discrete model (F, Q_d) of the internal model at intensities `q_hop`, `q_drift`.
+fn im_discrete(m: &InternalModel, q_hop: f64, q_drift: f64, dt: f64) -> (M4, M4, M4) {
+    let mut a = M4::zeros();
+    a[(0, 1)] = 1.0;
+    a[(2, 3)] = 1.0;
+    a[(3, 2)] = -m.hop_rad_s * m.hop_rad_s;
+    a[(3, 3)] = -2.0 * m.hop_damping * m.hop_rad_s;
+    let mut qc = M4::zeros();
+    qc[(1, 1)] = q_drift;
+    qc[(3, 3)] = q_hop;
+    // Van Loan: exp([[-A, Qc], [0, A^T]] dt) gives F and Q_d.
+    let mut vl = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+    vl.fixed_view_mut::<4, 4>(0, 0).copy_from(&(-a * dt));
+    vl.fixed_view_mut::<4, 4>(0, 4).copy_from(&(qc * dt));
+    vl.fixed_view_mut::<4, 4>(4, 4)
+        .copy_from(&(a.transpose() * dt));
+    let e = vl.exp();
+    let f: M4 = e.fixed_view::<4, 4>(4, 4).transpose();
+    let qd: M4 = f * e.fixed_view::<4, 4>(0, 4);
+    (a, f, (qd + qd.transpose()) * 0.5)
+}
+
+/// Steady-state Kalman gain of `(f, qd)` with measurement `d1 = c + o` of variance `r`.
+fn im_gain(f: &M4, qd: &M4, r: f64) -> V4 {
+    let h = V4::new(1.0, 0.0, 1.0, 0.0);
+    let mut p = *qd;
+    let mut k = V4::zeros();
+    for _ in 0..20_000 {
+        let pp = f * p * f.transpose() + qd;
+        let s = (h.transpose() * pp * h)[(0, 0)] + r;
+        let k_new = pp * h / s;
+        p = (M4::identity() - k_new * h.transpose()) * pp;
+        p = (p + p.transpose()) * 0.5;
+        let done = (k_new - k).amax() < 1e-14;
+        k = k_new;
+        if done {
+            break;
+        }
+    }
+    k
 }
 
 impl ImFilter {
@@ -238,43 +380,18 @@ impl ImFilter {
             out_lead: V4::zeros(),
             x: V4::zeros(),
             pending: V4::zeros(),
+            severity: Severity::off(),
         }
     }
     fn new(m: &InternalModel, dt: f64, lead: f64) -> Self {
-        let mut a = M4::zeros();
-        a[(0, 1)] = 1.0;
-        a[(2, 3)] = 1.0;
-        a[(3, 2)] = -m.hop_rad_s * m.hop_rad_s;
-        a[(3, 3)] = -2.0 * m.hop_damping * m.hop_rad_s;
-        let mut qc = M4::zeros();
-        qc[(1, 1)] = m.q_drift;
-        qc[(3, 3)] = m.q_hop;
-        // Van Loan: exp([[-A, Qc], [0, A^T]] dt) gives F and Q_d.
-        let mut vl = nalgebra::SMatrix::<f64, 8, 8>::zeros();
-        vl.fixed_view_mut::<4, 4>(0, 0).copy_from(&(-a * dt));
-        vl.fixed_view_mut::<4, 4>(0, 4).copy_from(&(qc * dt));
-        vl.fixed_view_mut::<4, 4>(4, 4)
-            .copy_from(&(a.transpose() * dt));
-        let e = vl.exp();
-        let f: M4 = e.fixed_view::<4, 4>(4, 4).transpose();
-        let qd: M4 = f * e.fixed_view::<4, 4>(0, 4);
-        let qd = (qd + qd.transpose()) * 0.5;
+        let (a, f, qd) = im_discrete(m, m.q_hop, m.q_drift, dt);
+        let k = im_gain(&f, &qd, m.r);
         let h = V4::new(1.0, 0.0, 1.0, 0.0);
-        let mut p = qd;
-        let mut k = V4::zeros();
-        for _ in 0..20_000 {
-            let pp = f * p * f.transpose() + qd;
-            let s = (h.transpose() * pp * h)[(0, 0)] + m.r;
-            let k_new = pp * h / s;
-            p = (M4::identity() - k_new * h.transpose()) * pp;
-            p = (p + p.transpose()) * 0.5;
-            let done = (k_new - k).amax() < 1e-14;
-            k = k_new;
-            if done {
-                break;
-            }
-        }
         let out_lead = ((a * lead).exp().transpose()) * h;
+        let severity = match m.schedule {
+            None => Severity::off(),
+            Some(sch) => Self::severity(m, &sch, dt),
+        };
         Self {
             model: *m,
             f,
@@ -282,6 +399,54 @@ impl ImFilter {
             out_lead,
             x: V4::zeros(),
             pending: V4::zeros(),
+            severity,
+        }
+    }
+
+    fn severity(m: &InternalModel, sch: &SeveritySchedule, dt: f64) -> Severity {
+        let ln_q_min = sch.q_min.ln();
+        let ln_q_step = (sch.q_max.ln() - ln_q_min) / (SCHEDULE_LEVELS - 1) as f64;
+        let drift_ratio = if m.q_hop > 0.0 {
+            m.q_drift / m.q_hop
+        } else {
+            1.0
+        };
+        let mut gains = [V4::zeros(); SCHEDULE_LEVELS];
+        for (i, g) in gains.iter_mut().enumerate() {
+            let q = (ln_q_min + ln_q_step * i as f64).exp();
+            let (_, f, qd) = im_discrete(m, q, q * drift_ratio, dt);
+            *g = im_gain(&f, &qd, m.r);
+        }
+        // Band-pass (RBJ constant 0 dB peak gain), centre w_h, Q = 1: the wheel-hop band.
+        let w0 = m.hop_rad_s * dt;
+        let alpha_bp = w0.sin() / 2.0;
+        let a0 = 1.0 + alpha_bp;
+        let (b0, a1, a2) = (alpha_bp / a0, -2.0 * w0.cos() / a0, (1.0 - alpha_bp) / a0);
+        // Noise gain: the sum of the squared impulse response.
+        let (mut y1, mut y2, mut sum) = (0.0f64, 0.0f64, 0.0f64);
+        for n in 0..200_000 {
+            let u = match n {
+                0 => 1.0,
+                2 => -1.0,
+                _ => 0.0,
+            };
+            let y = b0 * u - a1 * y1 - a2 * y2;
+            sum += y * y;
+            (y2, y1) = (y1, y);
+        }
+        Severity {
+            on: true,
+            gains,
+            ln_q_min,
+            ln_q_step,
+            b0,
+            a1,
+            a2,
+            noise_power: m.r * sum,
+            power_to_q: 4.0 * m.hop_damping * m.hop_rad_s.powi(3),
+            alpha: 1.0 - (-dt / sch.time_constant_s).exp(),
+            state: [0.0; 5],
+            pending: [0.0; 5],
         }
     }
 }
@@ -353,9 +518,28 @@ impl LdoSmc {
         self.rebuild_im()
     }
     /// Steady-state gain of the internal-model filter from the d1 innovation to
-    /// `[c, c', o, o']` (analysis and tests).
+    /// `[c, c', o, o']` (analysis and tests; with a schedule, the gain in use).
     pub fn internal_model_gain(&self) -> [f64; 4] {
         [self.im.k[0], self.im.k[1], self.im.k[2], self.im.k[3]]
+    }
+    /// The scheduled gains, lowest severity first (empty without a [`SeveritySchedule`]):
+    /// the stability check covers each.
+    pub fn internal_model_schedule(&self) -> &[nalgebra::SVector<f64, 4>] {
+        if self.im.severity.on {
+            &self.im.severity.gains
+        } else {
+            &[]
+        }
+    }
+    /// The oscillator intensity the severity schedule uses now [(m/s^4)^2/Hz] (`None`
+    /// without one).
+    pub fn scheduled_q(&self) -> Option<f64> {
+        self.im.severity.on.then(|| self.im.severity.q_now())
+    }
+    /// Uses gain `k` (stability analysis of each scheduled gain).
+    pub(crate) fn set_im_gain(&mut self, k: nalgebra::SVector<f64, 4>) {
+        self.im.k = k;
+        self.im.severity.on = false;
     }
     /// Discretises eq (33) (MeasuredAccel form) with `n` forward-Euler sub-steps instead of
     /// the exact exponential (`n = 0`), to show the exact form is the fine-step limit.
@@ -464,6 +648,9 @@ impl Controller for LdoSmc {
                 f.pending = match input.accel {
                     Some(a) => {
                         let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev);
+                        if f.severity.on {
+                            f.k = f.severity.update(d1);
+                        }
                         pred + f.k * (d1 - pred[0] - pred[2])
                     }
                     None => pred,
@@ -505,6 +692,7 @@ impl Controller for LdoSmc {
             ObserverForm::InternalModel => {
                 self.d1_hat = self.last.d1_hat;
                 self.im.x = self.im.pending;
+                self.im.severity.state = self.im.severity.pending;
             }
         }
         self.v_prev = v_applied;
@@ -522,6 +710,10 @@ impl Controller for LdoSmc {
         self.pending_rate = 0.0;
         self.im.x = V4::new(d1, 0.0, 0.0, 0.0);
         self.im.pending = self.im.x;
+        // The band-pass restarts at this d1; the averaged severity is kept (same road).
+        let sev = &mut self.im.severity;
+        sev.state = [d1, d1, 0.0, 0.0, sev.state[4]];
+        sev.pending = sev.state;
         self.p = d1 - pr.w * sigma;
         self.v_prev = 0.0;
         self.last = ControlOutput {
@@ -803,7 +995,76 @@ mod tests {
             q_hop: 200.0,
             q_drift: 200.0,
             r: InternalModel::accel_variance(1e-3, 500.0, 1e-4),
+            schedule: None,
         })
+    }
+
+    fn scheduled(pr: LdoSmcParams) -> LdoSmc {
+        LdoSmc::new(pr, ObserverForm::InternalModel, 1e-3).with_internal_model(InternalModel {
+            hop_rad_s: 56.7,
+            hop_damping: 0.03,
+            q_hop: 200.0,
+            q_drift: 200.0,
+            r: InternalModel::accel_variance(1e-3, 500.0, 1e-4),
+            schedule: Some(SeveritySchedule {
+                q_min: 1.0,
+                q_max: 400.0,
+                time_constant_s: 1.0,
+            }),
+        })
+    }
+
+    /// Measured d1 = `d1(t)` plus white noise of the stated variance, on a held body.
+    fn scheduled_q_after(d1: impl Fn(f64) -> f64, seconds: f64) -> f64 {
+        let mut c = scheduled(LdoSmcParams::car());
+        let sd = InternalModel::accel_variance(1e-3, 500.0, 1e-4).sqrt();
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        for k in 0..(seconds * 1e3) as usize {
+            // Sum of 12 uniforms - 6: unit variance, near Gaussian.
+            let mut g = -6.0;
+            for _ in 0..12 {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                g += (rng >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            let out = c.compute(&ControllerInput {
+                x1: 0.0,
+                x2: 0.0,
+                accel: Some(d1(k as f64 * 1e-3) + sd * g),
+            });
+            assert!(out.v.is_finite());
+            c.commit(0.0);
+        }
+        c.scheduled_q().expect("scheduled")
+    }
+
+    #[test]
+    fn severity_schedule_narrows_on_sensor_noise_alone_and_widens_on_a_wheel_hop() {
+        let quiet = scheduled_q_after(|_| 0.0, 5.0);
+        // 0.1 m/s^2 at the wheel hop: band power 5e-3, q = 4 zeta w^3 P = 109.
+        let rough = scheduled_q_after(|t| 0.1 * (56.7 * t).sin(), 5.0);
+        println!("scheduled q: noise alone {quiet:.2}, wheel hop {rough:.1}");
+        assert!(quiet < 3.0, "{quiet}");
+        assert!(rough > 60.0 && rough < 200.0, "{rough}");
+        assert!(
+            scheduled(LdoSmcParams::car())
+                .internal_model_schedule()
+                .len()
+                == SCHEDULE_LEVELS
+        );
+        assert!(internal_model(LdoSmcParams::car()).scheduled_q().is_none());
+    }
+
+    #[test]
+    fn every_scheduled_gain_is_checked_for_stability() {
+        let c = scheduled(LdoSmcParams::car());
+        let gains = c.internal_model_schedule();
+        // The schedule spans narrow to wide: the innovation weight on d1 rises with q.
+        let weight = |k: &nalgebra::SVector<f64, 4>| k[0] + k[2];
+        assert!(weight(&gains[0]) < weight(&gains[SCHEDULE_LEVELS - 1]));
+        let report = crate::stability::check_controller(&c, (0.5, 2.0));
+        assert!(report.spectral_radius < 1.0, "{report:?}");
     }
 
     #[test]
@@ -856,6 +1117,7 @@ mod tests {
                 q_drift: 200.0,
                 hop_damping: 0.03,
                 hop_rad_s: 56.7,
+                schedule: None,
             })
             .internal_model_gain();
         assert!(noisy[0] + noisy[2] < w, "{noisy:?} vs {k:?}");

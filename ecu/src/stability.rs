@@ -158,7 +158,29 @@ pub fn check_lead(
 
 /// As [`check`] for the controller `proto` exactly as configured (the only way to check
 /// [`ObserverForm::InternalModel`] with a non-default [`crate::controller::InternalModel`]).
+/// With a severity schedule, every scheduled gain is checked (frozen: the schedule moves
+/// over its averaging time constant, slowly against these dynamics) and the worst reported.
 pub fn check_controller(proto: &LdoSmc, gamma_range: (f64, f64)) -> StabilityReport {
+    let schedule = proto.internal_model_schedule();
+    if schedule.is_empty() {
+        return check_fixed_gain(proto, gamma_range);
+    }
+    let mut worst = StabilityReport {
+        spectral_radius: 0.0,
+        worst_gamma: 1.0,
+    };
+    for k in schedule {
+        let mut c = proto.clone();
+        c.set_im_gain(*k);
+        let r = check_fixed_gain(&c, gamma_range);
+        if r.spectral_radius > worst.spectral_radius || !r.spectral_radius.is_finite() {
+            worst = r;
+        }
+    }
+    worst
+}
+
+fn check_fixed_gain(proto: &LdoSmc, gamma_range: (f64, f64)) -> StabilityReport {
     let mut worst = StabilityReport {
         spectral_radius: 0.0,
         worst_gamma: 1.0,

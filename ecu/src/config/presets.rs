@@ -22,8 +22,13 @@ const CAR: Preset = Preset {
 };
 
 /// Every preset.
-pub const PRESETS: [Preset; 3] = [
+pub const PRESETS: [Preset; 4] = [
     CAR,
+    Preset {
+        name: "car-production",
+        file: "ecu/config/car-production.toml",
+        text: include_str!("../../config/car-production.toml"),
+    },
     Preset {
         name: "car-as-printed",
         file: "ecu/config/car-as-printed.toml",
@@ -82,7 +87,7 @@ pub fn parse(text: &str, origin: &str) -> Result<EcuConfig, ConfigError> {
 }
 
 impl EcuConfig {
-    /// A preset by name (`car`, `car-as-printed`, `rig`), not validated.
+    /// A preset by name (`car`, `car-production`, `car-as-printed`, `rig`), not validated.
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         let p = find(name)?;
         parse(p.text, p.file)
@@ -102,6 +107,12 @@ impl EcuConfig {
     /// design).
     pub fn car() -> Self {
         Self::shipped("car")
+    }
+
+    /// The car preset with the production observer (severity schedule on),
+    /// `ecu/config/car-production.toml`.
+    pub fn car_production() -> Self {
+        Self::shipped("car-production")
     }
 
     /// Section 5 with w literally as printed and the paper's observer,
@@ -203,7 +214,7 @@ mod tests {
     fn unknown_preset_lists_the_names() {
         let e = EcuConfig::preset("truck").unwrap_err().to_string();
         assert!(
-            e.contains("truck") && e.contains("car, car-as-printed, rig"),
+            e.contains("truck") && e.contains("car, car-production, car-as-printed, rig"),
             "{e}"
         );
     }

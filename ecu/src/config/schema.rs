@@ -86,6 +86,15 @@ pub struct ControllerConfig {
     /// Internal-model observer: drift (integrated random walk) intensity [(m/s^4)^2/Hz].
     /// The measurement noise comes from `[estimator]` (accelerometer density, band, step).
     pub observer_q_drift: f64,
+    /// Internal-model observer: schedule both intensities on the road's severity
+    /// ([`crate::controller::SeveritySchedule`]); off reproduces the fixed filter.
+    pub observer_schedule: bool,
+    /// Severity schedule: lowest oscillator intensity [(m/s^4)^2/Hz].
+    pub observer_q_min: f64,
+    /// Severity schedule: highest oscillator intensity [(m/s^4)^2/Hz].
+    pub observer_q_max: f64,
+    /// Severity schedule: averaging time constant of the road's band power [s].
+    pub observer_severity_s: f64,
     /// Skyhook damping [N s/m] (skyhook only).
     pub skyhook_c: f64,
     /// Actuator-gain ratio range over which stability is required.

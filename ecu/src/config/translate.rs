@@ -3,7 +3,9 @@
 
 use super::{ControllerKind, EcuConfig, EstimatorKind, ObserverKind};
 use crate::compensation::{DeadZoneInverse, JumpAdaptation};
-use crate::controller::{InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, Skyhook};
+use crate::controller::{
+    InternalModel, LdoSmc, LdoSmcParams, ObserverForm, Passive, SeveritySchedule, Skyhook,
+};
 use crate::core::{AnyController, AnyEstimator, EcuCore, Limits};
 use crate::estimator::{Differentiator, Kalman, KalmanModel, KinematicKalman};
 use crate::monitor::MonitorSettings;
@@ -49,6 +51,11 @@ impl EcuConfig {
             q_drift: c.observer_q_drift,
             r: InternalModel::accel_variance(e.accel_noise_density, e.accel_band_hz, e.accel_step)
                 .max(1e-12),
+            schedule: c.observer_schedule.then_some(SeveritySchedule {
+                q_min: c.observer_q_min,
+                q_max: c.observer_q_max,
+                time_constant_s: c.observer_severity_s,
+            }),
         }
     }
 

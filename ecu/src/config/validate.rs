@@ -79,6 +79,21 @@ impl EcuConfig {
             c.observer_q_drift,
             Range::closed(1e-6, 1e12),
         )?;
+        k.f64(
+            "observer_q_min",
+            c.observer_q_min,
+            Range::closed(1e-6, 1e12),
+        )?;
+        k.f64(
+            "observer_q_max",
+            c.observer_q_max,
+            Range::closed(c.observer_q_min * 2.0, 1e12),
+        )?;
+        k.f64(
+            "observer_severity_s",
+            c.observer_severity_s,
+            Range::closed(10.0 * dt, 100.0),
+        )?;
         k.f64("skyhook_c", c.skyhook_c, Range::closed(0.0, 1e6))?;
         k.f64("gain_ratio_min", c.gain_ratio_min, Range::closed(0.01, 1.0))?;
         k.f64(
