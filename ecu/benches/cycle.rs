@@ -57,6 +57,29 @@ fn bench(c: &mut Criterion) {
         })
     });
     assert_eq!(node.mode(), can_protocol::EcuMode::Active);
+
+    // The production observer (severity schedule) on the same frames.
+    let mut node = EcuNode::new(&EcuConfig::car_production());
+    for _ in 0..100 {
+        t += 1000;
+        node.on_frame(&RxFrame {
+            frame: fr[k % 16],
+            t_us: t,
+        });
+        k += 1;
+    }
+    c.bench_function("ecu_cycle_on_frame_car_production", |b| {
+        b.iter(|| {
+            t += 1000;
+            let out = node.on_frame(&RxFrame {
+                frame: fr[k % 16],
+                t_us: t,
+            });
+            k += 1;
+            black_box(out)
+        })
+    });
+    assert_eq!(node.mode(), can_protocol::EcuMode::Active);
 }
 
 criterion_group!(benches, bench);

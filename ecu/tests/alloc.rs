@@ -215,3 +215,12 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
     );
     assert!(fin.bus.sent >= 10_200);
 }
+
+#[test]
+fn no_allocation_with_the_production_observer_schedule() {
+    let cfg = EcuConfig::car_production();
+    assert!(cfg.controller.observer_schedule);
+    let (n, commands) = steady_state_allocations(&cfg);
+    assert_eq!(n, 0, "{n} allocations in 10,000 cycles (car-production)");
+    assert_eq!(commands, 10_200);
+}
