@@ -72,6 +72,23 @@ fn main() -> anyhow::Result<()> {
             if let Some(v) = env("TAU") {
                 c.observer_severity_s = v;
             }
+            if let Ok(k) = std::env::var("EST") {
+                s.ecu.estimator.kind = match k.as_str() {
+                    "model" => ecu::config::EstimatorKind::ModelKalman,
+                    "diff" => ecu::config::EstimatorKind::Differentiator,
+                    _ => ecu::config::EstimatorKind::KinematicKalman,
+                };
+            }
+            if let Ok(k) = std::env::var("OBS") {
+                c.observer = match k.as_str() {
+                    "paper" => ecu::config::ObserverKind::Paper,
+                    "ma" => ecu::config::ObserverKind::MeasuredAccel,
+                    "ma2" => ecu::config::ObserverKind::MeasuredAccel2,
+                    _ => ecu::config::ObserverKind::InternalModel,
+                };
+            }
+            if let Some(v) = env("QD") { s.ecu.estimator.q_disturbance = v; }
+            if let Some(v) = env("W") { c.w = v; }
             if let Some(v) = env("K1") {
                 c.k1 = v;
             }

@@ -28,6 +28,7 @@ for d in 0 3e-4 1e-3 2e-3; do "$S" run --accel-noise "$d" --json > "$W/noise-$d.
 for a in dead-zone hysteresis; do
   "$S" run --actuator "$a" --path ideal --json > "$W/ideal-$a.json"
   "$S" run --actuator "$a" --accel-noise 0 --json > "$W/nf-$a.json"
+  "$S" run --actuator "$a" --accel-noise 0 --ecu-accel-noise 2.45e-4 --json > "$W/nf25-$a.json"
   "$S" run --road paper-road-2 --actuator "$a" --accel-noise 0 --json > "$W/r2nf-$a.json"
 done
 "$S" run --road paper-road-2 --controller passive --json > "$W/r2-passive.json"
@@ -78,6 +79,7 @@ passive_dev = max(abs(r - 1) for k in ("Passive (stack) | ratio stack/paper",) f
 ideal_rr = {a: t2[f"{a} LDO-SMC (ideal) | ratio ideal/paper"] for a in ("Dead-zone", "Hysteresis")}
 ideal_other = max(abs(r[i] - 1) for r in ideal_rr.values() for i in range(3, 8))
 nf = {a: rms(f"nf-{a}.json") / rms(f"ideal-{a}.json") for a in ("dead-zone", "hysteresis")}
+nf25 = {a: rms(f"nf25-{a}.json") / rms(f"ideal-{a}.json") for a in ("dead-zone", "hysteresis")}
 sweep = [l for l in rd("sweep.txt").splitlines()[1:] if l.strip()]
 # cell label, then: actuator, passive RMS, LDO RMS, cut %, max|RSD|, peak RTF, acceptance...
 SWEEP_ROW = re.compile(r"^(.*?)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(-?[\d.]+)\s+([\d.]+)\s+([\d.]+)\s+(.*)$")
@@ -124,6 +126,8 @@ p(f"| ideal path, LDO-SMC RMS / WRMS vs Table 2 | dead-zone {pct(ideal_rr['Dead-
 p(f"| ideal path, v, RSD, RTF vs Table 2 | within {100 * ideal_other:.1f} % | 2 % | `tables` |")
 p(f"| stack, noise-free accelerometer, RMS / ideal RMS | dead-zone {nf['dead-zone']:.2f}x, hysteresis {nf['hysteresis']:.2f}x "
   "| 1.6x (goal 1.2x) | `run --accel-noise 0`, `run --path ideal` |")
+p(f"| the same, the ECU told a 25 ug/sqrt(Hz) part's noise | dead-zone {nf25['dead-zone']:.2f}x, hysteresis {nf25['hysteresis']:.2f}x "
+  "| 1.2x | `run --accel-noise 0 --ecu-accel-noise 2.45e-4` |")
 p(f"| stack, default sensors, road 1 cut | dead-zone {cut(t2, 'Dead-zone'):.1f} %, hysteresis {cut(t2, 'Hysteresis'):.1f} % "
   "| 90 % (goal 95 %) | `tables` |")
 p(f"| stack, paper road 2 cut | dead-zone {cut(t3, 'Dead-zone'):.1f} %, hysteresis {cut(t3, 'Hysteresis'):.1f} % | goal 85 % | `tables` |")

@@ -198,6 +198,14 @@ pub struct RunArgs {
     /// Accelerometer white-noise density [(m/s^2)/sqrt(Hz)]; 0 = noise-free.
     #[arg(long, default_value_t = 1e-3)]
     pub accel_noise: f64,
+    /// ECU configuration preset (default: the one of --params; `car-production` for the
+    /// production observer).
+    #[arg(long)]
+    pub ecu_preset: Option<String>,
+    /// The accelerometer noise density the ECU is told (`[estimator] accel_noise_density`, the
+    /// part's data sheet) [(m/s^2)/sqrt(Hz)]; default: the ECU preset's.
+    #[arg(long)]
+    pub ecu_accel_noise: Option<f64>,
     /// Bus: inproc or socketcan:IFACE.
     #[arg(long, default_value = "inproc")]
     pub bus: BusArg,

@@ -103,6 +103,20 @@ pub fn spec_from_args(a: &RunArgs) -> Result<RunSpec> {
         name: params_name,
     } = preset(a.params);
     let mut params = params;
+    let mut ecu = match &a.ecu_preset {
+        Some(name) => {
+            EcuConfig::validated_preset(name).map_err(|e| anyhow!("--ecu-preset: {e}"))?
+        }
+        None => ecu,
+    };
+    if let Some(d) = a.ecu_accel_noise {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(anyhow!(
+                "--ecu-accel-noise {d}: must be a finite density > 0 in (m/s^2)/sqrt(Hz)"
+            ));
+        }
+        ecu.estimator.accel_noise_density = d;
+    }
     let controller = match a.controller {
         ControllerArg::LdoSmc => ControllerChoice::LdoSmc,
         ControllerArg::Passive => ControllerChoice::Passive,

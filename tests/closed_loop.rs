@@ -130,6 +130,38 @@ fn stack_with_noise_free_sensors_is_within_1_47x_of_ideal() {
     }
 }
 
+/// Issue 16's noise-free goal (stack RMS / ideal RMS <= 1.2x): the ratio above is the filter
+/// tuned for the default 100 ug/sqrt(Hz) part while the sensor is noise-free. Told the data
+/// sheet of a 25 ug/sqrt(Hz) part (ADXL355 class, `[estimator] accel_noise_density`), the
+/// same stack measures 0.977x (dead-zone) and 0.875x (hysteresis). Bounds 1.0x and 0.9x.
+#[test]
+fn stack_with_noise_free_sensors_tuned_for_a_25ug_part_is_within_1_2x_of_ideal() {
+    for (act, bound) in [(ActuatorArg::DeadZone, 1.0), (ActuatorArg::Hysteresis, 0.9)] {
+        let ideal = run(
+            ControllerChoice::LdoSmc,
+            act,
+            "bump-dip",
+            PathChoice::Ideal,
+            None,
+        );
+        let case = Case {
+            label: "",
+            controller: ControllerChoice::LdoSmc,
+            actuator: act,
+        };
+        let mut spec = case_spec(&case, "bump-dip", PathChoice::Stack, 1).expect("spec");
+        spec.sensors.accel_noise_density = 0.0;
+        spec.ecu.estimator.accel_noise_density = suspension::sensor_study::PARTS[1].density;
+        let stack = closed_loop::run(&spec, false, None).expect("run");
+        let ratio = stack.metrics.rms_accel_mps2 / ideal.metrics.rms_accel_mps2;
+        println!("{act:?}: stack/ideal RMS = {ratio:.3}");
+        assert!(
+            ratio <= bound,
+            "{act:?}: stack/ideal RMS = {ratio:.3} > {bound}"
+        );
+    }
+}
+
 /// Road 1 measured 94.0 % / 94.0 % (dead-zone / hysteresis; goal 95 %, issue 5's floor 90 %);
 /// paper road 2, seed 1, measured 79.8 % / 80.2 % (goal 85 %).
 #[test]
