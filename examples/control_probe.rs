@@ -87,8 +87,12 @@ fn main() -> anyhow::Result<()> {
                     _ => ecu::config::ObserverKind::InternalModel,
                 };
             }
-            if let Some(v) = env("QD") { s.ecu.estimator.q_disturbance = v; }
-            if let Some(v) = env("W") { c.w = v; }
+            if let Some(v) = env("QD") {
+                s.ecu.estimator.q_disturbance = v;
+            }
+            if let Some(v) = env("W") {
+                c.w = v;
+            }
             if let Some(v) = env("K1") {
                 c.k1 = v;
             }

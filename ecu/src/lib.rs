@@ -47,6 +47,8 @@ pub mod compensation;
 pub mod config;
 pub mod controller;
 pub mod core;
+#[cfg(feature = "shell")]
+pub mod diagnostics;
 pub mod estimator;
 pub mod monitor;
 pub mod node;

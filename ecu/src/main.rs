@@ -116,9 +116,12 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
         cfg.realtime.sched_fifo_priority = inherited_priority;
     }
     if cli.timing == Timing::Realtime {
+        let config_text =
+            std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
         return run_realtime(
             &cfg,
             &iface,
+            &config_text,
             cli.latency_report.as_deref(),
             cli.stall_control_after_ms,
         );
@@ -188,6 +191,7 @@ const PREFAULT_STACK_BYTES: usize = 256 * 1024;
 fn run_realtime(
     cfg: &EcuConfig,
     iface: &str,
+    config_text: &[u8],
     latency_report: Option<&std::path::Path>,
     stall_after_ms: Option<u64>,
 ) -> Result<()> {
@@ -221,7 +225,22 @@ fn run_realtime(
         prefault_stack_bytes: PREFAULT_STACK_BYTES,
     };
     info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, "running (control thread, event-driven on SprungSensors)");
+    let live: ecu::diagnostics::SharedLive = Default::default();
+    let diag_stop = stop.clone();
+    let diag_thread = match ecu::diagnostics::spawn(
+        iface,
+        ecu::diagnostics::identification(config_text),
+        live.clone(),
+        diag_stop.clone(),
+    ) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            warn!("{e}");
+            None
+        }
+    };
     let mut last: Option<EcuRtStatus> = None;
+    let live_in = live.clone();
     let fin = rt_shell::run_threaded(
         node,
         bus,
@@ -232,6 +251,17 @@ fn run_realtime(
         rt,
         notifier,
         move |st: EcuRtStatus| {
+            // The telemetry thread, not the control thread, takes this lock.
+            *live_in.lock().unwrap_or_else(|p| p.into_inner()) = diag::LiveData {
+                ecu_mode: u8::from(st.mode),
+                fault_flags: st.live.fault_flags,
+                d1_hat: st.live.d1_hat,
+                sigma: st.live.sigma,
+                command: st.live.command,
+                good_frames: st.live.good_frames,
+                rejected_frames: st.live.rejected_frames,
+                reaction_p99_us: st.live.reaction_p99_us,
+            };
             match last {
                 None => info!(mode = ?st.mode, "supervisor state"),
                 Some(p) if p.mode != st.mode => {
@@ -247,6 +277,10 @@ fn run_realtime(
         stop,
     )
     .context("cannot start the control thread")?;
+    diag_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(h) = diag_thread {
+        let _ = h.join(); // it ends within one poll
+    }
     warn_all(fin.thread.warnings.iter().cloned());
     let rep = fin.result.context("CAN I/O failed")?;
     let node = fin.node.node();

@@ -14,14 +14,40 @@ use can_protocol::{
 use rt_shell::telemetry::LatencySummary;
 use rt_shell::RtNode;
 
-/// What the telemetry thread logs when it changes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What the telemetry thread receives when it changes: the state at once, the live values
+/// at most every [`LIVE_PERIOD_US`] (the diagnostics read them from there).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EcuRtStatus {
     /// Supervisor state.
     pub mode: EcuMode,
     /// CAN controller state as the node sees it.
     pub bus: BusState,
+    /// Live values, refreshed every [`LIVE_PERIOD_US`].
+    pub live: EcuLive,
 }
+
+/// The live values the control thread publishes for diagnostics.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EcuLive {
+    /// EcuStatus fault flags, bit 0 up: sensor timeout, sensor invalid, non-finite, overrun,
+    /// transmit overflow, saturated, rate limited, degraded.
+    pub fault_flags: u16,
+    /// d1_hat [m/s^2].
+    pub d1_hat: f64,
+    /// sigma [m/s].
+    pub sigma: f64,
+    /// Command applied [N].
+    pub command: f64,
+    /// Sensor frames accepted.
+    pub good_frames: u64,
+    /// Sensor frames rejected.
+    pub rejected_frames: u64,
+    /// Reaction time p99 of the last summary [us].
+    pub reaction_p99_us: f64,
+}
+
+/// How often the live values are refreshed [us] (the EcuStatus period).
+pub const LIVE_PERIOD_US: u64 = 10_000;
 
 /// An [`EcuNode`] as the control loop runs it.
 #[derive(Debug)]
@@ -32,6 +58,9 @@ pub struct EcuRt {
     last_mode: EcuMode,
     safe_entries: u64,
     stall_at_us: Option<u64>,
+    live: EcuLive,
+    next_live_us: u64,
+    reaction_p99_us: f64,
 }
 
 impl EcuRt {
@@ -45,6 +74,9 @@ impl EcuRt {
             last_mode,
             safe_entries: 0,
             stall_at_us: None,
+            live: EcuLive::default(),
+            next_live_us: start_us,
+            reaction_p99_us: 0.0,
         }
     }
 
@@ -66,7 +98,34 @@ impl EcuRt {
         self.safe_entries
     }
 
-    fn track(&mut self, out: Outgoing) -> Outgoing {
+    fn track(&mut self, out: Outgoing, now_us: u64) -> Outgoing {
+        if now_us >= self.next_live_us {
+            self.next_live_us = now_us + LIVE_PERIOD_US;
+            let st = self.node.status();
+            let flags = [
+                st.fault_sensor_timeout,
+                st.fault_sensor_invalid,
+                st.fault_non_finite,
+                st.fault_overrun,
+                st.fault_tx_overflow,
+                st.fault_saturated,
+                st.fault_rate_limited,
+                st.fault_degraded,
+            ];
+            let c = self.node.counters();
+            self.live = EcuLive {
+                fault_flags: flags
+                    .iter()
+                    .enumerate()
+                    .fold(0, |acc, (i, &f)| acc | (u16::from(f) << i)),
+                d1_hat: st.d1_hat,
+                sigma: st.sigma,
+                command: self.node.v_applied(),
+                good_frames: c.good_frames,
+                rejected_frames: c.rejected_frames,
+                reaction_p99_us: self.reaction_p99_us,
+            };
+        }
         let mode = self.node.mode();
         if mode != self.last_mode && mode == EcuMode::Safe {
             self.safe_entries += 1;
@@ -82,12 +141,12 @@ impl RtNode for EcuRt {
 
     fn on_frame(&mut self, rx: &RxFrame, now_us: u64) -> Outgoing {
         let out = self.node.on_frame_at(rx, now_us);
-        self.track(out)
+        self.track(out, now_us)
     }
 
     fn on_bus_error(&mut self, report: &BusErrorReport, t_us: u64) -> Outgoing {
         let out = self.node.on_bus_error(report, t_us);
-        self.track(out)
+        self.track(out, t_us)
     }
 
     fn next_due_us(&self) -> u64 {
@@ -109,7 +168,7 @@ impl RtNode for EcuRt {
                 self.next_tick_us = now_us + self.period_us; // fell behind: do not burst
             }
         }
-        self.track(out)
+        self.track(out, now_us)
     }
 
     fn is_reaction(&self, frame: &CanFrame) -> bool {
@@ -126,6 +185,7 @@ impl RtNode for EcuRt {
 
     fn set_latency(&mut self, s: LatencySummary) {
         if s.count > 0 {
+            self.reaction_p99_us = s.p99_us;
             self.node.set_latency(EcuLatency {
                 p50_us: s.p50_us,
                 p99_us: s.p99_us,
@@ -139,6 +199,7 @@ impl RtNode for EcuRt {
         EcuRtStatus {
             mode: self.node.mode(),
             bus: self.node.bus_health().state(),
+            live: self.live,
         }
     }
 

@@ -39,7 +39,13 @@ fn answers_each_frame_at_its_instant_goes_safe_on_silence_and_on_stop() {
         },
         rt_shell::thread::RtThreadConfig::default(),
         None,
-        move |st: ecu::rt::EcuRtStatus| seen.lock().unwrap().push(st.mode),
+        // Status events also carry the live values (every 10 ms): record the mode changes.
+        move |st: ecu::rt::EcuRtStatus| {
+            let mut v = seen.lock().unwrap();
+            if v.last() != Some(&st.mode) {
+                v.push(st.mode);
+            }
+        },
         stop,
     )
     .unwrap();

@@ -83,10 +83,22 @@ fn main() {
     ];
     write("inproc_bus", "sends", ops.as_flattened());
     n += 1;
+    // A tester's session: extended session, several DIDs, tester present, a functional
+    // request, an unknown service ([len, flags, dt_ms, request...] records).
+    let uds: &[&[u8]] = &[
+        &[2, 0, 0, 0x10, 0x03],
+        &[7, 0, 10, 0x22, 0xF1, 0x95, 0x01, 0x00, 0x01, 0x10],
+        &[2, 1, 100, 0x3E, 0x80],
+        &[1, 0, 250, 0x99],
+        &[3, 0, 255, 0x22, 0x01, 0x02],
+    ];
+    write("uds_server", "tester-session", &uds.concat());
+    n += 1;
     for (target, dir) in [
         ("ecu_config", "ecu/config"),
         ("rig_calibration", "rig-bridge/config"),
         ("plant_scenario", "scenarios"),
+        ("diag_description", "dbc"),
     ] {
         for f in files(&root.join(dir), "toml") {
             write(

@@ -22,4 +22,6 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("plant_scenario", targets::plant_scenario),
     ("ecu_node", targets::ecu_node),
     ("plant_node", targets::plant_node),
+    ("uds_server", targets::uds_server),
+    ("diag_description", targets::diag_description),
 ];

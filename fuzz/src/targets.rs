@@ -514,3 +514,73 @@ pub fn seed_from_capture(text: &str, channel: &str) -> Vec<u8> {
     let entries: Vec<LogEntry> = LogReader::new(text.as_bytes()).flatten().collect();
     records::from_capture(&entries, channel)
 }
+
+/// The UDS server (`diag`) on request sequences: a record is `[len, flags, dt_ms, bytes...]`
+/// (bit 0 of `flags`: functional addressing; `dt_ms` the time since the previous request). Any
+/// response is a positive one (its service id + 0x40) or `[0x7F, sid, nrc]` with an NRC of
+/// ISO 14229-1; none is longer than an ISO-TP message (4095 bytes); a functional request never
+/// gets 0x11, 0x12, 0x31, 0x7E or 0x7F; the session is always a declared one.
+pub fn uds_server(data: &[u8]) {
+    use diag::{Description, Identification, LiveData, Reply, UdsServer};
+    static DESC: OnceLock<Description> = OnceLock::new();
+    let desc = DESC.get_or_init(|| Description::shipped().expect("shipped description"));
+    let mut server = UdsServer::new(desc.clone(), Identification::default());
+    let live = LiveData {
+        d1_hat: f64::NAN,
+        sigma: -1e9,
+        ..LiveData::default()
+    };
+    let (mut rest, mut now_us) = (data, 0u64);
+    while rest.len() >= 3 {
+        let (len, flags, dt) = (rest[0] as usize, rest[1], rest[2]);
+        let end = (3 + len).min(rest.len());
+        let req = &rest[3..end];
+        rest = &rest[end..];
+        now_us += u64::from(dt) * 1000;
+        let functional = flags & 1 != 0;
+        if let Reply::Send(r) = server.handle(req, functional, now_us, &live) {
+            assert!(!r.is_empty() && r.len() <= 4095, "response of {} bytes", r.len());
+            if r[0] == 0x7F {
+                assert_eq!(r.len(), 3);
+                assert_eq!(r[1], req[0], "negative response to another service");
+                assert!(
+                    [0x10, 0x11, 0x12, 0x13, 0x14, 0x21, 0x22, 0x24, 0x31, 0x33, 0x35, 0x36, 0x37, 0x78, 0x7E, 0x7F]
+                        .contains(&r[2]),
+                    "NRC {:#04x}",
+                    r[2]
+                );
+                if functional {
+                    assert!(![0x11, 0x12, 0x31, 0x7E, 0x7F].contains(&r[2]), "functional NRC {:#04x}", r[2]);
+                }
+            } else {
+                assert_eq!(r[0], req[0].wrapping_add(0x40), "positive response to another service");
+            }
+        }
+        assert!(desc.sessions.iter().any(|s| s.id == server.session()));
+    }
+}
+
+/// The diagnostic description parser (`dbc/diagnostics.toml`'s schema) on any text: an
+/// accepted description has unique, sorted DIDs of a valid length and 11-bit ISO-TP ids, and
+/// serves a read of every DID it declares.
+pub fn diag_description(data: &[u8]) {
+    use diag::{Description, Identification, LiveData, Reply, UdsServer};
+    let Some(text) = text(data) else { return };
+    let Ok(desc) = Description::parse(text, "fuzz.toml") else {
+        return;
+    };
+    assert!(desc.dids.windows(2).all(|w| w[0].id < w[1].id));
+    assert!(desc.isotp.physical_request <= 0x7FF && desc.isotp.physical_response <= 0x7FF);
+    let mut server = UdsServer::new(desc.clone(), Identification::default());
+    for did in &desc.dids {
+        assert!((1..=64).contains(&did.length));
+        if did.session_mask & 1 == 0 {
+            continue; // not in the default session
+        }
+        let [hi, lo] = did.id.to_be_bytes();
+        match server.handle(&[0x22, hi, lo], false, 0, &LiveData::default()) {
+            Reply::Send(r) => assert_eq!(r.len(), 3 + did.length, "DID {:#06x}", did.id),
+            Reply::Nothing => panic!("no response to a declared DID"),
+        }
+    }
+}

@@ -16,7 +16,7 @@ BUSYBOX=/bin/busybox
 ldd "$BUSYBOX" >/dev/null 2>&1 && { echo "build-initramfs: /bin/busybox is not static (apt-get install busybox-static)" >&2; exit 1; }
 
 # The modules the tier needs; their dependencies are added below.
-WANTED=(virtio_pci 9pnet_virtio 9p can can-raw can-gw can-bcm can-dev vcan vxcan sch_prio sch_netem cls_basic em_canid)
+WANTED=(virtio_pci 9pnet_virtio 9p can can-raw can-gw can-bcm can-isotp can-dev vcan vxcan sch_prio sch_netem cls_basic em_canid)
 
 key="$(cat "$ROOT/tests/vm/init" "${BASH_SOURCE[0]}" | sha256sum | cut -c1-16)-$KVER"
 out="$CACHE/initramfs-$key.cpio.gz"

@@ -1,0 +1,335 @@
+//! `dbc/diagnostics.toml`: parsed and validated once, at construction.
+
+use serde::Deserialize;
+
+/// The shipped description, `dbc/diagnostics.toml`.
+pub const SHIPPED: &str = include_str!("../../dbc/diagnostics.toml");
+
+/// A description that cannot be used, naming what and where.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DescriptionError {
+    /// Not TOML, or not the schema.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File.
+        origin: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value outside what is allowed.
+    #[error("{origin}: {key} = {value}: {allowed}")]
+    Invalid {
+        /// File.
+        origin: String,
+        /// The key, e.g. `did[3].length`.
+        key: String,
+        /// The offending value.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+}
+
+/// The ISO-TP ids (11-bit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IsoTpIds {
+    /// Tester to ECU.
+    pub physical_request: u16,
+    /// ECU to tester.
+    pub physical_response: u16,
+    /// Tester to every ECU.
+    pub functional_request: u16,
+}
+
+/// Server timing [ms].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timing {
+    /// P2server.
+    pub p2_server_ms: u16,
+    /// P2*server.
+    pub p2_star_server_ms: u32,
+    /// S3server: a non-default session times out after this long without a request.
+    pub s3_server_ms: u32,
+}
+
+/// A diagnostic session.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Session {
+    /// Sub-function of 0x10.
+    pub id: u8,
+    /// Name (referenced by DIDs).
+    pub name: String,
+}
+
+/// How a DID's value is encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DataType {
+    /// Fixed-length ASCII, NUL padded.
+    Ascii,
+    /// Unsigned 8 bit.
+    U8,
+    /// Unsigned 16 bit, big endian.
+    U16,
+    /// Unsigned 32 bit, big endian.
+    U32,
+    /// Signed 16 bit, big endian.
+    I16,
+    /// Signed 32 bit, big endian.
+    I32,
+}
+
+impl DataType {
+    /// Encoded length of a number type (`None` for ASCII, whose length is the DID's).
+    pub fn number_len(self) -> Option<usize> {
+        match self {
+            DataType::Ascii => None,
+            DataType::U8 => Some(1),
+            DataType::U16 | DataType::I16 => Some(2),
+            DataType::U32 | DataType::I32 => Some(4),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDid {
+    id: u16,
+    name: String,
+    #[serde(rename = "type")]
+    data_type: DataType,
+    length: Option<usize>,
+    scale: Option<f64>,
+    unit: Option<String>,
+    sessions: Vec<String>,
+    description: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    isotp: IsoTpIds,
+    timing: Timing,
+    session: Vec<Session>,
+    did: Vec<RawDid>,
+}
+
+/// A data identifier.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Did {
+    /// Identifier.
+    pub id: u16,
+    /// Name (what the server fills it with).
+    pub name: String,
+    /// Encoding.
+    pub data_type: DataType,
+    /// Encoded length [bytes].
+    pub length: usize,
+    /// Physical value = raw * scale.
+    pub scale: f64,
+    /// Unit of the physical value.
+    pub unit: String,
+    /// Bit `i` set: readable in session `Description::sessions[i]`.
+    pub session_mask: u32,
+    /// What it is.
+    pub description: String,
+}
+
+/// The validated description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Description {
+    /// ISO-TP ids.
+    pub isotp: IsoTpIds,
+    /// Timing.
+    pub timing: Timing,
+    /// Sessions; index 0 is the default session (id 0x01).
+    pub sessions: Vec<Session>,
+    /// Data identifiers, sorted by id.
+    pub dids: Vec<Did>,
+    /// CRC-32 (ISO-HDLC) of the text it was parsed from.
+    pub crc32: u32,
+}
+
+/// CRC-32/ISO-HDLC, the checksum the identification DIDs report.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(bytes)
+}
+
+impl Description {
+    /// The shipped `dbc/diagnostics.toml`.
+    pub fn shipped() -> Result<Self, DescriptionError> {
+        Self::parse(SHIPPED, "dbc/diagnostics.toml")
+    }
+
+    /// Parses and validates `text`; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, DescriptionError> {
+        let raw: Raw = toml::from_str(text).map_err(|e| DescriptionError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })?;
+        let bad = |key: String, value: String, allowed: &str| DescriptionError::Invalid {
+            origin: origin.to_string(),
+            key,
+            value,
+            allowed: allowed.to_string(),
+        };
+        for (key, id) in [
+            ("isotp.physical_request", raw.isotp.physical_request),
+            ("isotp.physical_response", raw.isotp.physical_response),
+            ("isotp.functional_request", raw.isotp.functional_request),
+        ] {
+            if id > 0x7FF {
+                return Err(bad(
+                    key.into(),
+                    format!("{id:#x}"),
+                    "an 11-bit id (<= 0x7FF)",
+                ));
+            }
+        }
+        let ids = raw.isotp;
+        if ids.physical_request == ids.physical_response
+            || ids.functional_request == ids.physical_response
+            || ids.functional_request == ids.physical_request
+        {
+            return Err(bad(
+                "isotp".into(),
+                format!("{ids:?}"),
+                "three different ids",
+            ));
+        }
+        if raw.timing.s3_server_ms == 0 || raw.timing.p2_server_ms == 0 {
+            return Err(bad(
+                "timing".into(),
+                format!("{:?}", raw.timing),
+                "times > 0",
+            ));
+        }
+        if raw.session.first().map(|s| s.id) != Some(0x01) || raw.session.len() > 32 {
+            return Err(bad(
+                "session[0].id".into(),
+                format!("{:?}", raw.session.first().map(|s| s.id)),
+                "the default session 0x01 first, at most 32 sessions",
+            ));
+        }
+        for (i, s) in raw.session.iter().enumerate() {
+            if s.id == 0
+                || s.id > 0x7F
+                || raw.session[..i]
+                    .iter()
+                    .any(|o| o.id == s.id || o.name == s.name)
+            {
+                return Err(bad(
+                    format!("session[{i}]"),
+                    format!("{:#04x} {:?}", s.id, s.name),
+                    "a unique id in 0x01..=0x7F and a unique name",
+                ));
+            }
+        }
+        let mut dids = Vec::with_capacity(raw.did.len());
+        for (i, d) in raw.did.iter().enumerate() {
+            let length = match (d.data_type.number_len(), d.length) {
+                (Some(n), None) => n,
+                (None, Some(n)) if (1..=64).contains(&n) => n,
+                _ => {
+                    return Err(bad(
+                        format!("did[{i}].length"),
+                        format!("{:?}", d.length),
+                        "1..=64 for ascii, absent for numbers",
+                    ))
+                }
+            };
+            let scale = d.scale.unwrap_or(1.0);
+            if !(scale.is_finite() && scale > 0.0) {
+                return Err(bad(
+                    format!("did[{i}].scale"),
+                    scale.to_string(),
+                    "a finite number > 0",
+                ));
+            }
+            if raw.did[..i]
+                .iter()
+                .any(|o| o.id == d.id || o.name == d.name)
+            {
+                return Err(bad(
+                    format!("did[{i}].id"),
+                    format!("{:#06x} {:?}", d.id, d.name),
+                    "a unique id and name",
+                ));
+            }
+            let mut session_mask = 0u32;
+            for name in &d.sessions {
+                let Some(k) = raw.session.iter().position(|s| &s.name == name) else {
+                    return Err(bad(
+                        format!("did[{i}].sessions"),
+                        name.clone(),
+                        "a session declared in [[session]]",
+                    ));
+                };
+                session_mask |= 1 << k;
+            }
+            dids.push(Did {
+                id: d.id,
+                name: d.name.clone(),
+                data_type: d.data_type,
+                length,
+                scale,
+                unit: d.unit.clone().unwrap_or_default(),
+                session_mask,
+                description: d.description.clone(),
+            });
+        }
+        dids.sort_by_key(|d| d.id);
+        Ok(Self {
+            isotp: raw.isotp,
+            timing: raw.timing,
+            sessions: raw.session,
+            dids,
+            crc32: crc32(text.as_bytes()),
+        })
+    }
+
+    /// The DID with identifier `id`.
+    pub fn did(&self, id: u16) -> Option<&Did> {
+        self.dids
+            .binary_search_by_key(&id, |d| d.id)
+            .ok()
+            .map(|i| &self.dids[i])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_description_is_valid() {
+        let d = Description::shipped().unwrap();
+        assert_eq!(d.isotp.physical_request, 0x7E0);
+        assert!(d.did(0xF195).is_some() && d.did(0x0100).is_some());
+        assert_eq!(d.sessions[0].name, "default");
+    }
+
+    #[test]
+    fn bad_descriptions_name_the_key_and_what_is_allowed() {
+        let bad = |from: &str, to: &str| {
+            let text = SHIPPED.replacen(from, to, 1);
+            assert_ne!(text, SHIPPED, "{from}");
+            Description::parse(&text, "t.toml").unwrap_err().to_string()
+        };
+        let e = bad("physical_request = 0x7E0", "physical_request = 0x800");
+        assert!(e.contains("isotp.physical_request = 0x800"), "{e}");
+        let e = bad("length = 16", "length = 0");
+        assert!(e.contains("did[0].length") && e.contains("1..=64"), "{e}");
+        let e = bad("sessions = [\"extended\"]", "sessions = [\"programming\"]");
+        assert!(e.contains("sessions = programming"), "{e}");
+        let e = bad("id = 0x0101", "id = 0x0100");
+        assert!(e.contains("unique id"), "{e}");
+        let e = bad("scale = 1e-6", "scale = -1.0");
+        assert!(e.contains("scale = -1"), "{e}");
+        let e = bad("[timing]", "[timing]\nbogus = 1");
+        assert!(e.contains("t.toml") && e.contains("bogus"), "{e}");
+    }
+}

@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""A small diagnostic tester for the suspension ECU, on udsoncan over the kernel's ISO-TP
+socket. Ids and data identifiers come from dbc/diagnostics.toml.
+
+    diag.py [--can vcan0] ident              # software version, revision, file checksums
+    diag.py [--can vcan0] read NAME|0xID...  # DIDs by name or id, e.g. read ecu_mode d1_hat
+    diag.py [--can vcan0] live               # every live-data DID readable in the session
+    diag.py [--can vcan0] --extended read reaction_p99
+
+Needs udsoncan and can-isotp (tests/python/requirements.txt) and the can-isotp kernel module.
+Exit status 1 on a negative response, naming its code."""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import sys
+import tomllib
+from pathlib import Path
+
+import isotp
+import udsoncan
+from udsoncan.client import Client
+from udsoncan.connections import IsoTPSocketConnection
+from udsoncan.exceptions import NegativeResponseException
+
+DESC = tomllib.loads((Path(__file__).resolve().parents[3] / "dbc" / "diagnostics.toml").read_text())
+BY_NAME = {d["name"]: d for d in DESC["did"]}
+PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
+IDENT = ("software_version", "git_revision", "dbc_crc32", "diagnostics_crc32", "config_crc32")
+
+
+class Number(udsoncan.DidCodec):
+    def __init__(self, did):
+        self.did = did
+
+    def decode(self, payload):
+        (raw,) = struct.unpack(PACK[self.did["type"]], payload)
+        return raw * self.did.get("scale", 1.0)
+
+    def __len__(self):
+        return struct.calcsize(PACK[self.did["type"]])
+
+
+def show(did: dict, value) -> str:
+    if did["type"] == "ascii":
+        return value.rstrip("\0")
+    if did["name"].endswith("crc32"):
+        return f"{int(value):#010x}"
+    return f"{value:g} {did.get('unit', '')}".rstrip()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--can", default="vcan0")
+    ap.add_argument("--extended", action="store_true", help="switch to the extended session first")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("ident")
+    sub.add_parser("live")
+    rd = sub.add_parser("read")
+    rd.add_argument("dids", nargs="+")
+    a = ap.parse_args()
+    if a.cmd == "ident":
+        dids = [BY_NAME[n] for n in IDENT]
+    elif a.cmd == "live":
+        session = "extended" if a.extended else "default"
+        dids = [d for d in DESC["did"] if d["id"] < 0xF000 and session in d["sessions"]]
+    else:
+        dids = []
+        for x in a.dids:
+            d = BY_NAME.get(x) or next((d for d in DESC["did"] if x.lower().startswith("0x") and d["id"] == int(x, 16)), None)
+            if d is None:
+                ap.error(f"unknown DID {x!r} (known: {', '.join(BY_NAME)})")
+            dids.append(d)
+    cfg = dict(udsoncan.configs.default_client_config)
+    cfg["data_identifiers"] = {d["id"]: udsoncan.AsciiCodec(d["length"]) if d["type"] == "ascii" else Number(d)
+                               for d in DESC["did"]}
+    addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=DESC["isotp"]["physical_request"],
+                         rxid=DESC["isotp"]["physical_response"])
+    try:
+        with Client(IsoTPSocketConnection(a.can, addr), config=cfg, request_timeout=2) as c:
+            if a.extended:
+                c.change_session(3)
+            values = c.read_data_by_identifier([d["id"] for d in dids]).service_data.values
+    except NegativeResponseException as e:
+        print(f"diag: negative response {e.response.code:#04x} ({e.response.code_name})", file=sys.stderr)
+        return 1
+    for d in dids:
+        print(f"{d['id']:#06x} {d['name']:<20} {show(d, values[d['id']])}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
