@@ -40,6 +40,9 @@ lines = [
     "| `0x10` | DiagnosticSessionControl | 0x12 unknown session, 0x13 length |",
     "| `0x3E` | TesterPresent (suppressPosRspMsgIndicationBit) | 0x12 sub-function other than 0x00, 0x13 length |",
     "| `0x22` | ReadDataByIdentifier, several DIDs per request | 0x13 length, 0x31 no requested DID readable in the session, 0x14 response too long |",
+    "| `0x19` | ReadDTCInformation: 0x01 count by status mask, 0x02 DTCs by status mask, 0x04 snapshot record (0x01 first, 0x02 most recent, 0xFF both), 0x06 extended data (0x01 occurrences, 0x02 aging counter, 0x03 fault detection counter, 0xFF all), 0x0A supported DTCs | 0x12 other sub-functions, 0x13 length, 0x31 unknown DTC or record number |",
+    "| `0x14` | ClearDiagnosticInformation, group 0xFFFFFF or one DTC | 0x13 length, 0x31 unknown group |",
+    "| `0x85` | ControlDTCSetting on (0x01) / off (0x02); back on with the default session | 0x12 other sub-functions, 0x13 length, 0x7F in the default session |",
     "| any other | - | 0x11 serviceNotSupported |",
     "",
     "A functionally addressed request gets no 0x11, 0x12, 0x31, 0x7E or 0x7F (ISO 14229-1 7.5).",
@@ -53,6 +56,27 @@ for x in d["did"]:
     typ = f"ascii[{x['length']}]" if x["type"] == "ascii" else x["type"]
     lines.append(f"| `{x['id']:#06x}` | {x['name']} | {typ} | {x.get('scale', 1)} | {x.get('unit', '')} | "
                  f"{', '.join(x['sessions'])} | {x['description']} |")
+fm = d["fault_memory"]
+lines += [
+    "",
+    "## Fault memory",
+    "",
+    f"Status bits of ISO 14229-1 Annex D, availability mask 0xFF. Each DTC's test runs on every live",
+    f"sample (10 ms); counter-based debounce (fault detection counter -128..127, jumping to 0 when the",
+    f"result turns; failed at 127, passed at -128). Confirmed with the first debounced failure; pending",
+    f"until an operation cycle (ECU start to stop) without failure; erased by aging after",
+    f"{fm['aging_cycles']} such cycles. Snapshot records 0x01 (first failure) and 0x02 (most recent) hold the DIDs",
+    ", ".join(f"`{i:#06x}`" for i in fm["snapshot_dids"]) + ". Persisted in the state directory",
+    "(`--state-dir`, or systemd's `StateDirectory=`) as `fault-memory.bin` (JSON and a CRC-32) by",
+    "atomic write on every status change; a damaged file is set aside and the memory starts empty",
+    "with its own DTC.",
+    "",
+    "| DTC | name | condition | fail / pass step | warning | what |",
+    "|---|---|---|---|---|---|",
+]
+for x in d["dtc"]:
+    lines.append(f"| `{x['code']:#08x}` | {x['name']} | `{x['condition']}` | {x['fail_step']} / {x['pass_step']} | "
+                 f"{'yes' if x['warning'] else 'no'} | {x['description']} |")
 text = "\n".join(lines) + "\n"
 out = ROOT / "docs" / "DIAGNOSTICS.md"
 if "--check" in sys.argv:

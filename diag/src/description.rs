@@ -115,7 +115,84 @@ struct Raw {
     timing: Timing,
     session: Vec<Session>,
     did: Vec<RawDid>,
+    fault_memory: FaultMemoryConfig,
+    dtc: Vec<RawDtc>,
 }
+
+/// `[fault_memory]`.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultMemoryConfig {
+    /// Operation cycles without a failure after which a confirmed DTC is erased.
+    pub aging_cycles: u8,
+    /// DIDs stored in each snapshot record.
+    pub snapshot_dids: Vec<u16>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDtc {
+    code: u32,
+    name: String,
+    condition: String,
+    fail_step: u8,
+    pass_step: u8,
+    warning: bool,
+    description: String,
+}
+
+/// What a DTC's test looks at in a live sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Condition {
+    /// The supervisor's SAFE reason has this raw value (suspension.dbc's SafetyReason).
+    Reason(u8),
+    /// This bit of the live fault flags is set.
+    Flag(u8),
+    /// The persisted fault memory was corrupt at start (set once, by the shell).
+    MemoryCorrupt,
+}
+
+/// A diagnostic trouble code.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dtc {
+    /// 3-byte code (2-byte ISO 15031-6 code, failure-type byte).
+    pub code: u32,
+    /// Name.
+    pub name: String,
+    /// Its test.
+    pub condition: Condition,
+    /// Debounce step per failed sample (1..=127).
+    pub fail_step: u8,
+    /// Debounce step per passed sample (1..=128).
+    pub pass_step: u8,
+    /// Sets warningIndicatorRequested while failed.
+    pub warning: bool,
+    /// What it means.
+    pub description: String,
+}
+
+/// SafetyReason names of suspension.dbc (VAL_ table), for `reason:` conditions.
+const REASONS: [(&str, u8); 7] = [
+    ("sensor_timeout", 1),
+    ("implausible_sensor", 2),
+    ("second_sender", 3),
+    ("state_flapping", 4),
+    ("bus_off", 5),
+    ("shutdown", 6),
+    ("non_finite", 7),
+];
+
+/// Live fault-flag names, bit 0 up (the ECU's `EcuLive::fault_flags`), for `flag:` conditions.
+pub const FLAGS: [&str; 8] = [
+    "sensor_timeout",
+    "sensor_invalid",
+    "non_finite",
+    "overrun",
+    "tx_overflow",
+    "saturated",
+    "rate_limited",
+    "degraded",
+];
 
 /// A data identifier.
 #[derive(Debug, Clone, PartialEq)]
@@ -149,6 +226,10 @@ pub struct Description {
     pub sessions: Vec<Session>,
     /// Data identifiers, sorted by id.
     pub dids: Vec<Did>,
+    /// Fault memory settings.
+    pub fault_memory: FaultMemoryConfig,
+    /// Trouble codes, in the file's order.
+    pub dtcs: Vec<Dtc>,
     /// CRC-32 (ISO-HDLC) of the text it was parsed from.
     pub crc32: u32,
 }
@@ -282,11 +363,89 @@ impl Description {
             });
         }
         dids.sort_by_key(|d| d.id);
+        for (i, id) in raw.fault_memory.snapshot_dids.iter().enumerate() {
+            let d = dids.iter().find(|d| d.id == *id);
+            if d.is_none_or(|d| d.data_type == DataType::Ascii) {
+                return Err(bad(
+                    format!("fault_memory.snapshot_dids[{i}]"),
+                    format!("{id:#06x}"),
+                    "a declared number DID",
+                ));
+            }
+        }
+        if raw.fault_memory.snapshot_dids.len() > 16 || raw.dtc.len() > 64 {
+            return Err(bad(
+                "fault_memory".into(),
+                format!(
+                    "{} snapshot DIDs, {} DTCs",
+                    raw.fault_memory.snapshot_dids.len(),
+                    raw.dtc.len()
+                ),
+                "at most 16 snapshot DIDs and 64 DTCs (the memory is bounded)",
+            ));
+        }
+        let mut dtcs = Vec::with_capacity(raw.dtc.len());
+        for (i, d) in raw.dtc.iter().enumerate() {
+            if d.code > 0xFF_FFFF || d.code == 0 || d.code == 0xFF_FFFF {
+                return Err(bad(
+                    format!("dtc[{i}].code"),
+                    format!("{:#x}", d.code),
+                    "a 3-byte code other than 0x000000 and 0xFFFFFF",
+                ));
+            }
+            if raw.dtc[..i]
+                .iter()
+                .any(|o| o.code == d.code || o.name == d.name)
+            {
+                return Err(bad(
+                    format!("dtc[{i}].code"),
+                    format!("{:#08x} {:?}", d.code, d.name),
+                    "a unique code and name",
+                ));
+            }
+            if !(1..=127).contains(&d.fail_step) || !(1..=128).contains(&d.pass_step) {
+                return Err(bad(
+                    format!("dtc[{i}].fail_step"),
+                    format!("{} / {}", d.fail_step, d.pass_step),
+                    "fail_step 1..=127 and pass_step 1..=128",
+                ));
+            }
+            let condition = match d.condition.split_once(':') {
+                Some(("reason", n)) => REASONS
+                    .iter()
+                    .find(|r| r.0 == n)
+                    .map(|r| Condition::Reason(r.1)),
+                Some(("flag", n)) => FLAGS
+                    .iter()
+                    .position(|f| *f == n)
+                    .map(|b| Condition::Flag(b as u8)),
+                Some(("memory", "corrupt")) => Some(Condition::MemoryCorrupt),
+                _ => None,
+            };
+            let Some(condition) = condition else {
+                return Err(bad(
+                    format!("dtc[{i}].condition"),
+                    d.condition.clone(),
+                    "reason:<SafetyReason> (sensor_timeout, implausible_sensor, second_sender, state_flapping, bus_off, shutdown, non_finite), flag:<fault flag> or memory:corrupt",
+                ));
+            };
+            dtcs.push(Dtc {
+                code: d.code,
+                name: d.name.clone(),
+                condition,
+                fail_step: d.fail_step,
+                pass_step: d.pass_step,
+                warning: d.warning,
+                description: d.description.clone(),
+            });
+        }
         Ok(Self {
             isotp: raw.isotp,
             timing: raw.timing,
             sessions: raw.session,
             dids,
+            fault_memory: raw.fault_memory,
+            dtcs,
             crc32: crc32(text.as_bytes()),
         })
     }
@@ -329,6 +488,15 @@ mod tests {
         assert!(e.contains("unique id"), "{e}");
         let e = bad("scale = 1e-6", "scale = -1.0");
         assert!(e.contains("scale = -1"), "{e}");
+        let e = bad(
+            "condition = \"reason:bus_off\"",
+            "condition = \"reason:bus_of\"",
+        );
+        assert!(e.contains("dtc[4].condition = reason:bus_of"), "{e}");
+        let e = bad("code = 0x500200", "code = 0x500100");
+        assert!(e.contains("dtc[1].code") && e.contains("unique"), "{e}");
+        let e = bad("snapshot_dids = [0x0100", "snapshot_dids = [0xF195");
+        assert!(e.contains("snapshot_dids[0] = 0xf195"), "{e}");
         let e = bad("[timing]", "[timing]\nbogus = 1");
         assert!(e.contains("t.toml") && e.contains("bogus"), "{e}");
     }

@@ -6,14 +6,19 @@
 //! ids, the sessions, the timing and every data identifier; the server reads its DIDs from a
 //! [`LiveData`] snapshot the shell refreshes from the control thread's telemetry.
 //!
-//! Services so far: 0x10 DiagnosticSessionControl (default, extended; the S3 timeout returns
-//! to default), 0x3E TesterPresent (with suppressPosRspMsgIndicationBit) and 0x22
-//! ReadDataByIdentifier (several DIDs per request), each with the negative responses ISO
-//! 14229-1 defines for its misuse; any other service gets 0x11 serviceNotSupported.
+//! Services: 0x10 DiagnosticSessionControl (default, extended; the S3 timeout returns
+//! to default), 0x3E TesterPresent (with suppressPosRspMsgIndicationBit), 0x22
+//! ReadDataByIdentifier (several DIDs per request), 0x19 ReadDTCInformation (0x01, 0x02,
+//! 0x04 snapshot, 0x06 extended data, 0x0A), 0x14 ClearDiagnosticInformation and 0x85
+//! ControlDTCSetting, each with the negative responses ISO 14229-1 defines for its misuse;
+//! any other service gets 0x11 serviceNotSupported. The fault memory ([`FaultMemory`]) runs
+//! its DTC tests on the live samples the shell passes to [`UdsServer::sample`].
 #![deny(missing_docs)]
 
 pub mod description;
+pub mod fault_memory;
 pub mod server;
 
-pub use description::{DataType, Description, DescriptionError, Did};
+pub use description::{Condition, DataType, Description, DescriptionError, Did, Dtc};
+pub use fault_memory::{FaultMemory, MemoryError};
 pub use server::{Identification, LiveData, Reply, UdsServer};

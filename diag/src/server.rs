@@ -3,6 +3,7 @@
 use automotive_diag::uds::{UdsCommand, UdsError};
 
 use crate::description::{DataType, Description, Did};
+use crate::fault_memory::{status, FaultMemory};
 
 /// Identification the shell supplies at start (what the binary and its files are).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -36,6 +37,8 @@ pub struct LiveData {
     pub rejected_frames: u64,
     /// Reaction time p99 [us].
     pub reaction_p99_us: f64,
+    /// The supervisor's SAFE reason (suspension.dbc's SafetyReason, raw; 0 none).
+    pub safe_reason: u8,
 }
 
 /// What the transport should do with a request's outcome.
@@ -65,17 +68,52 @@ pub struct UdsServer {
     /// Index into `desc.sessions` (0: default).
     session: usize,
     last_request_us: u64,
+    memory: FaultMemory,
 }
 
 impl UdsServer {
-    /// A server in the default session.
+    /// A server in the default session with an empty fault memory.
     pub fn new(desc: Description, ident: Identification) -> Self {
+        let memory = FaultMemory::new(&desc);
+        Self::with_memory(desc, ident, memory)
+    }
+
+    /// A server with the fault memory `memory` (restored by the shell).
+    pub fn with_memory(desc: Description, ident: Identification, memory: FaultMemory) -> Self {
         Self {
             desc,
             ident,
             session: 0,
             last_request_us: 0,
+            memory,
         }
+    }
+
+    /// The fault memory.
+    pub fn memory(&self) -> &FaultMemory {
+        &self.memory
+    }
+
+    /// The fault memory (the shell starts cycles and persists it).
+    pub fn memory_mut(&mut self) -> &mut FaultMemory {
+        &mut self.memory
+    }
+
+    /// Runs the DTC tests on one live sample (the shell calls it for every new sample).
+    pub fn sample(&mut self, live: &LiveData) {
+        let mut snap = Vec::new();
+        for id in &self.desc.fault_memory.snapshot_dids {
+            if let Some(did) = self.desc.did(*id) {
+                self.encode(did, live, &mut snap);
+            }
+        }
+        self.memory
+            .sample(live.safe_reason, live.fault_flags, || snap.clone());
+    }
+
+    fn enter_default_session(&mut self) {
+        self.session = 0;
+        self.memory.set_dtc_setting(true); // 0x85 off lasts only outside the default session
     }
 
     /// The description it serves.
@@ -93,7 +131,7 @@ impl UdsServer {
     pub fn tick(&mut self, now_us: u64) {
         let s3_us = u64::from(self.desc.timing.s3_server_ms) * 1000;
         if self.session != 0 && now_us.saturating_sub(self.last_request_us) >= s3_us {
-            self.session = 0;
+            self.enter_default_session();
         }
     }
 
@@ -108,6 +146,9 @@ impl UdsServer {
             Ok(UdsCommand::DiagnosticSessionControl) => self.session_control(req),
             Ok(UdsCommand::TesterPresent) => Self::tester_present(req),
             Ok(UdsCommand::ReadDataByIdentifier) => self.read_data(req, live),
+            Ok(UdsCommand::ReadDTCInformation) => self.read_dtc(req),
+            Ok(UdsCommand::ClearDiagnosticInformation) => self.clear_dtc(req),
+            Ok(UdsCommand::ControlDTCSetting) => self.control_dtc_setting(req),
             _ => Err(UdsError::ServiceNotSupported),
         };
         match out {
@@ -137,7 +178,11 @@ impl UdsServer {
             .iter()
             .position(|s| s.id == sub)
             .ok_or(UdsError::SubFunctionNotSupported)?;
-        self.session = k;
+        if k == 0 {
+            self.enter_default_session();
+        } else {
+            self.session = k;
+        }
         if req[1] & SUPPRESS_POSITIVE != 0 {
             return Ok(None);
         }
@@ -185,6 +230,140 @@ impl UdsServer {
             return Err(UdsError::ResponseTooLong);
         }
         Ok(Some(r))
+    }
+
+    /// 0x19 sub-functions 0x01, 0x02, 0x04 (snapshot), 0x06 (extended data), 0x0A.
+    fn read_dtc(&self, req: &[u8]) -> Result<Option<Vec<u8>>, UdsError> {
+        let sub = *req
+            .get(1)
+            .ok_or(UdsError::IncorrectMessageLengthOrInvalidFormat)?;
+        let want = match sub {
+            0x01 | 0x02 => 3,
+            0x04 | 0x06 => 6,
+            0x0A => 2,
+            _ => return Err(UdsError::SubFunctionNotSupported),
+        };
+        if req.len() != want {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let code3 = |c: u32| [(c >> 16) as u8, (c >> 8) as u8, c as u8];
+        let mut r = vec![0x59, sub];
+        match sub {
+            0x01 | 0x02 => {
+                let mask = req[2];
+                let hits = self.memory.iter().filter(|(_, rec)| rec.status & mask != 0);
+                r.push(status::AVAILABILITY);
+                if sub == 0x01 {
+                    let n = hits.count() as u16;
+                    r.push(0x01); // DTCFormatIdentifier: ISO 14229-1
+                    r.extend_from_slice(&n.to_be_bytes());
+                } else {
+                    for (_, rec) in hits {
+                        r.extend_from_slice(&code3(rec.code));
+                        r.push(rec.status);
+                    }
+                }
+            }
+            0x0A => {
+                r.push(status::AVAILABILITY);
+                for (_, rec) in self.memory.iter() {
+                    r.extend_from_slice(&code3(rec.code));
+                    r.push(rec.status);
+                }
+            }
+            _ => {
+                let code = u32::from_be_bytes([0, req[2], req[3], req[4]]);
+                let rec = self
+                    .memory
+                    .record(code)
+                    .ok_or(UdsError::RequestOutOfRange)?;
+                let number = req[5];
+                r.extend_from_slice(&code3(code));
+                r.push(rec.status);
+                if sub == 0x04 {
+                    let records = [(0x01, &rec.first), (0x02, &rec.recent)];
+                    if !matches!(number, 0x01 | 0x02 | 0xFF) {
+                        return Err(UdsError::RequestOutOfRange);
+                    }
+                    for (n, data) in records {
+                        let Some(data) = data.as_ref().filter(|_| number == n || number == 0xFF)
+                        else {
+                            continue;
+                        };
+                        self.snapshot_record(n, data, &mut r);
+                    }
+                } else {
+                    // Extended data: 0x01 occurrence counter, 0x02 aging counter, 0x03 FDC.
+                    let ext = [
+                        (0x01, rec.occurrences),
+                        (0x02, rec.aging),
+                        (0x03, rec.fdc as u8),
+                    ];
+                    if !matches!(number, 0x01..=0x03 | 0xFF) {
+                        return Err(UdsError::RequestOutOfRange);
+                    }
+                    for (n, v) in ext {
+                        if number == n || number == 0xFF {
+                            r.extend_from_slice(&[n, v]);
+                        }
+                    }
+                }
+            }
+        }
+        if r.len() > MAX_RESPONSE {
+            return Err(UdsError::ResponseTooLong);
+        }
+        Ok(Some(r))
+    }
+
+    /// A snapshot record: number, count of DIDs, then each DID and its bytes.
+    fn snapshot_record(&self, number: u8, data: &[u8], out: &mut Vec<u8>) {
+        let dids = &self.desc.fault_memory.snapshot_dids;
+        out.extend_from_slice(&[number, dids.len() as u8]);
+        let mut at = 0;
+        for id in dids {
+            let len = self.desc.did(*id).map_or(0, |d| d.length);
+            out.extend_from_slice(&id.to_be_bytes());
+            let end = (at + len).min(data.len());
+            out.extend_from_slice(&data[at.min(end)..end]);
+            out.resize(out.len() + (at + len - end.max(at)), 0); // a shorter stored record: zeros
+            at += len;
+        }
+    }
+
+    /// 0x14 with group 0xFFFFFF (all) or one DTC's code.
+    fn clear_dtc(&mut self, req: &[u8]) -> Result<Option<Vec<u8>>, UdsError> {
+        if req.len() != 4 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let group = u32::from_be_bytes([0, req[1], req[2], req[3]]);
+        if group == 0xFF_FFFF {
+            self.memory.clear();
+        } else if self.memory.record(group).is_some() {
+            self.memory.clear_one(group);
+        } else {
+            return Err(UdsError::RequestOutOfRange);
+        }
+        Ok(Some(vec![0x54]))
+    }
+
+    /// 0x85 on (0x01) / off (0x02), outside the default session only.
+    fn control_dtc_setting(&mut self, req: &[u8]) -> Result<Option<Vec<u8>>, UdsError> {
+        if req.len() < 2 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let sub = req[1] & !SUPPRESS_POSITIVE;
+        if !matches!(sub, 0x01 | 0x02) {
+            return Err(UdsError::SubFunctionNotSupported);
+        }
+        if req.len() != 2 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        if self.session == 0 {
+            return Err(UdsError::ServiceNotSupportedInActiveSession);
+        }
+        self.memory.set_dtc_setting(sub == 0x01);
+        Ok((req[1] & SUPPRESS_POSITIVE == 0).then(|| vec![0xC5, sub]))
     }
 
     fn encode(&self, did: &Did, live: &LiveData, out: &mut Vec<u8>) {
@@ -339,6 +518,83 @@ mod tests {
             s.handle(&[0x3E], true, 0, &l),
             Reply::Send(vec![0x7F, 0x3E, 0x13])
         );
+    }
+
+    #[test]
+    fn dtc_services_report_count_list_snapshot_extended_data_and_clear() {
+        let mut s = server();
+        s.memory_mut().start_cycle();
+        let live = LiveData {
+            ecu_mode: 3,
+            safe_reason: 1, // sensor timeout
+            good_frames: 42,
+            ..LiveData::default()
+        };
+        s.sample(&live);
+        // 0x01: one DTC confirmed (mask 0x08)
+        assert_eq!(
+            send(&mut s, &[0x19, 0x01, 0x08], 0),
+            [0x59, 0x01, 0xFF, 0x01, 0x00, 0x01]
+        );
+        // 0x02: that DTC with its status
+        assert_eq!(
+            send(&mut s, &[0x19, 0x02, 0x08], 0),
+            [0x59, 0x02, 0xFF, 0x50, 0x01, 0x00, 0xAF]
+        );
+        // 0x0A: every supported DTC
+        let all = send(&mut s, &[0x19, 0x0A], 0);
+        assert_eq!(all.len(), 3 + 4 * s.description().dtcs.len());
+        // 0x04: snapshot record 1, DIDs and values (ecu_mode 3 ... good_frames 42)
+        let snap = send(&mut s, &[0x19, 0x04, 0x50, 0x01, 0x00, 0x01], 0);
+        assert_eq!(&snap[..8], [0x59, 0x04, 0x50, 0x01, 0x00, 0xAF, 0x01, 6]);
+        assert_eq!(&snap[8..11], [0x01, 0x00, 3]);
+        let n = snap.len();
+        assert_eq!(&snap[n - 12..n - 4], [0x01, 0x05, 0, 0, 0, 42, 0x01, 0x06]);
+        // 0x06: occurrence counter 1, aging 0, FDC 127
+        assert_eq!(
+            send(&mut s, &[0x19, 0x06, 0x50, 0x01, 0x00, 0xFF], 0),
+            [0x59, 0x06, 0x50, 0x01, 0x00, 0xAF, 0x01, 1, 0x02, 0, 0x03, 127]
+        );
+        // misuse
+        assert_eq!(send(&mut s, &[0x19], 0), [0x7F, 0x19, 0x13]);
+        assert_eq!(send(&mut s, &[0x19, 0x03], 0), [0x7F, 0x19, 0x12]);
+        assert_eq!(send(&mut s, &[0x19, 0x02], 0), [0x7F, 0x19, 0x13]);
+        assert_eq!(
+            send(&mut s, &[0x19, 0x04, 0x12, 0x34, 0x56, 0x01], 0),
+            [0x7F, 0x19, 0x31]
+        );
+        assert_eq!(
+            send(&mut s, &[0x19, 0x04, 0x50, 0x01, 0x00, 0x07], 0),
+            [0x7F, 0x19, 0x31]
+        );
+        assert_eq!(
+            send(&mut s, &[0x14, 0x12, 0x34, 0x56], 0),
+            [0x7F, 0x14, 0x31]
+        );
+        assert_eq!(send(&mut s, &[0x14, 0xFF, 0xFF], 0), [0x7F, 0x14, 0x13]);
+        // clear
+        assert_eq!(send(&mut s, &[0x14, 0xFF, 0xFF, 0xFF], 0), [0x54]);
+        assert_eq!(
+            send(&mut s, &[0x19, 0x01, 0x08], 0),
+            [0x59, 0x01, 0xFF, 0x01, 0x00, 0x00]
+        );
+    }
+
+    #[test]
+    fn control_dtc_setting_needs_a_non_default_session_and_ends_with_it() {
+        let mut s = server();
+        s.memory_mut().start_cycle();
+        assert_eq!(send(&mut s, &[0x85, 0x02], 0), [0x7F, 0x85, 0x7F]);
+        send(&mut s, &[0x10, 0x03], 0);
+        assert_eq!(send(&mut s, &[0x85, 0x02], 0), [0xC5, 0x02]);
+        assert_eq!(send(&mut s, &[0x85, 0x05], 0), [0x7F, 0x85, 0x12]);
+        s.sample(&LiveData {
+            safe_reason: 1,
+            ..LiveData::default()
+        });
+        assert_eq!(send(&mut s, &[0x19, 0x01, 0x08], 0)[5], 0, "frozen");
+        send(&mut s, &[0x10, 0x01], 0);
+        assert!(s.memory().dtc_setting(), "on again in the default session");
     }
 
     #[test]

@@ -6,13 +6,25 @@
 //! the thread polls both descriptors with a deadline and checks its stop flag between polls.
 //! Responses are written with `CAN_ISOTP_WAIT_TX_DONE`, so a tester that stops sending flow
 //! control makes the write fail (counted, logged) instead of returning early.
+//!
+//! The fault memory runs its tests on each new live sample, and every 10 ms on the last one
+//! when none came (a lasting state sends no new status), and is persisted in
+//! the state directory as `fault-memory.bin` whenever a DTC's status changes: written to a
+//! temporary file, fsync'd, renamed over the old one, the directory fsync'd, so a kill at any
+//! moment leaves the old or the new memory, never a mixture. A file that fails its checksum
+//! at start is set aside (`fault-memory.bin.corrupt`) and the memory starts empty with its own
+//! DTC set.
 
+use std::io::Write as _;
 use std::os::fd::AsRawFd;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use diag::{Description, Identification, LiveData, Reply, UdsServer};
+use diag::{Description, FaultMemory, Identification, LiveData, Reply, UdsServer};
+
+use crate::rt::EcuLive;
 use socketcan_isotp::{IsoTpBehaviour, IsoTpOptions, IsoTpSocket, StandardId};
 use tracing::{info, warn};
 
@@ -22,11 +34,70 @@ const DBC: &str = include_str!("../../dbc/suspension.dbc");
 /// `CAN_ISOTP_WAIT_TX_DONE` (linux/can/isotp.h): a write returns when the message is sent.
 const CAN_ISOTP_WAIT_TX_DONE: u32 = 0x400;
 
-/// How long a poll waits before the stop flag is looked at again.
-const POLL_MS: i32 = 50;
+/// How long a poll waits before the stop flag and the live sample are looked at again (the
+/// live values come every 10 ms).
+const POLL_MS: i32 = 5;
 
-/// The live values the diagnostic thread reads; written by the telemetry thread only.
-pub type SharedLive = Arc<Mutex<LiveData>>;
+/// How often the DTC tests run when no new live sample came [us].
+const SAMPLE_US: u64 = 10_000;
+
+/// The reading end of the control thread's live values.
+pub type LiveRx = triple_buffer::Output<EcuLive>;
+
+fn live_data(l: &EcuLive) -> LiveData {
+    LiveData {
+        ecu_mode: l.mode,
+        fault_flags: l.fault_flags,
+        d1_hat: l.d1_hat,
+        sigma: l.sigma,
+        command: l.command,
+        good_frames: l.good_frames,
+        rejected_frames: l.rejected_frames,
+        reaction_p99_us: l.reaction_p99_us,
+        safe_reason: l.safe_reason,
+    }
+}
+
+/// The fault memory's file in the state directory.
+pub const MEMORY_FILE: &str = "fault-memory.bin";
+
+/// Writes `bytes` to `dir/name` atomically: temporary file, fsync, rename, directory fsync.
+pub fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = dir.join(format!(".{name}.tmp"));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, dir.join(name))?;
+    std::fs::File::open(dir)?.sync_all()
+}
+
+/// The fault memory from `dir` (empty if there is no file; empty with its own DTC set if the
+/// file is damaged, which is kept beside it), and a new operation cycle started.
+pub fn load_memory(desc: &Description, dir: Option<&Path>) -> FaultMemory {
+    let mut m = FaultMemory::new(desc);
+    if let Some(dir) = dir {
+        let path = dir.join(MEMORY_FILE);
+        match std::fs::read(&path) {
+            Ok(bytes) => match FaultMemory::from_bytes(desc, &bytes) {
+                Ok(restored) => m = restored,
+                Err(e) => {
+                    warn!(file = %path.display(), error = %e, "fault memory damaged: starting empty");
+                    let _ = std::fs::rename(&path, dir.join(format!("{MEMORY_FILE}.corrupt")));
+                    m.set_corrupt_at_start();
+                }
+            },
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                warn!(file = %path.display(), error = %e, "fault memory unreadable: starting empty");
+                m.set_corrupt_at_start();
+            }
+        }
+    }
+    m.start_cycle();
+    m
+}
 
 /// The identification of this binary with the configuration file `config_text`.
 pub fn identification(config_text: &[u8]) -> Identification {
@@ -65,15 +136,30 @@ fn open(iface: &str, rx: u16, tx: u16) -> std::io::Result<IsoTpSocket> {
 pub fn spawn(
     iface: &str,
     ident: Identification,
-    live: SharedLive,
+    state_dir: Option<PathBuf>,
+    mut live: LiveRx,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<()>, String> {
     let desc = Description::shipped().map_err(|e| e.to_string())?;
+    if let Some(d) = &state_dir {
+        std::fs::create_dir_all(d)
+            .map_err(|e| format!("no diagnostics: state directory {}: {e}", d.display()))?;
+    }
     let ids = desc.isotp;
     let physical = open(iface, ids.physical_request, ids.physical_response)
         .map_err(|e| format!("no diagnostics (needs the kernel's can-isotp module): {e}"))?;
     let functional = open(iface, ids.functional_request, ids.physical_response)
         .map_err(|e| format!("no diagnostics: {e}"))?;
+    let memory = load_memory(&desc, state_dir.as_deref());
+    let confirmed = memory
+        .iter()
+        .filter(|(_, r)| r.status & diag::fault_memory::status::CDTC != 0)
+        .count();
+    info!(
+        state_dir = ?state_dir,
+        confirmed_dtcs = confirmed,
+        "fault memory loaded, operation cycle started"
+    );
     info!(
         request = format!("{:#x}", ids.physical_request),
         response = format!("{:#x}", ids.physical_response),
@@ -84,11 +170,13 @@ pub fn spawn(
         .name("diagnostics".into())
         .spawn(move || {
             let _ = rt_shell::thread::leave(); // never real-time
+            let server = UdsServer::with_memory(desc, ident, memory);
             serve(
-                UdsServer::new(desc, ident),
+                server,
                 physical,
                 functional,
-                &live,
+                &mut live,
+                state_dir.as_deref(),
                 &stop,
             )
         })
@@ -99,11 +187,25 @@ fn serve(
     mut server: UdsServer,
     mut physical: IsoTpSocket,
     mut functional: IsoTpSocket,
-    live: &SharedLive,
+    live: &mut LiveRx,
+    state_dir: Option<&Path>,
     stop: &AtomicBool,
 ) {
     let epoch = Instant::now();
-    let (mut requests, mut write_errors) = (0u64, 0u64);
+    let (mut requests, mut write_errors, mut seq, mut saves) = (0u64, 0u64, 0u64, 0u64);
+    let mut next_sample_us = 0u64;
+    let mut persist = |server: &mut UdsServer, force: bool| {
+        if !(server.memory_mut().take_dirty() || force) {
+            return;
+        }
+        if let Some(dir) = state_dir {
+            match write_atomic(dir, MEMORY_FILE, &server.memory().to_bytes()) {
+                Ok(()) => saves += 1,
+                Err(e) => warn!(dir = %dir.display(), error = %e, "fault memory not saved"),
+            }
+        }
+    };
+    persist(&mut server, true); // the new operation cycle
     while !stop.load(Ordering::Relaxed) {
         let mut fds = [
             libc::pollfd {
@@ -121,6 +223,15 @@ fn serve(
         let n = unsafe { libc::poll(fds.as_mut_ptr(), 2, POLL_MS) };
         let now_us = epoch.elapsed().as_micros() as u64;
         server.tick(now_us);
+        // The tests run every 10 ms on the latest values: a state that lasts (SAFE on a
+        // timeout) sends no new status, and is tested all the same.
+        let sample = *live.read();
+        if sample.seq != seq || now_us >= next_sample_us {
+            seq = sample.seq;
+            next_sample_us = now_us + SAMPLE_US;
+            server.sample(&live_data(&sample));
+        }
+        persist(&mut server, false);
         if n <= 0 {
             continue;
         }
@@ -143,8 +254,17 @@ fn serve(
                 }
             };
             requests += 1;
-            let snapshot = *live.lock().unwrap_or_else(|p| p.into_inner());
-            if let Reply::Send(resp) = server.handle(&request, is_functional, now_us, &snapshot) {
+            let snapshot = live_data(live.read());
+            let reply = server.handle(&request, is_functional, now_us, &snapshot);
+            if server.memory().is_dirty() && state_dir.is_some() {
+                // A clear is saved before it is confirmed; the write may outlast P2server,
+                // so the tester is told to wait (0x78 responsePending, within P2*server).
+                if let (Reply::Send(_), Some(&sid)) = (&reply, request.first()) {
+                    let _ = physical.write(&[0x7F, sid, 0x78]);
+                }
+                persist(&mut server, false);
+            }
+            if let Reply::Send(resp) = reply {
                 // Responses go out on the physical socket (the response id), whatever the
                 // request's addressing.
                 if let Err(e) = physical.write(&resp) {
@@ -154,5 +274,9 @@ fn serve(
             }
         }
     }
-    info!(requests, write_errors, "diagnostics stopped");
+    persist(&mut server, true);
+    info!(
+        requests,
+        write_errors, saves, "diagnostics stopped, fault memory saved"
+    );
 }

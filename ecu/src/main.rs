@@ -42,6 +42,10 @@ struct Cli {
     /// the loop's counters) as JSON to FILE at exit (real-time timing).
     #[arg(long, value_name = "FILE")]
     latency_report: Option<PathBuf>,
+    /// Where the fault memory is kept (real-time timing; default $STATE_DIRECTORY, which
+    /// systemd's StateDirectory= sets; without either it is not persisted).
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
     /// Test only: the control thread hangs MS milliseconds after start (the systemd
     /// watchdog test).
     #[arg(long, value_name = "MS", hide = true)]
@@ -118,10 +122,18 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
     if cli.timing == Timing::Realtime {
         let config_text =
             std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        // systemd's StateDirectory= sets $STATE_DIRECTORY; --state-dir wins.
+        let state_dir = cli
+            .state_dir
+            .or_else(|| std::env::var_os("STATE_DIRECTORY").map(std::path::PathBuf::from));
+        if state_dir.is_none() {
+            warn!("no --state-dir: the fault memory is not persisted");
+        }
         return run_realtime(
             &cfg,
             &iface,
             &config_text,
+            state_dir,
             cli.latency_report.as_deref(),
             cli.stall_control_after_ms,
         );
@@ -192,6 +204,7 @@ fn run_realtime(
     cfg: &EcuConfig,
     iface: &str,
     config_text: &[u8],
+    state_dir: Option<std::path::PathBuf>,
     latency_report: Option<&std::path::Path>,
     stall_after_ms: Option<u64>,
 ) -> Result<()> {
@@ -225,12 +238,14 @@ fn run_realtime(
         prefault_stack_bytes: PREFAULT_STACK_BYTES,
     };
     info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, "running (control thread, event-driven on SprungSensors)");
-    let live: ecu::diagnostics::SharedLive = Default::default();
+    let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
+    node = node.with_live(live_tx);
     let diag_stop = stop.clone();
     let diag_thread = match ecu::diagnostics::spawn(
         iface,
         ecu::diagnostics::identification(config_text),
-        live.clone(),
+        state_dir,
+        live_rx,
         diag_stop.clone(),
     ) {
         Ok(h) => Some(h),
@@ -240,7 +255,6 @@ fn run_realtime(
         }
     };
     let mut last: Option<EcuRtStatus> = None;
-    let live_in = live.clone();
     let fin = rt_shell::run_threaded(
         node,
         bus,
@@ -251,17 +265,6 @@ fn run_realtime(
         rt,
         notifier,
         move |st: EcuRtStatus| {
-            // The telemetry thread, not the control thread, takes this lock.
-            *live_in.lock().unwrap_or_else(|p| p.into_inner()) = diag::LiveData {
-                ecu_mode: u8::from(st.mode),
-                fault_flags: st.live.fault_flags,
-                d1_hat: st.live.d1_hat,
-                sigma: st.live.sigma,
-                command: st.live.command,
-                good_frames: st.live.good_frames,
-                rejected_frames: st.live.rejected_frames,
-                reaction_p99_us: st.live.reaction_p99_us,
-            };
             match last {
                 None => info!(mode = ?st.mode, "supervisor state"),
                 Some(p) if p.mode != st.mode => {

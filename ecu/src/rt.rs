@@ -14,21 +14,24 @@ use can_protocol::{
 use rt_shell::telemetry::LatencySummary;
 use rt_shell::RtNode;
 
-/// What the telemetry thread receives when it changes: the state at once, the live values
-/// at most every [`LIVE_PERIOD_US`] (the diagnostics read them from there).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What the telemetry thread logs when it changes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct EcuRtStatus {
     /// Supervisor state.
     pub mode: EcuMode,
     /// CAN controller state as the node sees it.
     pub bus: BusState,
-    /// Live values, refreshed every [`LIVE_PERIOD_US`].
-    pub live: EcuLive,
 }
 
-/// The live values the control thread publishes for diagnostics.
+/// The live values the control thread publishes for diagnostics every [`LIVE_PERIOD_US`],
+/// through a `triple_buffer` (wait-free for the writer, no allocation; the reader always
+/// gets the latest).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EcuLive {
+    /// Incremented with every publication.
+    pub seq: u64,
+    /// Supervisor state (EcuMode, raw).
+    pub mode: u8,
     /// EcuStatus fault flags, bit 0 up: sensor timeout, sensor invalid, non-finite, overrun,
     /// transmit overflow, saturated, rate limited, degraded.
     pub fault_flags: u16,
@@ -44,6 +47,8 @@ pub struct EcuLive {
     pub rejected_frames: u64,
     /// Reaction time p99 of the last summary [us].
     pub reaction_p99_us: f64,
+    /// The supervisor's SAFE reason (SafetyReason, raw; 0 none).
+    pub safe_reason: u8,
 }
 
 /// How often the live values are refreshed [us] (the EcuStatus period).
@@ -58,7 +63,8 @@ pub struct EcuRt {
     last_mode: EcuMode,
     safe_entries: u64,
     stall_at_us: Option<u64>,
-    live: EcuLive,
+    live_tx: Option<triple_buffer::Input<EcuLive>>,
+    live_seq: u64,
     next_live_us: u64,
     reaction_p99_us: f64,
 }
@@ -74,7 +80,8 @@ impl EcuRt {
             last_mode,
             safe_entries: 0,
             stall_at_us: None,
-            live: EcuLive::default(),
+            live_tx: None,
+            live_seq: 0,
             next_live_us: start_us,
             reaction_p99_us: 0.0,
         }
@@ -85,6 +92,13 @@ impl EcuRt {
     /// a bug would.
     pub fn stall_at(mut self, at_us: u64) -> Self {
         self.stall_at_us = Some(at_us);
+        self
+    }
+
+    /// Publishes the live values every [`LIVE_PERIOD_US`] into `tx` (the diagnostics read
+    /// the other end).
+    pub fn with_live(mut self, tx: triple_buffer::Input<EcuLive>) -> Self {
+        self.live_tx = Some(tx);
         self
     }
 
@@ -99,8 +113,9 @@ impl EcuRt {
     }
 
     fn track(&mut self, out: Outgoing, now_us: u64) -> Outgoing {
-        if now_us >= self.next_live_us {
+        if self.live_tx.is_some() && now_us >= self.next_live_us {
             self.next_live_us = now_us + LIVE_PERIOD_US;
+            self.live_seq += 1;
             let st = self.node.status();
             let flags = [
                 st.fault_sensor_timeout,
@@ -113,7 +128,9 @@ impl EcuRt {
                 st.fault_degraded,
             ];
             let c = self.node.counters();
-            self.live = EcuLive {
+            let live = EcuLive {
+                seq: self.live_seq,
+                mode: u8::from(self.node.mode()),
                 fault_flags: flags
                     .iter()
                     .enumerate()
@@ -124,7 +141,11 @@ impl EcuRt {
                 good_frames: c.good_frames,
                 rejected_frames: c.rejected_frames,
                 reaction_p99_us: self.reaction_p99_us,
+                safe_reason: u8::from(self.node.supervisor().reason()),
             };
+            if let Some(tx) = self.live_tx.as_mut() {
+                tx.write(live);
+            }
         }
         let mode = self.node.mode();
         if mode != self.last_mode && mode == EcuMode::Safe {
@@ -199,7 +220,6 @@ impl RtNode for EcuRt {
         EcuRtStatus {
             mode: self.node.mode(),
             bus: self.node.bus_health().state(),
-            live: self.live,
         }
     }
 

@@ -206,8 +206,13 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
     assert_eq!(rep.frames_in, 10_200);
     // one per frame, and the SAFE command of the shutdown
     assert_eq!(fin.node.node().counters().commands, 10_201);
-    // The telemetry thread got the reactions (20 us stamp-to-read, then node and send).
-    assert!(fin.latency.reaction_us.count > 9_000, "{:?}", fin.latency);
+    // The telemetry thread got the reactions (20 us stamp-to-read, then node and send), each
+    // one delivered or counted as dropped. The loop runs on a virtual clock as fast as the
+    // host allows: a fast host finishes the 10,200 cycles within one telemetry period and the
+    // ring (8,192 events) drops the rest, by design; how many depends on the host's speed.
+    let l = &fin.latency;
+    assert!(l.reaction_us.count + l.events_dropped >= 10_200, "{l:?}");
+    assert!(l.reaction_us.count >= 8_000, "{l:?}");
     assert!(
         fin.latency.breakdown_us.wake.p50 >= 9.9,
         "{:?}",

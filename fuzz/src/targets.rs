@@ -516,7 +516,9 @@ pub fn seed_from_capture(text: &str, channel: &str) -> Vec<u8> {
 }
 
 /// The UDS server (`diag`) on request sequences: a record is `[len, flags, dt_ms, bytes...]`
-/// (bit 0 of `flags`: functional addressing; `dt_ms` the time since the previous request). Any
+/// (bit 0 of `flags`: functional addressing; bit 1: a live sample first, its SAFE reason and
+/// fault flags from the upper bits, which moves the fault memory; bit 2: a new operation
+/// cycle; `dt_ms` the time since the previous request). Any
 /// response is a positive one (its service id + 0x40) or `[0x7F, sid, nrc]` with an NRC of
 /// ISO 14229-1; none is longer than an ISO-TP message (4095 bytes); a functional request never
 /// gets 0x11, 0x12, 0x31, 0x7E or 0x7F; the session is always a declared one.
@@ -538,6 +540,16 @@ pub fn uds_server(data: &[u8]) {
         rest = &rest[end..];
         now_us += u64::from(dt) * 1000;
         let functional = flags & 1 != 0;
+        if flags & 2 != 0 {
+            server.sample(&LiveData {
+                safe_reason: flags >> 5,
+                fault_flags: u16::from(flags >> 3) << 1,
+                ..live
+            });
+        }
+        if flags & 4 != 0 {
+            server.memory_mut().start_cycle();
+        }
         if let Reply::Send(r) = server.handle(req, functional, now_us, &live) {
             assert!(!r.is_empty() && r.len() <= 4095, "response of {} bytes", r.len());
             if r[0] == 0x7F {
@@ -557,6 +569,10 @@ pub fn uds_server(data: &[u8]) {
             }
         }
         assert!(desc.sessions.iter().any(|s| s.id == server.session()));
+        // The memory's bytes always restore to the same memory.
+        let m = server.memory();
+        let back = diag::FaultMemory::from_bytes(desc, &m.to_bytes()).expect("own bytes restore");
+        assert!(back.iter().zip(m.iter()).all(|(a, b)| a.1 == b.1));
     }
 }
 

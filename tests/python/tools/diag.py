@@ -6,6 +6,7 @@ socket. Ids and data identifiers come from dbc/diagnostics.toml.
     diag.py [--can vcan0] read NAME|0xID...  # DIDs by name or id, e.g. read ecu_mode d1_hat
     diag.py [--can vcan0] live               # every live-data DID readable in the session
     diag.py [--can vcan0] --extended read reaction_p99
+    diag.py [--can vcan0] dtc [--clear]      # every DTC with its status bits; --clear: 0x14 first
 
 Needs udsoncan and can-isotp (tests/python/requirements.txt) and the can-isotp kernel module.
 Exit status 1 on a negative response, naming its code."""
@@ -50,6 +51,34 @@ def show(did: dict, value) -> str:
     return f"{value:g} {did.get('unit', '')}".rstrip()
 
 
+BITS = ("testFailed", "testFailedThisOperationCycle", "pending", "confirmed",
+        "testNotCompletedSinceLastClear", "testFailedSinceLastClear", "testNotCompletedThisOperationCycle",
+        "warningIndicator")
+
+
+def client(can: str) -> Client:
+    addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=DESC["isotp"]["physical_request"],
+                         rxid=DESC["isotp"]["physical_response"])
+    return Client(IsoTPSocketConnection(can, addr), request_timeout=2)
+
+
+def dtc(a) -> int:
+    names = {d["code"]: d for d in DESC["dtc"]}
+    try:
+        with client(a.can) as c:
+            if a.clear:
+                c.clear_dtc(0xFFFFFF)
+            dtcs = c.get_supported_dtc().service_data.dtcs
+    except NegativeResponseException as e:
+        print(f"diag: negative response {e.response.code:#04x} ({e.response.code_name})", file=sys.stderr)
+        return 1
+    for d in dtcs:
+        st = d.status.get_byte_as_int()
+        bits = ", ".join(b for k, b in enumerate(BITS) if st >> k & 1)
+        print(f"{d.id:06X} {names.get(d.id, {}).get('name', '?'):<22} status {st:#04x} {bits}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--can", default="vcan0")
@@ -59,7 +88,11 @@ def main() -> int:
     sub.add_parser("live")
     rd = sub.add_parser("read")
     rd.add_argument("dids", nargs="+")
+    dt = sub.add_parser("dtc")
+    dt.add_argument("--clear", action="store_true")
     a = ap.parse_args()
+    if a.cmd == "dtc":
+        return dtc(a)
     if a.cmd == "ident":
         dids = [BY_NAME[n] for n in IDENT]
     elif a.cmd == "live":

@@ -185,6 +185,15 @@ def test_s3_timeout_returns_to_default_session(client):
 NEGATIVE = [
     ("unknown service", "99", "7f9911"),
     ("routine control not served yet", "31010200", "7f3111"),
+    ("read DTC information without sub-function", "19", "7f1913"),
+    ("read DTC information, unknown sub-function", "1903", "7f1912"),
+    ("read DTC information by mask, no mask", "1902", "7f1913"),
+    ("read DTC snapshot, unknown DTC", "1904123456" + "01", "7f1931"),
+    ("read DTC snapshot, unknown record", "1904500100" + "07", "7f1931"),
+    ("read DTC extended data, unknown record", "1906500100" + "09", "7f1931"),
+    ("clear, short group", "14ffff", "7f1413"),
+    ("clear, unknown group", "14123456", "7f1431"),
+    ("control DTC setting in the default session", "8502", "7f857f"),
     ("session control without sub-function", "10", "7f1013"),
     ("session control, too long", "100300", "7f1013"),
     ("session control, unknown session", "1002", "7f1012"),
@@ -227,6 +236,8 @@ def test_diag_tool_reads_identification_and_live_data(ecu):
     r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "--extended", "live"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 0 and "reaction_p99" in r.stdout, r.stderr
+    r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "dtc"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0 and "500100 sensor_timeout" in r.stdout and "confirmed" in r.stdout, (r.stdout, r.stderr)
 
 
 def test_multi_frame_request_over_the_user_space_stack(ecu):

@@ -1,0 +1,119 @@
+#!/usr/bin/env python3
+"""Does a diagnostic tester disturb the control loop? (issue 14, isolation)
+
+Runs the real-time closed loop (ecu + plant-emulator on vcan0, road 1, as
+canlib.measure.realtime_closed_loop) alternately quiet and with a tester flooding 0x22
+ReadDataByIdentifier (seven DIDs per request: a multi-frame request and response) as fast as
+the ECU answers, over the kernel's ISO-TP socket. Each run reads the ECU's own reaction-time
+histogram (`--latency-report`). Prints one JSON object: per run p50 / p99 / p99.9 / max [us],
+requests answered per second, and the ratio of the flood runs' p99 to the quiet runs'.
+Reported, not asserted: timing belongs in reports. In the VM:
+
+    tests/vm/run.sh --steady-clock --timeout 3600 -- .venv/bin/python tests/python/tools/diag_flood.py [--duration S] [--pairs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import statistics
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from canlib.measure import realtime_closed_loop  # noqa: E402
+from canlib.paths import ARTIFACTS  # noqa: E402
+from suspension_inject.dbc import REPO_ROOT  # noqa: E402
+from suspension_inject.rig import ECU_IF  # noqa: E402
+
+DESC = tomllib.loads((REPO_ROOT / "dbc" / "diagnostics.toml").read_text())
+DIDS = [d["id"] for d in DESC["did"] if "default" in d["sessions"]][:7]
+REQUEST = bytes([0x22]) + b"".join(i.to_bytes(2, "big") for i in DIDS)
+
+
+class Tester(threading.Thread):
+    """0x22 requests on the kernel ISO-TP socket until stopped: back to back (rate 0), or
+    `rate` per second (vcan0 has no bit rate: unpaced, the tester sends more frames than a
+    500 kbit/s bus carries)."""
+
+    def __init__(self, rate: float = 0.0):
+        super().__init__(daemon=True)
+        self.rate = rate
+        self.stop_flag = threading.Event()
+        self.answered = self.timeouts = 0
+        self.seconds = 0.0
+
+    def run(self):
+        s = socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_ISOTP)
+        s.bind((ECU_IF, DESC["isotp"]["physical_response"], DESC["isotp"]["physical_request"]))
+        s.settimeout(1.0)
+        t0 = time.monotonic()
+        k = 0
+        while not self.stop_flag.is_set():
+            if self.rate > 0:
+                k += 1
+                delay = t0 + k / self.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            try:
+                s.send(REQUEST)
+                r = s.recv(4095)
+                self.answered += r[:1] == b"\x62"
+            except (TimeoutError, OSError):
+                self.timeouts += 1
+        self.seconds = time.monotonic() - t0
+        s.close()
+
+
+def one_run(out: Path, duration: float, flood: bool, rate: float) -> dict:
+    rep = out / "ecu-latency-report.json"
+    tester = Tester(rate) if flood else None
+    if tester:
+        tester.start()
+    try:
+        cl = realtime_closed_loop(out, duration, ["--latency-report", str(rep)])
+    finally:
+        if tester:
+            tester.stop_flag.set()
+            tester.join(10)
+    r = json.loads(rep.read_text())["reaction_us"]
+    row = {k: r[k] for k in ("count", "p50", "p99", "p999", "max")}
+    row["ecu_exit"], row["plant_exit"] = cl["ecu_exit"], cl["plant_exit"]
+    if tester:
+        row["requests_answered"] = tester.answered
+        row["requests_per_s"] = round(tester.answered / tester.seconds, 1) if tester.seconds else 0
+        row["tester_timeouts"] = tester.timeouts
+    return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=20.0, help="seconds of road per run")
+    ap.add_argument("--pairs", type=int, default=2, help="quiet/flood pairs, alternated")
+    ap.add_argument("--rate", type=float, default=0.0,
+                    help="requests per second (0: back to back); 80 is about 30 %% of 500 kbit/s "
+                         "(14 frames per request and response)")
+    a = ap.parse_args()
+    base = ARTIFACTS / ("diag-flood" if a.rate <= 0 else f"diag-flood-{a.rate:g}")
+    runs = []
+    for k in range(a.pairs):
+        for flood in (False, True):
+            name = f"{k}-{'flood' if flood else 'quiet'}"
+            print(f"diag_flood: run {name}", file=sys.stderr, flush=True)
+            runs.append({"run": name, **one_run(base / name, a.duration, flood, a.rate)})
+    quiet = [r["p99"] for r in runs if r["run"].endswith("quiet")]
+    flood = [r["p99"] for r in runs if r["run"].endswith("flood")]
+    result = {"request": REQUEST.hex(), "duration_s": a.duration, "rate_per_s": a.rate or "back to back", "runs": runs,
+              "p99_quiet_us": statistics.mean(quiet), "p99_flood_us": statistics.mean(flood),
+              "p99_ratio_flood_over_quiet": round(statistics.mean(flood) / statistics.mean(quiet), 4)}
+    (base / "result.json").write_text(json.dumps(result, indent=1))
+    print(json.dumps(result, indent=1))
+    return 0 if all(r["ecu_exit"] == 0 for r in runs) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
