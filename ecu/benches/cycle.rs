@@ -6,14 +6,19 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use ecu::config::EcuConfig;
 use ecu::node::EcuNode;
 
+/// About one second of a plausible 1 Hz body motion (10 mm, the accelerometer consistent with it),
+/// one frame per millisecond, repeated: the plausibility monitor must not trip (it latches
+/// SAFE, and the bench would time the SAFE path).
 fn frames() -> Vec<CanFrame> {
     let mut tx = Sender::<SensorSample>::new();
-    (0..16)
+    let w = std::f64::consts::TAU;
+    // 1008 frames: a whole number of alive-counter cycles (16), so the wrap is seamless too.
+    (0..1008)
         .map(|k| {
-            let x = 0.01 * (k as f64 * 0.4).sin();
+            let x = 0.01 * (w * k as f64 / 1008.0).sin();
             tx.encode(&SensorSample {
                 position_m: x,
-                accel_mps2: -0.5 * x,
+                accel_mps2: -w * w * x,
             })
             .unwrap()
         })
@@ -22,13 +27,18 @@ fn frames() -> Vec<CanFrame> {
 
 fn bench(c: &mut Criterion) {
     let fr = frames();
-    let mut node = EcuNode::new(&EcuConfig::car());
+    // A replay has no plant: the command drifts to its limit over a long run, and the
+    // sustained-saturation check (still computed) would latch SAFE; its threshold is lifted
+    // so the ACTIVE path is what is timed.
+    let mut cfg = EcuConfig::car();
+    cfg.monitor.saturation_max_ms = 3_600_000;
+    let mut node = EcuNode::new(&cfg);
     let mut t = 0u64;
     let mut k = 0usize;
     for _ in 0..100 {
         t += 1000;
         node.on_frame(&RxFrame {
-            frame: fr[k % 16],
+            frame: fr[k % fr.len()],
             t_us: t,
         });
         k += 1;
@@ -37,7 +47,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             t += 1000;
             let out = node.on_frame(&RxFrame {
-                frame: fr[k % 16],
+                frame: fr[k % fr.len()],
                 t_us: t,
             });
             k += 1;
@@ -48,7 +58,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             t += 1000;
             let out = node.on_frame(&RxFrame {
-                frame: fr[k % 16],
+                frame: fr[k % fr.len()],
                 t_us: t,
             });
             k += 1;
@@ -56,14 +66,21 @@ fn bench(c: &mut Criterion) {
             black_box((out, tick))
         })
     });
-    assert_eq!(node.mode(), can_protocol::EcuMode::Active);
+    assert_eq!(
+        node.mode(),
+        can_protocol::EcuMode::Active,
+        "{:?}",
+        node.supervisor().reason()
+    );
 
-    // The production observer (severity schedule) on the same frames.
-    let mut node = EcuNode::new(&EcuConfig::car_production());
+    // The production observer (severity schedule) on the same frames, the same way.
+    let mut cfg = EcuConfig::car_production();
+    cfg.monitor.saturation_max_ms = 3_600_000;
+    let mut node = EcuNode::new(&cfg);
     for _ in 0..100 {
         t += 1000;
         node.on_frame(&RxFrame {
-            frame: fr[k % 16],
+            frame: fr[k % fr.len()],
             t_us: t,
         });
         k += 1;
@@ -72,14 +89,19 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             t += 1000;
             let out = node.on_frame(&RxFrame {
-                frame: fr[k % 16],
+                frame: fr[k % fr.len()],
                 t_us: t,
             });
             k += 1;
             black_box(out)
         })
     });
-    assert_eq!(node.mode(), can_protocol::EcuMode::Active);
+    assert_eq!(
+        node.mode(),
+        can_protocol::EcuMode::Active,
+        "{:?}",
+        node.supervisor().reason()
+    );
 }
 
 criterion_group!(benches, bench);
