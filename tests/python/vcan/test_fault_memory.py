@@ -157,10 +157,11 @@ def test_sensor_loss_confirms_its_dtc_with_snapshot_and_it_survives_a_restart(ou
     try:
         with client() as c:
             st = status_of(c, "sensor_timeout")
-            # a new operation cycle, alone on the bus again: failed once more at this start,
-            # confirmed and pending kept, counted on from the stored count
+            # a new operation cycle, alone on the bus again: failed in this cycle too,
+            # confirmed and pending kept, counted on from the stored count (+1 if the first
+            # sample of the cycle saw INIT before the timeout, +0 if it already saw SAFE)
             assert st == TF | TFTOC | PDTC | CDTC | TFSLC | WIR, f"{st:#04x}"
-            assert occurrences_of(c, "sensor_timeout") == occurrences + 1
+            assert occurrences_of(c, "sensor_timeout") in (occurrences, occurrences + 1)
             c.change_session(3)
             c.control_dtc_setting(udsoncan.services.ControlDTCSetting.SettingType.off)
             c.clear_dtc(0xFFFFFF)
