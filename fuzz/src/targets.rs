@@ -569,11 +569,11 @@ pub fn uds_server(data: &[u8]) {
             }
         }
         assert!(desc.sessions.iter().any(|s| s.id == server.session()));
-        // The memory's bytes always restore to the same memory.
-        let m = server.memory();
-        let back = diag::FaultMemory::from_bytes(desc, &m.to_bytes()).expect("own bytes restore");
-        assert!(back.iter().zip(m.iter()).all(|(a, b)| a.1 == b.1));
     }
+    // The memory's bytes always restore to the same memory (once per input: JSON is slow).
+    let m = server.memory();
+    let back = diag::FaultMemory::from_bytes(desc, &m.to_bytes()).expect("own bytes restore");
+    assert!(back.iter().zip(m.iter()).all(|(a, b)| a.1 == b.1));
 }
 
 /// The diagnostic description parser (`dbc/diagnostics.toml`'s schema) on any text: an
