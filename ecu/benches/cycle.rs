@@ -25,83 +25,70 @@ fn frames() -> Vec<CanFrame> {
         .collect()
 }
 
-fn bench(c: &mut Criterion) {
-    let fr = frames();
-    // A replay has no plant: the command drifts to its limit over a long run, and the
-    // sustained-saturation check (still computed) would latch SAFE; its threshold is lifted
-    // so the ACTIVE path is what is timed.
-    let mut cfg = EcuConfig::car();
-    cfg.monitor.saturation_max_ms = 3_600_000;
-    let mut node = EcuNode::new(&cfg);
-    let mut t = 0u64;
-    let mut k = 0usize;
-    for _ in 0..100 {
-        t += 1000;
-        node.on_frame(&RxFrame {
-            frame: fr[k % fr.len()],
-            t_us: t,
-        });
-        k += 1;
+/// A node of `cfg` fed the replay in order, one frame per millisecond.
+struct Replay {
+    node: EcuNode,
+    frames: Vec<CanFrame>,
+    t: u64,
+    k: usize,
+}
+
+impl Replay {
+    /// A replay has no plant: the command drifts to its limit over a long run, and the
+    /// sustained-saturation check (still computed) would latch SAFE; its threshold is lifted
+    /// so the ACTIVE path is what is timed. 100 frames to reach ACTIVE.
+    fn new(mut cfg: EcuConfig) -> Self {
+        cfg.monitor.saturation_max_ms = 3_600_000;
+        let mut r = Self {
+            node: EcuNode::new(&cfg),
+            frames: frames(),
+            t: 0,
+            k: 0,
+        };
+        for _ in 0..100 {
+            r.next();
+        }
+        r
     }
-    c.bench_function("ecu_cycle_on_frame", |b| {
-        b.iter(|| {
-            t += 1000;
-            let out = node.on_frame(&RxFrame {
-                frame: fr[k % fr.len()],
-                t_us: t,
-            });
-            k += 1;
-            black_box(out)
+
+    fn next(&mut self) -> ecu::node::Outgoing {
+        self.t += 1000;
+        let frame = self.frames[self.k % self.frames.len()];
+        self.k += 1;
+        self.node.on_frame(&RxFrame {
+            frame,
+            t_us: self.t,
         })
-    });
+    }
+
+    fn assert_active(&self) {
+        let n = &self.node;
+        assert_eq!(
+            n.mode(),
+            can_protocol::EcuMode::Active,
+            "{:?}",
+            n.supervisor().reason()
+        );
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let mut car = Replay::new(EcuConfig::car());
+    c.bench_function("ecu_cycle_on_frame", |b| b.iter(|| black_box(car.next())));
     c.bench_function("ecu_cycle_on_frame_plus_tick", |b| {
         b.iter(|| {
-            t += 1000;
-            let out = node.on_frame(&RxFrame {
-                frame: fr[k % fr.len()],
-                t_us: t,
-            });
-            k += 1;
-            let tick = node.on_tick(t + 5);
+            let out = car.next();
+            let tick = car.node.on_tick(car.t + 5);
             black_box((out, tick))
         })
     });
-    assert_eq!(
-        node.mode(),
-        can_protocol::EcuMode::Active,
-        "{:?}",
-        node.supervisor().reason()
-    );
-
-    // The production observer (severity schedule) on the same frames, the same way.
-    let mut cfg = EcuConfig::car_production();
-    cfg.monitor.saturation_max_ms = 3_600_000;
-    let mut node = EcuNode::new(&cfg);
-    for _ in 0..100 {
-        t += 1000;
-        node.on_frame(&RxFrame {
-            frame: fr[k % fr.len()],
-            t_us: t,
-        });
-        k += 1;
-    }
+    car.assert_active();
+    // The production observer (severity schedule) on the same frames.
+    let mut prod = Replay::new(EcuConfig::car_production());
     c.bench_function("ecu_cycle_on_frame_car_production", |b| {
-        b.iter(|| {
-            t += 1000;
-            let out = node.on_frame(&RxFrame {
-                frame: fr[k % fr.len()],
-                t_us: t,
-            });
-            k += 1;
-            black_box(out)
-        })
+        b.iter(|| black_box(prod.next()))
     });
-    assert_eq!(
-        node.mode(),
-        can_protocol::EcuMode::Active,
-        "{:?}",
-        node.supervisor().reason()
-    );
+    prod.assert_active();
 }
 
 criterion_group!(benches, bench);

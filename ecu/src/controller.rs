@@ -1000,18 +1000,13 @@ mod tests {
     }
 
     fn scheduled(pr: LdoSmcParams) -> LdoSmc {
-        LdoSmc::new(pr, ObserverForm::InternalModel, 1e-3).with_internal_model(InternalModel {
-            hop_rad_s: 56.7,
-            hop_damping: 0.03,
-            q_hop: 200.0,
-            q_drift: 200.0,
-            r: InternalModel::accel_variance(1e-3, 500.0, 1e-4),
-            schedule: Some(SeveritySchedule {
-                q_min: 1.0,
-                q_max: 400.0,
-                time_constant_s: 1.0,
-            }),
-        })
+        let mut m = internal_model(pr).im.model;
+        m.schedule = Some(SeveritySchedule {
+            q_min: 1.0,
+            q_max: 400.0,
+            time_constant_s: 1.0,
+        });
+        internal_model(pr).with_internal_model(m)
     }
 
     /// Measured d1 = `d1(t)` plus white noise of the stated variance, on a held body.

@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use diag::{Description, FaultMemory, Identification, LiveData, Reply, UdsServer};
+use diag::{Description, FaultMemory, Identification, Reply, UdsServer};
 
 use crate::rt::EcuLive;
 use socketcan_isotp::{IsoTpBehaviour, IsoTpOptions, IsoTpSocket, StandardId};
@@ -43,20 +43,6 @@ const SAMPLE_US: u64 = 10_000;
 
 /// The reading end of the control thread's live values.
 pub type LiveRx = triple_buffer::Output<EcuLive>;
-
-fn live_data(l: &EcuLive) -> LiveData {
-    LiveData {
-        ecu_mode: l.mode,
-        fault_flags: l.fault_flags,
-        d1_hat: l.d1_hat,
-        sigma: l.sigma,
-        command: l.command,
-        good_frames: l.good_frames,
-        rejected_frames: l.rejected_frames,
-        reaction_p99_us: l.reaction_p99_us,
-        safe_reason: l.safe_reason,
-    }
-}
 
 /// The fault memory's file in the state directory.
 pub const MEMORY_FILE: &str = "fault-memory.bin";
@@ -229,7 +215,7 @@ fn serve(
         if sample.seq != seq || now_us >= next_sample_us {
             seq = sample.seq;
             next_sample_us = now_us + SAMPLE_US;
-            server.sample(&live_data(&sample));
+            server.sample(&sample.data);
         }
         persist(&mut server, false);
         if n <= 0 {
@@ -254,7 +240,7 @@ fn serve(
                 }
             };
             requests += 1;
-            let snapshot = live_data(live.read());
+            let snapshot = live.read().data;
             let reply = server.handle(&request, is_functional, now_us, &snapshot);
             if server.memory().is_dirty() && state_dir.is_some() {
                 // A clear is saved before it is confirmed; the write may outlast P2server,

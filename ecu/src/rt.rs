@@ -30,25 +30,10 @@ pub struct EcuRtStatus {
 pub struct EcuLive {
     /// Incremented with every publication.
     pub seq: u64,
-    /// Supervisor state (EcuMode, raw).
-    pub mode: u8,
-    /// EcuStatus fault flags, bit 0 up: sensor timeout, sensor invalid, non-finite, overrun,
-    /// transmit overflow, saturated, rate limited, degraded.
-    pub fault_flags: u16,
-    /// d1_hat [m/s^2].
-    pub d1_hat: f64,
-    /// sigma [m/s].
-    pub sigma: f64,
-    /// Command applied [N].
-    pub command: f64,
-    /// Sensor frames accepted.
-    pub good_frames: u64,
-    /// Sensor frames rejected.
-    pub rejected_frames: u64,
-    /// Reaction time p99 of the last summary [us].
-    pub reaction_p99_us: f64,
-    /// The supervisor's SAFE reason (SafetyReason, raw; 0 none).
-    pub safe_reason: u8,
+    /// The values, as the diagnostic server reads them. Fault flags bit 0 up: sensor
+    /// timeout, sensor invalid, non-finite, overrun, transmit overflow, saturated, rate
+    /// limited, degraded.
+    pub data: diag::LiveData,
 }
 
 /// How often the live values are refreshed [us] (the EcuStatus period).
@@ -130,18 +115,20 @@ impl EcuRt {
             let c = self.node.counters();
             let live = EcuLive {
                 seq: self.live_seq,
-                mode: u8::from(self.node.mode()),
-                fault_flags: flags
-                    .iter()
-                    .enumerate()
-                    .fold(0, |acc, (i, &f)| acc | (u16::from(f) << i)),
-                d1_hat: st.d1_hat,
-                sigma: st.sigma,
-                command: self.node.v_applied(),
-                good_frames: c.good_frames,
-                rejected_frames: c.rejected_frames,
-                reaction_p99_us: self.reaction_p99_us,
-                safe_reason: u8::from(self.node.supervisor().reason()),
+                data: diag::LiveData {
+                    ecu_mode: u8::from(self.node.mode()),
+                    fault_flags: flags
+                        .iter()
+                        .enumerate()
+                        .fold(0, |acc, (i, &f)| acc | (u16::from(f) << i)),
+                    d1_hat: st.d1_hat,
+                    sigma: st.sigma,
+                    command: self.node.v_applied(),
+                    good_frames: c.good_frames,
+                    rejected_frames: c.rejected_frames,
+                    reaction_p99_us: self.reaction_p99_us,
+                    safe_reason: u8::from(self.node.supervisor().reason()),
+                },
             };
             if let Some(tx) = self.live_tx.as_mut() {
                 tx.write(live);
