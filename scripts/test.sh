@@ -93,7 +93,8 @@ if [[ $NO_VM -eq 0 ]]; then
     # What the vcan tier runs (see tests/python/README.md); the summary is printed at its end.
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
                 tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py
-                tests/python/vcan/test_unit_syscalls.py)
+                tests/python/vcan/test_unit_syscalls.py tests/python/vcan/test_diagnostics.py
+                tests/python/vcan/test_fault_memory.py)
     if [[ "$WHERE" == vm ]]; then
         # the steady tier runs these (and their artifact directories are per test name)
         DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop
