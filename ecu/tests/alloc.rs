@@ -179,7 +179,9 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
         result: result.clone(),
         stop: stop.clone(),
     };
-    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0);
+    // With the live values published as the ECU binary does (for the diagnostic thread).
+    let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
+    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0).with_live(live_tx);
     let fin = rt_shell::run_threaded(
         node,
         bus,
@@ -219,6 +221,7 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
         fin.latency
     );
     assert!(fin.bus.sent >= 10_200);
+    drop(live_rx);
 }
 
 #[test]

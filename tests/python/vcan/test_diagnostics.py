@@ -34,6 +34,7 @@ DESC_PATH = REPO_ROOT / "dbc" / "diagnostics.toml"
 DESC = tomllib.loads(DESC_PATH.read_text())
 IDS = DESC["isotp"]
 DIDS = {d["name"]: d for d in DESC["did"]}
+TIMEOUT_DTC = f'{next(d["code"] for d in DESC["dtc"] if d["name"] == "sensor_timeout"):06x}'
 PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
 OUT = ARTIFACTS / "diagnostics"
 
@@ -189,8 +190,8 @@ NEGATIVE = [
     ("read DTC information, unknown sub-function", "1903", "7f1912"),
     ("read DTC information by mask, no mask", "1902", "7f1913"),
     ("read DTC snapshot, unknown DTC", "1904123456" + "01", "7f1931"),
-    ("read DTC snapshot, unknown record", "1904500100" + "07", "7f1931"),
-    ("read DTC extended data, unknown record", "1906500100" + "09", "7f1931"),
+    ("read DTC snapshot, unknown record", f"1904{TIMEOUT_DTC}07", "7f1931"),
+    ("read DTC extended data, unknown record", f"1906{TIMEOUT_DTC}09", "7f1931"),
     ("clear, short group", "14ffff", "7f1413"),
     ("clear, unknown group", "14123456", "7f1431"),
     ("control DTC setting in the default session", "8502", "7f857f"),
@@ -237,7 +238,7 @@ def test_diag_tool_reads_identification_and_live_data(ecu):
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 0 and "reaction_p99" in r.stdout, r.stderr
     r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "dtc"], capture_output=True, text=True, timeout=30)
-    assert r.returncode == 0 and "500100 sensor_timeout" in r.stdout and "confirmed" in r.stdout, (r.stdout, r.stderr)
+    assert r.returncode == 0 and f"{TIMEOUT_DTC.upper()} sensor_timeout" in r.stdout and "confirmed" in r.stdout, (r.stdout, r.stderr)
 
 
 def test_multi_frame_request_over_the_user_space_stack(ecu):
