@@ -3,6 +3,7 @@
 //!
 //! - [`candump`]: `candump -L` [`candump::LogReader`], [`candump::LogWriter`],
 //!   [`candump::parse_line`], [`candump::format_line`], errors naming the line.
+//! - [`mdf4`]: CAN frames to an ASAM MDF 4.1 bus-logging file ([`mdf4::Mdf4CanWriter`]).
 //! - [`forge`]: the pure part of `canproto forge` (a second sender's frame from a genuine one).
 //! - [`tools`]: table-driven decode/encode of any message, [`tools::bus_load`].
 //!
@@ -47,4 +48,5 @@
 
 pub mod candump;
 pub mod forge;
+pub mod mdf4;
 pub mod tools;

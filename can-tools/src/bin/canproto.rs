@@ -89,6 +89,23 @@ enum Cmd {
     /// cycle time. Stops after `--duration-s`, `--count` forged frames, or `--idle-ms` without
     /// a genuine frame; prints a JSON summary (exit 2 if nothing was forged).
     Forge(ForgeArgs),
+    /// Convert a candump -L log to an ASAM MDF 4.1 bus-logging file (the `CAN_DataFrame`
+    /// channel group asammdf's `extract_bus_logging` decodes with the DBC).
+    ///
+    /// Every frame is kept, in log order: data frames in `CAN_DataFrame` (`.ID`, `.IDE`,
+    /// `.DLC`, `.DataLength`, `.DataBytes`, `.BusChannel`), remote frames in `CAN_RemoteFrame`.
+    /// The file's start time is the first frame's timestamp and `Timestamp` counts seconds
+    /// from it, so timestamps keep their microseconds; each interface name of the log gets a
+    /// `BusChannel` 1, 2, .. in order of first appearance. Prints
+    /// `canproto mdf4: INPUT -> OUTPUT: N frames (D data, R remote), channels vcan0=1`.
+    /// A malformed line or an unreadable input is an error naming the file and the line
+    /// (exit 1) and no output file is left behind.
+    Mdf4 {
+        /// candump -L log, or `-` for stdin.
+        input: String,
+        /// MDF4 file to write (replaced if it exists).
+        output: String,
+    },
     /// Print the worst-case bus load at the DBC's nominal cycle times.
     Busload {
         /// Bit rate (bit/s).
@@ -387,6 +404,54 @@ fn decode(file: &str, json: bool) -> Result<bool> {
     Ok(ok)
 }
 
+/// `canproto mdf4`: the log read line by line (as `decode` reads it), each frame streamed
+/// into [`can_tools::mdf4::Mdf4CanWriter`]; on any error the partial output is removed.
+fn mdf4(input: &str, output: &str) -> Result<bool> {
+    use can_tools::mdf4::{Mdf4CanWriter, Mdf4Summary};
+    if input != "-" {
+        if let (Ok(a), Ok(b)) = (std::fs::canonicalize(input), std::fs::canonicalize(output)) {
+            anyhow::ensure!(a != b, "mdf4: {output} is the input file");
+        }
+    }
+    let reader = open_input(input).context("mdf4")?;
+    let mut w = Mdf4CanWriter::create(output, "CAN").context("mdf4")?;
+    let convert = |w: &mut Mdf4CanWriter| -> Result<()> {
+        for item in LogReader::new(reader) {
+            let e = item.with_context(|| input.to_string())?;
+            w.write(e.timestamp_us, &e.channel, &e.frame)
+                .with_context(|| format!("{input}: frame {}", format_line(&e)))?;
+        }
+        Ok(())
+    };
+    let r: Result<Mdf4Summary> = convert(&mut w).and_then(|()| Ok(w.finish()?));
+    let s = match r {
+        Ok(s) => s,
+        Err(e) => {
+            // a half-written file is not an MDF4 file: do not leave it behind
+            let _ = std::fs::remove_file(output);
+            return Err(e.context("mdf4"));
+        }
+    };
+    let channels: Vec<String> = s
+        .channels
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("{c}={}", i + 1))
+        .collect();
+    println!(
+        "canproto mdf4: {input} -> {output}: {} frames ({} data, {} remote), channels {}",
+        s.frames(),
+        s.data_frames,
+        s.remote_frames,
+        if channels.is_empty() {
+            "none".to_string()
+        } else {
+            channels.join(" ")
+        }
+    );
+    Ok(true)
+}
+
 fn encode(file: &str, protect: bool, default_channel: &str) -> Result<bool> {
     let input = open_input(file)?;
     let mut out = BufWriter::new(std::io::stdout().lock());
@@ -471,6 +536,7 @@ fn main() -> ExitCode {
             idle_ms,
         } => echo(&iface, rx_id, tx_id, count, idle_ms),
         Cmd::Forge(a) => forge(a),
+        Cmd::Mdf4 { input, output } => mdf4(&input, &output),
         Cmd::Busload { bitrate } => {
             let l = bus_load(bitrate);
             for m in &l.messages {
