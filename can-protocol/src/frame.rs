@@ -20,6 +20,12 @@ pub struct RxFrame {
     pub t_us: u64,
 }
 
+/// Worst-case length in bits of a standard data frame with `s` data bytes (bit stuffing
+/// included): `8s + 47 + floor((34 + 8s - 1) / 4)`.
+pub const fn worst_case_frame_bits(s: u32) -> u32 {
+    8 * s + 47 + (34 + 8 * s - 1) / 4
+}
+
 /// Build an `Id` from a raw value; `None` if it does not fit.
 pub fn make_id(raw: u32, extended: bool) -> Option<Id> {
     if extended {

@@ -81,7 +81,7 @@ pub use e2e::{
     e2e_crc, CheckResult, CheckerConfig, CheckerStats, E2eChecker, E2eSender, MessageStatus,
     Verdict,
 };
-pub use frame::{CanFrame, RxFrame};
+pub use frame::{worst_case_frame_bits, CanFrame, RxFrame};
 pub use sender_check::{SecondSenderDetector, SenderCheckConfig};
 pub use spec::{spec_by_id, spec_by_name, MessageSpec, SignalError, SignalSpec};
 pub use views::{

@@ -307,11 +307,7 @@ impl EncodeRequest {
     }
 }
 
-/// Worst-case length in bits of a standard data frame with `s` data bytes (bit stuffing
-/// included): `8s + 47 + floor((34 + 8s - 1) / 4)`.
-pub fn worst_case_frame_bits(s: u32) -> u32 {
-    8 * s + 47 + (34 + 8 * s - 1) / 4
-}
+pub use can_protocol::worst_case_frame_bits;
 
 /// Bus load of one message.
 #[derive(Debug, Clone, Copy)]
