@@ -41,6 +41,16 @@
 //!   the latest genuine frame's other signals. Prints one JSON object: `{"mode", "message",
 //!   "id", "iface", "genuine_seen", "forged_sent", "queue_full", "first_genuine_unix_s",
 //!   "first_forged_unix_s", "last_forged_unix_s", "elapsed_s"}` (times: wall clock, as candump's).
+//! - `mdf4 INPUT|- OUTPUT.mf4`: converts a `candump -L` log to an ASAM MDF 4.1 bus-logging
+//!   file ([`mdf4`]: a `CAN_DataFrame` channel group with the `.BusChannel`, `.ID`, `.IDE`,
+//!   `.DLC`, `.DataLength` and `.DataBytes` components, remote frames in `CAN_RemoteFrame`),
+//!   which asammdf's `MDF.extract_bus_logging({"CAN": [("dbc/suspension.dbc", 0)]})` decodes to
+//!   the values `decode` prints (`tests/python/host/test_mdf4.py`). Every frame is kept with
+//!   its microseconds (the file's start time is the first frame's timestamp); each interface
+//!   name gets a `BusChannel` 1, 2, .. in order of first appearance. Prints
+//!   `canproto mdf4: INPUT -> OUTPUT: N frames (D data, R remote), channels vcan0=1 ..`.
+//!   A malformed line or an unreadable input: `canproto: mdf4: FILE: line N: <what>` on
+//!   stderr, exit status 1, no output file left.
 //! - `busload [--bitrate 500000]`: per-message worst-case frame bits
 //!   (`8s + 47 + floor((34 + 8s - 1) / 4)`) and the total load at the nominal cycle times;
 //!   exit status 2 if above 50 %.
