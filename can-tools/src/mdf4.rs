@@ -92,6 +92,7 @@ struct Remote {
 pub struct Mdf4CanWriter {
     w: MdfWriter<FileWriter>,
     path: String,
+    bus_name: String,
     data_cg: String,
     start_us: Option<u64>,
     channels: Vec<String>,
@@ -126,6 +127,7 @@ impl Mdf4CanWriter {
         Ok(Self {
             w,
             path: path.to_string(),
+            bus_name: bus_name.to_string(),
             data_cg,
             start_us: None,
             channels: Vec::new(),
@@ -213,10 +215,11 @@ impl Mdf4CanWriter {
             .map_err(|e| self.mdf(e))?;
         let remote = std::mem::take(&mut self.remote);
         if !remote.is_empty() {
+            let bus_name = self.bus_name.clone();
             let cg = add_frame_group(
                 &mut self.w,
                 "CAN_RemoteFrame",
-                "CAN",
+                &bus_name,
                 &[("DataLength", DataType::UnsignedIntegerLE, 14, 0, 8)],
             )
             .map_err(|e| self.mdf(e))?;
