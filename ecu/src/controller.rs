@@ -505,6 +505,19 @@ impl LdoSmc {
         }
         .rebuild_im()
     }
+    /// New gains S, k1 and w (on-line calibration): the observer's discrete coefficients are
+    /// recomputed in place, the state is kept. The gains must have passed [`crate::stability`].
+    pub fn set_gains(&mut self, s: f64, k1: f64, w: f64) {
+        self.params.s = s;
+        self.params.k1 = k1;
+        self.params.w = w;
+        self.alpha = match self.form {
+            ObserverForm::MeasuredAccel2 => 1.0 - (-2.0 * w * self.dt).exp(),
+            _ => 1.0 - (-w * self.dt).exp(),
+        };
+        let z = (-w * self.dt).exp();
+        self.beta = (1.0 - z) * (1.0 - z);
+    }
     fn rebuild_im(mut self) -> Self {
         if self.form == ObserverForm::InternalModel {
             self.im = Box::new(ImFilter::new(&self.im.model, self.dt, self.lead));

@@ -43,6 +43,7 @@
 //! (`observer = "measured-accel-2"`) is kept for comparison: `docs/random-roads.md`.
 #![deny(missing_docs)]
 
+pub mod calibration;
 pub mod compensation;
 pub mod config;
 pub mod controller;
@@ -58,3 +59,5 @@ pub mod rt;
 pub mod shell;
 pub mod stability;
 pub mod supervisor;
+#[cfg(feature = "shell")]
+pub mod xcp_shell;

@@ -28,10 +28,10 @@ use tracing::{info, warn};
 )]
 struct Cli {
     /// CAN interface (e.g. can0, vcan0).
-    #[arg(long, value_name = "IFACE", required_unless_present = "check_config")]
+    #[arg(long, value_name = "IFACE", required_unless_present_any = ["check_config", "a2l"])]
     can: Option<String>,
     /// Configuration file (TOML).
-    #[arg(long, value_name = "FILE", required_unless_present = "check_config")]
+    #[arg(long, value_name = "FILE", required_unless_present_any = ["check_config", "a2l"])]
     config: Option<PathBuf>,
     /// Time base: `realtime` (a car, the default) or `lockstep`, the plant's virtual clock of
     /// one period per sensor frame, for closed-loop tests against `plant-emulator --timing
@@ -50,6 +50,10 @@ struct Cli {
     /// watchdog test).
     #[arg(long, value_name = "MS", hide = true)]
     stall_control_after_ms: Option<u64>,
+    /// Write the A2L (ASAM MCD-2 MC) of the XCP slave, generated from dbc/calibration.toml,
+    /// to FILE and exit.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["can", "config"])]
+    a2l: Option<PathBuf>,
     /// Validate FILE and exit (0 = valid).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["can", "config"])]
     check_config: Option<PathBuf>,
@@ -90,6 +94,20 @@ fn main() {
 /// `inherited_priority`: the SCHED_FIFO priority the process was started with, used when the
 /// configuration sets none.
 fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
+    if let Some(path) = cli.a2l {
+        let desc = xcp::Description::shipped();
+        std::fs::write(&path, xcp::a2l::generate(&desc))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!(
+            "{}: A2L of {} ({} measurements, {} characteristics, {} event channels)",
+            path.display(),
+            desc.xcp.station,
+            desc.measurements.len(),
+            desc.characteristics.len(),
+            desc.events.len()
+        );
+        return Ok(());
+    }
     if let Some(path) = cli.check_config {
         let cfg = EcuConfig::load(&path)?;
         println!(
@@ -240,6 +258,17 @@ fn run_realtime(
     info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, "running (control thread, event-driven on SprungSensors)");
     let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
     node = node.with_live(live_tx);
+    let xcp_desc = xcp::Description::shipped();
+    let (xcp_link, xcp_remote) = ecu::rt::XcpLink::new(&xcp_desc).map_err(anyhow::Error::msg)?;
+    node = node.with_xcp(xcp_link);
+    let xcp_stop = Arc::new(AtomicBool::new(false));
+    let xcp_thread = match ecu::xcp_shell::spawn(iface, xcp_desc, *cfg, xcp_remote, epoch, xcp_stop.clone()) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            warn!("{e}");
+            None
+        }
+    };
     let diag_stop = stop.clone();
     let diag_thread = match ecu::diagnostics::spawn(
         iface,
@@ -283,6 +312,22 @@ fn run_realtime(
     diag_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     if let Some(h) = diag_thread {
         let _ = h.join(); // it ends within one poll
+    }
+    xcp_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(h) = xcp_thread {
+        if let Ok(x) = h.join() {
+            info!(
+                commands = x.commands,
+                samples = x.samples,
+                samples_dropped = fin.node.xcp().map_or(0, |l| l.dropped()),
+                dtos = x.dtos,
+                dtos_failed = x.dtos_failed,
+                responses_failed = x.responses_failed,
+                calibrations_applied = x.calibrations.0,
+                calibrations_refused = x.calibrations.1,
+                "XCP"
+            );
+        }
     }
     warn_all(fin.thread.warnings.iter().cloned());
     let rep = fin.result.context("CAN I/O failed")?;

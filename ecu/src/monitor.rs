@@ -195,6 +195,11 @@ pub struct PlausibilityMonitor {
 }
 
 impl PlausibilityMonitor {
+    /// The innovation threshold (on-line calibration; validated by the caller).
+    pub fn set_innovation_threshold(&mut self, t: f64) {
+        self.s.innovation_threshold = t;
+    }
+
     /// A monitor with validated settings.
     pub fn new(s: MonitorSettings) -> Self {
         Self {

@@ -13,7 +13,7 @@
 
 use crate::config::EcuConfig;
 use crate::controller::ControlOutput;
-use crate::core::EcuCore;
+use crate::core::{AnyController, EcuCore, Limits};
 use crate::estimator::{Estimator as _, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
 use crate::supervisor::{MissAction, Supervisor};
@@ -144,6 +144,8 @@ pub struct EcuNode {
     next_stats_us: Option<u64>,
     last_echo: u8,
     last_out: ControlOutput,
+    last_y: Measurement,
+    last_estimate: crate::controller::ControllerInput,
     last_mode: EcuMode,
     flags: PeriodFlags,
     non_finite: bool,
@@ -161,6 +163,31 @@ impl EcuNode {
     /// (w = 315,000 1/s at 1 ms) is refused with [`crate::config::ConfigError::Unstable`].
     pub fn from_preset(name: &str) -> Result<Self, crate::config::ConfigError> {
         Ok(Self::new(&EcuConfig::validated_preset(name)?))
+    }
+
+    /// Takes the on-line tunable fields ([`crate::calibration::TUNABLE`]) of `cfg`, a
+    /// configuration the validator accepted, between two cycles: gains, limits, the SAFE ramp
+    /// (it follows v_max), the supervisor's K, frame age and deadline slack, the innovation
+    /// threshold. No allocation; the state is kept.
+    pub fn retune(&mut self, cfg: &EcuConfig) {
+        if let AnyController::LdoSmc(c) = &mut self.core.controller {
+            c.set_gains(cfg.controller.s, cfg.controller.k1, cfg.controller.w);
+        }
+        self.core.limits = Limits {
+            v_max: cfg.limits.v_max,
+            rate_max: cfg.limits.rate_max_per_s,
+        };
+        self.ramp_step = cfg.safe_ramp_per_s().map(|r| r * cfg.dt());
+        self.sup.set_max_hold_cycles(cfg.supervisor.max_hold_cycles);
+        self.max_age_us = cfg.supervisor.max_frame_age_us;
+        self.slack_us = cfg.supervisor.deadline_slack_us;
+        self.monitor
+            .set_innovation_threshold(cfg.monitor.innovation_threshold);
+    }
+
+    /// The last accepted measurement and the estimate the law used with it.
+    pub fn last_sample(&self) -> (&Measurement, &crate::controller::ControllerInput) {
+        (&self.last_y, &self.last_estimate)
     }
 
     /// A node around an explicit core (studies, tests).
@@ -190,6 +217,8 @@ impl EcuNode {
             next_stats_us: None,
             last_echo: 0,
             last_out: ControlOutput::default(),
+            last_y: Measurement::default(),
+            last_estimate: crate::controller::ControllerInput::default(),
             last_mode: EcuMode::Init,
             flags: PeriodFlags::default(),
             non_finite: false,
@@ -359,6 +388,8 @@ impl EcuNode {
         match self.core.step(&y, action.apply) {
             Some(o) => {
                 self.last_out = o.control;
+                self.last_y = y;
+                self.last_estimate = o.estimate;
                 if o.applied.saturated {
                     self.flags.saturated = true;
                     self.counters.saturated += 1;

@@ -36,6 +36,144 @@ pub struct EcuLive {
     pub data: diag::LiveData,
 }
 
+/// One sample of the measurements of `dbc/calibration.toml`, taken in the control thread
+/// when an XCP event's message goes out (the XCP thread turns it into DAQ packets).
+#[derive(Debug, Clone, Copy)]
+pub struct XcpSample {
+    /// Event channel.
+    pub event: u16,
+    /// When the message went out [us, the control loop's clock].
+    pub t_us: u64,
+    /// One value per measurement, in the description's order.
+    pub values: [f64; xcp::description::MAX_MEASUREMENTS],
+}
+
+/// A configuration the validator accepted, for the control thread to take between cycles.
+#[derive(Debug, Clone, Copy)]
+pub struct RetuneRequest {
+    /// Echoed in the answer.
+    pub seq: u32,
+    /// The configuration (only its on-line tunable fields are applied).
+    pub cfg: crate::config::EcuConfig,
+    /// A value that may change only in SAFE differs from the running one.
+    pub needs_safe: bool,
+}
+
+/// The control thread's answer to a [`RetuneRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RetuneAck {
+    /// The request's `seq`.
+    pub seq: u32,
+    /// Applied (false: refused, the supervisor is not SAFE).
+    pub applied: bool,
+}
+
+/// What the control thread samples for a measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeasurementSource {
+    /// Estimate x1 [m].
+    X1Hat,
+    /// Estimate x2 [m/s].
+    X2Hat,
+    /// d1_hat [m/s^2].
+    D1Hat,
+    /// sigma [m/s].
+    Sigma,
+    /// The law's command before the limits.
+    VRequest,
+    /// The command sent.
+    VApplied,
+    /// Measured acceleration [m/s^2].
+    Accel,
+    /// Measured position [m].
+    Position,
+    /// Reaction time p99 [us].
+    ReactionP99,
+    /// Control cycles (command frames sent) since start.
+    Cycle,
+    /// Fault flags (as the live values).
+    FaultFlags,
+    /// Supervisor state.
+    Mode,
+}
+
+impl MeasurementSource {
+    /// The source of the measurement called `name` in `dbc/calibration.toml`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "x1_hat" => Self::X1Hat,
+            "x2_hat" => Self::X2Hat,
+            "d1_hat" => Self::D1Hat,
+            "sigma" => Self::Sigma,
+            "v_request" => Self::VRequest,
+            "v_applied" => Self::VApplied,
+            "accel" => Self::Accel,
+            "position" => Self::Position,
+            "reaction_p99_us" => Self::ReactionP99,
+            "cycle" => Self::Cycle,
+            "fault_flags" => Self::FaultFlags,
+            "mode" => Self::Mode,
+            _ => return None,
+        })
+    }
+}
+
+/// The control thread's end of the XCP link: samples out, validated configurations in.
+/// Wait-free rings (`rtrb`), allocated at construction; a full sample ring drops the sample
+/// (counted), it never waits.
+#[derive(Debug)]
+pub struct XcpLink {
+    sources: Vec<MeasurementSource>,
+    /// (event channel, CAN id of the message that fires it).
+    events: Vec<(u16, u32)>,
+    samples: rtrb::Producer<XcpSample>,
+    requests: rtrb::Consumer<RetuneRequest>,
+    acks: rtrb::Producer<RetuneAck>,
+    cycles: u64,
+    dropped: u64,
+}
+
+/// The XCP thread's ends of the link.
+#[derive(Debug)]
+pub struct XcpLinkRemote {
+    /// Samples from the control thread.
+    pub samples: rtrb::Consumer<XcpSample>,
+    /// Configurations to the control thread.
+    pub requests: rtrb::Producer<RetuneRequest>,
+    /// Its answers.
+    pub acks: rtrb::Consumer<RetuneAck>,
+}
+
+/// Samples the ring holds (0.25 s of 1 kHz events): the XCP thread drains it every poll.
+pub const XCP_SAMPLE_RING: usize = 256;
+
+impl XcpLink {
+    /// Both ends for `desc`; an error names a measurement the control thread has no source for.
+    pub fn new(desc: &xcp::Description) -> Result<(Self, XcpLinkRemote), String> {
+        let sources = desc
+            .measurements
+            .iter()
+            .map(|m| {
+                MeasurementSource::from_name(&m.name)
+                    .ok_or_else(|| format!("dbc/calibration.toml: measurement `{}` has no source in the ECU", m.name))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let events = desc.events.iter().map(|e| (e.channel, e.message.id)).collect();
+        let (samples, samples_rx) = rtrb::RingBuffer::new(XCP_SAMPLE_RING);
+        let (requests_tx, requests) = rtrb::RingBuffer::new(4);
+        let (acks, acks_rx) = rtrb::RingBuffer::new(4);
+        Ok((
+            Self { sources, events, samples, requests, acks, cycles: 0, dropped: 0 },
+            XcpLinkRemote { samples: samples_rx, requests: requests_tx, acks: acks_rx },
+        ))
+    }
+
+    /// Samples dropped because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
 /// How often the live values are refreshed [us] (the EcuStatus period).
 pub const LIVE_PERIOD_US: u64 = 10_000;
 
@@ -52,6 +190,7 @@ pub struct EcuRt {
     live_seq: u64,
     next_live_us: u64,
     reaction_p99_us: f64,
+    xcp: Option<XcpLink>,
 }
 
 impl EcuRt {
@@ -69,6 +208,7 @@ impl EcuRt {
             live_seq: 0,
             next_live_us: start_us,
             reaction_p99_us: 0.0,
+            xcp: None,
         }
     }
 
@@ -87,6 +227,64 @@ impl EcuRt {
         self
     }
 
+    /// Samples the XCP measurements into `link` and takes its validated configurations.
+    pub fn with_xcp(mut self, link: XcpLink) -> Self {
+        self.xcp = Some(link);
+        self
+    }
+
+    /// The XCP link, if any.
+    pub fn xcp(&self) -> Option<&XcpLink> {
+        self.xcp.as_ref()
+    }
+
+    /// Takes the configurations the XCP thread validated, before the cycle runs (so a change
+    /// lands between two cycles).
+    fn take_retunes(&mut self) {
+        let Some(link) = self.xcp.as_mut() else { return };
+        while let Ok(req) = link.requests.pop() {
+            let applied = !req.needs_safe || self.node.mode() == EcuMode::Safe;
+            if applied {
+                self.node.retune(&req.cfg);
+            }
+            let _ = link.acks.push(RetuneAck { seq: req.seq, applied }); // 4 slots, one request at a time
+        }
+    }
+
+    fn sample_xcp(&mut self, out: &Outgoing, now_us: u64) {
+        let Some(link) = self.xcp.as_mut() else { return };
+        for f in out.as_slice() {
+            let id = f.raw_id();
+            if id == Command::SPEC.id {
+                link.cycles += 1;
+            }
+            let Some(&(event, _)) = link.events.iter().find(|&&(_, eid)| eid == id) else { continue };
+            let st = self.node.status();
+            let (y, est) = self.node.last_sample();
+            let control = self.node.last_control();
+            let mut values = [0.0; xcp::description::MAX_MEASUREMENTS];
+            for (v, s) in values.iter_mut().zip(&link.sources) {
+                *v = match s {
+                    MeasurementSource::X1Hat => est.x1,
+                    MeasurementSource::X2Hat => est.x2,
+                    MeasurementSource::D1Hat => control.d1_hat,
+                    MeasurementSource::Sigma => control.sigma,
+                    MeasurementSource::VRequest => control.v,
+                    MeasurementSource::VApplied => self.node.v_applied(),
+                    MeasurementSource::Accel => y.accel_mps2,
+                    MeasurementSource::Position => y.position_m,
+                    MeasurementSource::ReactionP99 => self.reaction_p99_us,
+                    MeasurementSource::Cycle => link.cycles as f64,
+                    MeasurementSource::FaultFlags => f64::from(fault_flags(&st)),
+                    MeasurementSource::Mode => f64::from(u8::from(self.node.mode())),
+                };
+            }
+            if link.samples.push(XcpSample { event, t_us: now_us, values }).is_err() {
+                link.dropped += 1;
+            }
+        }
+    }
+
     /// The node.
     pub fn node(&self) -> &EcuNode {
         &self.node
@@ -98,29 +296,17 @@ impl EcuRt {
     }
 
     fn track(&mut self, out: Outgoing, now_us: u64) -> Outgoing {
+        self.sample_xcp(&out, now_us);
         if self.live_tx.is_some() && now_us >= self.next_live_us {
             self.next_live_us = now_us + LIVE_PERIOD_US;
             self.live_seq += 1;
             let st = self.node.status();
-            let flags = [
-                st.fault_sensor_timeout,
-                st.fault_sensor_invalid,
-                st.fault_non_finite,
-                st.fault_overrun,
-                st.fault_tx_overflow,
-                st.fault_saturated,
-                st.fault_rate_limited,
-                st.fault_degraded,
-            ];
             let c = self.node.counters();
             let live = EcuLive {
                 seq: self.live_seq,
                 data: diag::LiveData {
                     ecu_mode: u8::from(self.node.mode()),
-                    fault_flags: flags
-                        .iter()
-                        .enumerate()
-                        .fold(0, |acc, (i, &f)| acc | (u16::from(f) << i)),
+                    fault_flags: fault_flags(&st),
                     d1_hat: st.d1_hat,
                     sigma: st.sigma,
                     command: self.node.v_applied(),
@@ -148,6 +334,7 @@ impl RtNode for EcuRt {
     type Status = EcuRtStatus;
 
     fn on_frame(&mut self, rx: &RxFrame, now_us: u64) -> Outgoing {
+        self.take_retunes();
         let out = self.node.on_frame_at(rx, now_us);
         self.track(out, now_us)
     }
@@ -169,6 +356,7 @@ impl RtNode for EcuRt {
                 std::thread::park();
             }
         }
+        self.take_retunes();
         let out = self.node.on_tick(now_us);
         if now_us >= self.next_tick_us {
             self.next_tick_us += self.period_us;
@@ -213,4 +401,22 @@ impl RtNode for EcuRt {
     fn shutdown(&mut self) -> Outgoing {
         self.node.shutdown()
     }
+}
+
+/// The fault flags of `st`, bit 0 up: sensor timeout, sensor invalid, non-finite, overrun,
+/// transmit overflow, saturated, rate limited, degraded.
+fn fault_flags(st: &can_protocol::EcuStatus) -> u16 {
+    [
+        st.fault_sensor_timeout,
+        st.fault_sensor_invalid,
+        st.fault_non_finite,
+        st.fault_overrun,
+        st.fault_tx_overflow,
+        st.fault_saturated,
+        st.fault_rate_limited,
+        st.fault_degraded,
+    ]
+    .iter()
+    .enumerate()
+    .fold(0, |acc, (i, &f)| acc | (u16::from(f) << i))
 }

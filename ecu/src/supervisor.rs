@@ -167,6 +167,11 @@ impl Supervisor {
         &self.cfg
     }
 
+    /// K, the missed cycles the last command may be held (on-line calibration).
+    pub fn set_max_hold_cycles(&mut self, k: u32) {
+        self.cfg.max_hold_cycles = k;
+    }
+
     /// Why SAFE (or FAULT) was last entered; `None` once ACTIVE again.
     pub fn reason(&self) -> SafetyReason {
         self.reason

@@ -2,6 +2,7 @@
 //! segments, one 1:1 conversion per unit, every measurement and characteristic, and the XCP
 //! 1.1 IF_DATA (with the A2ML that defines it) of what [`crate::slave`] implements.
 
+use crate::slave::time_cycle;
 use crate::description::{Description, ScalarType, WritableWhile};
 use crate::protocol::cmd;
 use std::fmt::Write as _;
@@ -452,16 +453,6 @@ pub fn compu_methods(desc: &Description) -> Vec<(String, String)> {
 /// The event's XCP short name (at most 8 characters).
 fn short_name(name: &str) -> &str {
     &name[..name.len().min(8)]
-}
-
-/// GET_DAQ_EVENT_INFO's time cycle and unit (6 = 1 ms, 3 = 1 us) for a period, as the slave
-/// answers them (the same as the private `time_cycle` of `slave.rs`).
-fn time_cycle(period_us: u64) -> (u8, u8) {
-    if period_us.is_multiple_of(1000) && period_us / 1000 <= 255 {
-        ((period_us / 1000) as u8, 6)
-    } else {
-        (period_us.min(255) as u8, 3)
-    }
 }
 
 /// The A2L file of `desc`: module `desc.xcp.station`, byte order and alignment of the slave,

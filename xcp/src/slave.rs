@@ -763,7 +763,7 @@ impl XcpSlave {
 }
 
 /// GET_DAQ_EVENT_INFO's time cycle and unit (6 = 1 ms, 3 = 1 us) for a period.
-fn time_cycle(period_us: u64) -> (u8, u8) {
+pub fn time_cycle(period_us: u64) -> (u8, u8) {
     if period_us % 1000 == 0 && period_us / 1000 <= 255 {
         ((period_us / 1000) as u8, 6)
     } else {

@@ -1,0 +1,205 @@
+//! The XCP shell: the `xcp` slave on its own thread (never the control thread), on a raw CAN
+//! socket filtered to the master's id of `dbc/calibration.toml`.
+//!
+//! Measurement: the control thread pushes one [`XcpSample`](crate::rt::XcpSample) per event
+//! (the command frame, the status frame) into a wait-free ring; this thread drains it every
+//! poll, encodes the measurement image and lets the slave send the DAQ packets. A DTO the
+//! socket refuses (its queue full) is counted, never waited for.
+//!
+//! Calibration: the slave's [`Calibrate`] is [`EcuCalibrator`]: the values set in a copy of
+//! the running configuration, the full validator run on it here (range, discrete-time
+//! stability), and only an accepted configuration sent to the control thread, which applies
+//! it between two cycles (or refuses a SAFE-only change while not SAFE) and answers; the XCP
+//! response waits for that answer.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use can_protocol::CanFrame;
+use can_transport::{BlockingRx, BlockingSocketCan, CanTx};
+use tracing::{info, warn};
+use xcp::{Calibrate, Description, Refusal, WritableWhile, XcpSlave};
+
+use crate::calibration::{tunable, Tunable};
+use crate::config::EcuConfig;
+use crate::rt::{RetuneRequest, XcpLinkRemote};
+
+/// How long a poll waits for a command before the sample ring is drained again [ms].
+const POLL: Duration = Duration::from_millis(1);
+/// How long a calibration waits for the control thread's answer (a live loop answers within a
+/// period; a hung one is the watchdog's).
+const RETUNE_WAIT: Duration = Duration::from_millis(200);
+
+/// What the XCP thread counted, at exit.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct XcpReport {
+    /// Command packets answered.
+    pub commands: u64,
+    /// Samples turned into DAQ events.
+    pub samples: u64,
+    /// DAQ packets sent.
+    pub dtos: u64,
+    /// DAQ packets the socket refused.
+    pub dtos_failed: u64,
+    /// Responses the socket refused.
+    pub responses_failed: u64,
+    /// Calibrations applied / refused.
+    pub calibrations: (u64, u64),
+}
+
+/// The ECU's side of calibration (see the module docs).
+pub struct EcuCalibrator {
+    chars: Vec<(&'static Tunable, WritableWhile)>,
+    running: EcuConfig,
+    remote: XcpLinkRemote,
+    seq: u32,
+    applied: u64,
+    refused: u64,
+}
+
+impl EcuCalibrator {
+    /// For `desc`'s characteristics (an error names a key that cannot change on line),
+    /// starting from `running`.
+    pub fn new(desc: &Description, running: EcuConfig, remote: XcpLinkRemote) -> Result<Self, String> {
+        let chars = desc
+            .characteristics
+            .iter()
+            .map(|c| {
+                tunable(&c.key)
+                    .map(|t| (t, c.writable))
+                    .ok_or_else(|| format!("dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line", c.name, c.key))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { chars, running, remote, seq: 0, applied: 0, refused: 0 })
+    }
+
+    /// The running values as a calibration page (f32).
+    pub fn page(&self) -> Vec<f32> {
+        self.chars.iter().map(|(t, _)| (t.get)(&self.running) as f32).collect()
+    }
+}
+
+impl Calibrate for EcuCalibrator {
+    fn calibrate(&mut self, values: &[f32], apply: bool) -> Result<(), Refusal> {
+        let mut cfg = self.running;
+        let mut needs_safe = false;
+        for ((t, when), &v) in self.chars.iter().zip(values) {
+            if (t.get)(&cfg) as f32 == v {
+                continue; // unchanged: keep the running f64 value
+            }
+            (t.set)(&mut cfg, f64::from(v)).map_err(|e| Refusal::Invalid(format!("{}: {e}", t.key)))?;
+            needs_safe |= *when == WritableWhile::Safe;
+        }
+        if let Err(e) = cfg.validate_as("XCP calibration") {
+            self.refused += 1;
+            warn!(error = %e, "calibration refused by the validator");
+            return Err(Refusal::Invalid(e.to_string()));
+        }
+        if !apply {
+            return Ok(());
+        }
+        self.seq = self.seq.wrapping_add(1);
+        let seq = self.seq;
+        while self.remote.acks.pop().is_ok() {} // answers to requests that timed out
+        if self.remote.requests.push(RetuneRequest { seq, cfg, needs_safe }).is_err() {
+            return Err(Refusal::Busy);
+        }
+        let until = Instant::now() + RETUNE_WAIT;
+        while Instant::now() < until {
+            match self.remote.acks.pop() {
+                Ok(a) if a.seq == seq && a.applied => {
+                    let changed: Vec<String> = self
+                        .chars
+                        .iter()
+                        .filter(|(t, _)| (t.get)(&self.running) != (t.get)(&cfg))
+                        .map(|(t, _)| format!("{} {} -> {}", t.key, (t.get)(&self.running), (t.get)(&cfg)))
+                        .collect();
+                    info!(changes = %changed.join(", "), "calibration applied");
+                    self.running = cfg;
+                    self.applied += 1;
+                    return Ok(());
+                }
+                Ok(a) if a.seq == seq => {
+                    self.refused += 1;
+                    warn!("calibration refused: a SAFE-only value while the supervisor is not SAFE");
+                    return Err(Refusal::NotSafe);
+                }
+                _ => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+        warn!("calibration not answered by the control loop in time");
+        Err(Refusal::Busy)
+    }
+}
+
+/// Starts the XCP thread on `iface` (an error says why there is no XCP: no such interface,
+/// a description the ECU cannot serve).
+pub fn spawn(
+    iface: &str,
+    desc: Description,
+    running: EcuConfig,
+    remote: XcpLinkRemote,
+    epoch: Instant,
+    stop: Arc<AtomicBool>,
+) -> Result<std::thread::JoinHandle<XcpReport>, String> {
+    let master = can_protocol::frame::make_id(u32::from(desc.xcp.master_id), false).ok_or("xcp.master_id")?;
+    let sock = BlockingSocketCan::open(iface, &[master], epoch).map_err(|e| format!("XCP off: {e}"))?;
+    let cal = EcuCalibrator::new(&desc, running, remote)?;
+    let slave = XcpSlave::new(desc, &cal.page());
+    std::thread::Builder::new()
+        .name("xcp".into())
+        .spawn(move || serve(sock, slave, cal, stop))
+        .map_err(|e| format!("cannot start the XCP thread: {e}"))
+}
+
+fn serve(mut sock: BlockingSocketCan, mut slave: XcpSlave, mut cal: EcuCalibrator, stop: Arc<AtomicBool>) -> XcpReport {
+    let desc = slave.description().clone();
+    let (master, slave_id) = (u32::from(desc.xcp.master_id), desc.xcp.slave_id);
+    info!(master = format_args!("{master:#x}"), slave = format_args!("{slave_id:#x}"), station = %desc.xcp.station, "XCP slave listening");
+    let mut image = vec![0u8; desc.measurement_size as usize];
+    let mut rep = XcpReport::default();
+    while !stop.load(Ordering::Relaxed) {
+        match sock.recv_deadline(Instant::now() + POLL) {
+            Ok(Some(r)) if r.rx.frame.raw_id() == master => {
+                let now_us = sock.now_ns() / 1000;
+                if let Some(resp) = slave.command(embedded_can::Frame::data(&r.rx.frame), &mut cal, now_us) {
+                    rep.commands += 1;
+                    let f = CanFrame::new_standard(slave_id, &resp).expect("responses are at most 8 bytes");
+                    if send_retrying(&mut sock, &f).is_err() {
+                        rep.responses_failed += 1;
+                    }
+                }
+            }
+            Ok(_) => {}
+            Err(e) => {
+                warn!(error = %e, "XCP socket");
+                std::thread::sleep(POLL);
+            }
+        }
+        while let Ok(s) = cal.remote.samples.pop() {
+            rep.samples += 1;
+            desc.encode_measurements(&s.values[..desc.measurements.len()], &mut image);
+            slave.set_measurements(&image);
+            slave.fire_event(s.event, s.t_us, &mut |dto: &[u8]| {
+                CanFrame::new_standard(slave_id, dto).is_some_and(|f| sock.try_send(&f).is_ok())
+            });
+        }
+    }
+    let c = slave.counters();
+    rep.dtos = c.dtos;
+    rep.dtos_failed = c.failed;
+    rep.calibrations = (cal.applied, cal.refused);
+    rep
+}
+
+/// A response is worth a short wait for queue space (a DTO is not).
+fn send_retrying(sock: &mut BlockingSocketCan, f: &CanFrame) -> Result<(), ()> {
+    for _ in 0..20 {
+        if sock.try_send(f).is_ok() {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    Err(())
+}
