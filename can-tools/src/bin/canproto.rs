@@ -546,6 +546,19 @@ fn main() -> ExitCode {
                 "worst-case bus load: {:.0} bit/s = {:.2} % of {:.0} bit/s",
                 l.bits_per_s, l.percent, l.bitrate
             );
+            // XCP measurement on top (dbc/calibration.toml): its budget, and the largest DAQ
+            // configuration the slave starts at the fastest event (8-byte DTOs).
+            let x = xcp::Description::shipped();
+            let budget = x.xcp.daq_bus_share * bitrate;
+            let fastest = x.events.iter().min_by_key(|e| e.period_us).expect("the description has an event");
+            let dto_bits = f64::from(can_protocol::worst_case_frame_bits(8));
+            let per_event = (budget / (1e6 / fastest.period_us as f64 * dto_bits)).floor();
+            let largest = per_event * dto_bits * 1e6 / fastest.period_us as f64;
+            println!(
+                "XCP DAQ budget (dbc/calibration.toml daq_bus_share {}): {:.0} bit/s = {:.2} %; largest allowed at the {} event ({} us): {} 8-byte DTO(s) per event = {:.0} bit/s = {:.2} %; total worst case with it {:.2} %",
+                x.xcp.daq_bus_share, budget, 100.0 * budget / bitrate, fastest.name, fastest.period_us, per_event, largest,
+                100.0 * largest / bitrate, l.percent + 100.0 * largest / bitrate
+            );
             Ok(l.percent <= 50.0)
         }
     };
