@@ -137,6 +137,9 @@ mod tests {
         let mut c = EcuConfig::car();
         let e = (tunable("supervisor.max_hold_cycles").unwrap().set)(&mut c, 2.5).unwrap_err();
         assert!(e.contains("integer"), "{e}");
-        assert_eq!(c.supervisor.max_hold_cycles, EcuConfig::car().supervisor.max_hold_cycles);
+        assert_eq!(
+            c.supervisor.max_hold_cycles,
+            EcuConfig::car().supervisor.max_hold_cycles
+        );
     }
 }

@@ -262,13 +262,14 @@ fn run_realtime(
     let (xcp_link, xcp_remote) = ecu::rt::XcpLink::new(&xcp_desc).map_err(anyhow::Error::msg)?;
     node = node.with_xcp(xcp_link);
     let xcp_stop = Arc::new(AtomicBool::new(false));
-    let xcp_thread = match ecu::xcp_shell::spawn(iface, xcp_desc, *cfg, xcp_remote, epoch, xcp_stop.clone()) {
-        Ok(h) => Some(h),
-        Err(e) => {
-            warn!("{e}");
-            None
-        }
-    };
+    let xcp_thread =
+        match ecu::xcp_shell::spawn(iface, xcp_desc, *cfg, xcp_remote, epoch, xcp_stop.clone()) {
+            Ok(h) => Some(h),
+            Err(e) => {
+                warn!("{e}");
+                None
+            }
+        };
     let diag_stop = stop.clone();
     let diag_thread = match ecu::diagnostics::spawn(
         iface,

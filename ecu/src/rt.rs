@@ -154,17 +154,37 @@ impl XcpLink {
             .measurements
             .iter()
             .map(|m| {
-                MeasurementSource::from_name(&m.name)
-                    .ok_or_else(|| format!("dbc/calibration.toml: measurement `{}` has no source in the ECU", m.name))
+                MeasurementSource::from_name(&m.name).ok_or_else(|| {
+                    format!(
+                        "dbc/calibration.toml: measurement `{}` has no source in the ECU",
+                        m.name
+                    )
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let events = desc.events.iter().map(|e| (e.channel, e.message.id)).collect();
+        let events = desc
+            .events
+            .iter()
+            .map(|e| (e.channel, e.message.id))
+            .collect();
         let (samples, samples_rx) = rtrb::RingBuffer::new(XCP_SAMPLE_RING);
         let (requests_tx, requests) = rtrb::RingBuffer::new(4);
         let (acks, acks_rx) = rtrb::RingBuffer::new(4);
         Ok((
-            Self { sources, events, samples, requests, acks, cycles: 0, dropped: 0 },
-            XcpLinkRemote { samples: samples_rx, requests: requests_tx, acks: acks_rx },
+            Self {
+                sources,
+                events,
+                samples,
+                requests,
+                acks,
+                cycles: 0,
+                dropped: 0,
+            },
+            XcpLinkRemote {
+                samples: samples_rx,
+                requests: requests_tx,
+                acks: acks_rx,
+            },
         ))
     }
 
@@ -241,24 +261,33 @@ impl EcuRt {
     /// Takes the configurations the XCP thread validated, before the cycle runs (so a change
     /// lands between two cycles).
     fn take_retunes(&mut self) {
-        let Some(link) = self.xcp.as_mut() else { return };
+        let Some(link) = self.xcp.as_mut() else {
+            return;
+        };
         while let Ok(req) = link.requests.pop() {
             let applied = !req.needs_safe || self.node.mode() == EcuMode::Safe;
             if applied {
                 self.node.retune(&req.cfg);
             }
-            let _ = link.acks.push(RetuneAck { seq: req.seq, applied }); // 4 slots, one request at a time
+            let _ = link.acks.push(RetuneAck {
+                seq: req.seq,
+                applied,
+            }); // 4 slots, one request at a time
         }
     }
 
     fn sample_xcp(&mut self, out: &Outgoing, now_us: u64) {
-        let Some(link) = self.xcp.as_mut() else { return };
+        let Some(link) = self.xcp.as_mut() else {
+            return;
+        };
         for f in out.as_slice() {
             let id = f.raw_id();
             if id == Command::SPEC.id {
                 link.cycles += 1;
             }
-            let Some(&(event, _)) = link.events.iter().find(|&&(_, eid)| eid == id) else { continue };
+            let Some(&(event, _)) = link.events.iter().find(|&&(_, eid)| eid == id) else {
+                continue;
+            };
             let st = self.node.status();
             let (y, est) = self.node.last_sample();
             let control = self.node.last_control();
@@ -279,7 +308,15 @@ impl EcuRt {
                     MeasurementSource::Mode => f64::from(u8::from(self.node.mode())),
                 };
             }
-            if link.samples.push(XcpSample { event, t_us: now_us, values }).is_err() {
+            if link
+                .samples
+                .push(XcpSample {
+                    event,
+                    t_us: now_us,
+                    values,
+                })
+                .is_err()
+            {
                 link.dropped += 1;
             }
         }

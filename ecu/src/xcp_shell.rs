@@ -61,22 +61,39 @@ pub struct EcuCalibrator {
 impl EcuCalibrator {
     /// For `desc`'s characteristics (an error names a key that cannot change on line),
     /// starting from `running`.
-    pub fn new(desc: &Description, running: EcuConfig, remote: XcpLinkRemote) -> Result<Self, String> {
+    pub fn new(
+        desc: &Description,
+        running: EcuConfig,
+        remote: XcpLinkRemote,
+    ) -> Result<Self, String> {
         let chars = desc
             .characteristics
             .iter()
             .map(|c| {
-                tunable(&c.key)
-                    .map(|t| (t, c.writable))
-                    .ok_or_else(|| format!("dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line", c.name, c.key))
+                tunable(&c.key).map(|t| (t, c.writable)).ok_or_else(|| {
+                    format!(
+                        "dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line",
+                        c.name, c.key
+                    )
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { chars, running, remote, seq: 0, applied: 0, refused: 0 })
+        Ok(Self {
+            chars,
+            running,
+            remote,
+            seq: 0,
+            applied: 0,
+            refused: 0,
+        })
     }
 
     /// The running values as a calibration page (f32).
     pub fn page(&self) -> Vec<f32> {
-        self.chars.iter().map(|(t, _)| (t.get)(&self.running) as f32).collect()
+        self.chars
+            .iter()
+            .map(|(t, _)| (t.get)(&self.running) as f32)
+            .collect()
     }
 }
 
@@ -88,7 +105,8 @@ impl Calibrate for EcuCalibrator {
             if (t.get)(&cfg) as f32 == v {
                 continue; // unchanged: keep the running f64 value
             }
-            (t.set)(&mut cfg, f64::from(v)).map_err(|e| Refusal::Invalid(format!("{}: {e}", t.key)))?;
+            (t.set)(&mut cfg, f64::from(v))
+                .map_err(|e| Refusal::Invalid(format!("{}: {e}", t.key)))?;
             needs_safe |= *when == WritableWhile::Safe;
         }
         if let Err(e) = cfg.validate_as("XCP calibration") {
@@ -102,7 +120,16 @@ impl Calibrate for EcuCalibrator {
         self.seq = self.seq.wrapping_add(1);
         let seq = self.seq;
         while self.remote.acks.pop().is_ok() {} // answers to requests that timed out
-        if self.remote.requests.push(RetuneRequest { seq, cfg, needs_safe }).is_err() {
+        if self
+            .remote
+            .requests
+            .push(RetuneRequest {
+                seq,
+                cfg,
+                needs_safe,
+            })
+            .is_err()
+        {
             return Err(Refusal::Busy);
         }
         let until = Instant::now() + RETUNE_WAIT;
@@ -113,7 +140,9 @@ impl Calibrate for EcuCalibrator {
                         .chars
                         .iter()
                         .filter(|(t, _)| (t.get)(&self.running) != (t.get)(&cfg))
-                        .map(|(t, _)| format!("{} {} -> {}", t.key, (t.get)(&self.running), (t.get)(&cfg)))
+                        .map(|(t, _)| {
+                            format!("{} {} -> {}", t.key, (t.get)(&self.running), (t.get)(&cfg))
+                        })
                         .collect();
                     info!(changes = %changed.join(", "), "calibration applied");
                     self.running = cfg;
@@ -122,7 +151,9 @@ impl Calibrate for EcuCalibrator {
                 }
                 Ok(a) if a.seq == seq => {
                     self.refused += 1;
-                    warn!("calibration refused: a SAFE-only value while the supervisor is not SAFE");
+                    warn!(
+                        "calibration refused: a SAFE-only value while the supervisor is not SAFE"
+                    );
                     return Err(Refusal::NotSafe);
                 }
                 _ => std::thread::sleep(Duration::from_micros(200)),
@@ -143,8 +174,10 @@ pub fn spawn(
     epoch: Instant,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<XcpReport>, String> {
-    let master = can_protocol::frame::make_id(u32::from(desc.xcp.master_id), false).ok_or("xcp.master_id")?;
-    let sock = BlockingSocketCan::open(iface, &[master], epoch).map_err(|e| format!("XCP off: {e}"))?;
+    let master = can_protocol::frame::make_id(u32::from(desc.xcp.master_id), false)
+        .ok_or("xcp.master_id")?;
+    let sock =
+        BlockingSocketCan::open(iface, &[master], epoch).map_err(|e| format!("XCP off: {e}"))?;
     let cal = EcuCalibrator::new(&desc, running, remote)?;
     let slave = XcpSlave::new(desc, &cal.page());
     std::thread::Builder::new()
@@ -153,7 +186,12 @@ pub fn spawn(
         .map_err(|e| format!("cannot start the XCP thread: {e}"))
 }
 
-fn serve(mut sock: BlockingSocketCan, mut slave: XcpSlave, mut cal: EcuCalibrator, stop: Arc<AtomicBool>) -> XcpReport {
+fn serve(
+    mut sock: BlockingSocketCan,
+    mut slave: XcpSlave,
+    mut cal: EcuCalibrator,
+    stop: Arc<AtomicBool>,
+) -> XcpReport {
     let desc = slave.description().clone();
     let (master, slave_id) = (u32::from(desc.xcp.master_id), desc.xcp.slave_id);
     info!(master = format_args!("{master:#x}"), slave = format_args!("{slave_id:#x}"), station = %desc.xcp.station, "XCP slave listening");
@@ -163,9 +201,12 @@ fn serve(mut sock: BlockingSocketCan, mut slave: XcpSlave, mut cal: EcuCalibrato
         match sock.recv_deadline(Instant::now() + POLL) {
             Ok(Some(r)) if r.rx.frame.raw_id() == master => {
                 let now_us = sock.now_ns() / 1000;
-                if let Some(resp) = slave.command(embedded_can::Frame::data(&r.rx.frame), &mut cal, now_us) {
+                if let Some(resp) =
+                    slave.command(embedded_can::Frame::data(&r.rx.frame), &mut cal, now_us)
+                {
                     rep.commands += 1;
-                    let f = CanFrame::new_standard(slave_id, &resp).expect("responses are at most 8 bytes");
+                    let f = CanFrame::new_standard(slave_id, &resp)
+                        .expect("responses are at most 8 bytes");
                     if send_retrying(&mut sock, &f).is_err() {
                         rep.responses_failed += 1;
                     }

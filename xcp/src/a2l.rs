@@ -2,9 +2,9 @@
 //! segments, one 1:1 conversion per unit, every measurement and characteristic, and the XCP
 //! 1.1 IF_DATA (with the A2ML that defines it) of what [`crate::slave`] implements.
 
-use crate::slave::time_cycle;
 use crate::description::{Description, ScalarType, WritableWhile};
 use crate::protocol::cmd;
+use crate::slave::time_cycle;
 use std::fmt::Write as _;
 
 /// XCP protocol layer version in PROTOCOL_LAYER (1.1).
@@ -399,7 +399,11 @@ pub fn quote(s: &str) -> String {
 
 /// A float as an A2L number that parses back to the same `f64`.
 fn num(v: f64) -> String {
-    if v == 0.0 || (1e-4..1e15).contains(&v.abs()) { format!("{v}") } else { format!("{v:e}") }
+    if v == 0.0 || (1e-4..1e15).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
 }
 
 /// The physical range of a measurement of type `ty`.
@@ -421,7 +425,11 @@ pub fn record_layout(ty: ScalarType) -> String {
 /// characteristics): `CM_` and the unit with other characters than letters and digits spelt
 /// out or replaced by `_`; `CM_none` for no unit; a suffix where two would collide.
 pub fn compu_methods(desc: &Description) -> Vec<(String, String)> {
-    let units = desc.measurements.iter().map(|m| &m.unit).chain(desc.characteristics.iter().map(|c| &c.unit));
+    let units = desc
+        .measurements
+        .iter()
+        .map(|m| &m.unit)
+        .chain(desc.characteristics.iter().map(|c| &c.unit));
     let mut out: Vec<(String, String)> = Vec::new();
     for unit in units {
         if out.iter().any(|(u, _)| u == unit) {
@@ -461,24 +469,46 @@ fn short_name(name: &str) -> &str {
 pub fn generate(desc: &Description) -> String {
     let x = &desc.xcp;
     let cms = compu_methods(desc);
-    let cm = |unit: &str| cms.iter().find(|(u, _)| u == unit).map(|(_, m)| m.as_str()).expect("every unit has a method");
+    let cm = |unit: &str| {
+        cms.iter()
+            .find(|(u, _)| u == unit)
+            .map(|(_, m)| m.as_str())
+            .expect("every unit has a method")
+    };
     let mut a = String::new();
     // writing to a String cannot fail
     macro_rules! w {
         ($($t:tt)*) => { writeln!(a, $($t)*).expect("write to String") };
     }
-    w!("/* {}.a2l: generated from dbc/calibration.toml by the xcp crate; do not edit. */", x.station);
+    w!(
+        "/* {}.a2l: generated from dbc/calibration.toml by the xcp crate; do not edit. */",
+        x.station
+    );
     w!("ASAP2_VERSION 1 71");
-    w!("/begin PROJECT {} {}", x.station, quote("Active-suspension ECU"));
-    w!("  /begin HEADER {}", quote("XCP on CAN measurement and calibration of the suspension ECU"));
+    w!(
+        "/begin PROJECT {} {}",
+        x.station,
+        quote("Active-suspension ECU")
+    );
+    w!(
+        "  /begin HEADER {}",
+        quote("XCP on CAN measurement and calibration of the suspension ECU")
+    );
     w!("    VERSION {}", quote(env!("CARGO_PKG_VERSION")));
     w!("  /end HEADER");
-    w!("  /begin MODULE {} {}", x.station, quote("Suspension ECU, XCP slave"));
+    w!(
+        "  /begin MODULE {} {}",
+        x.station,
+        quote("Suspension ECU, XCP slave")
+    );
     w!("    /begin A2ML");
     a.push_str(XCP_A2ML);
     w!("    /end A2ML");
 
-    w!("    /begin MOD_COMMON {}", quote("Intel byte order, natural alignment"));
+    w!(
+        "    /begin MOD_COMMON {}",
+        quote("Intel byte order, natural alignment")
+    );
     w!("      DEPOSIT ABSOLUTE");
     w!("      BYTE_ORDER MSB_LAST");
     w!("      ALIGNMENT_BYTE 1");
@@ -489,9 +519,19 @@ pub fn generate(desc: &Description) -> String {
     w!("      ALIGNMENT_FLOAT64_IEEE 8");
     w!("    /end MOD_COMMON");
 
-    w!("    /begin MOD_PAR {}", quote("Virtual address space, address extension 0"));
-    w!("      /begin MEMORY_SEGMENT calibration {}", quote("Characteristics: segment 0, page 0 working (RAM), page 1 reference (read-only)"));
-    w!("        DATA RAM INTERN {:#010X} {:#X} -1 -1 -1 -1 -1", desc.memory.calibration_base, desc.calibration_size);
+    w!(
+        "    /begin MOD_PAR {}",
+        quote("Virtual address space, address extension 0")
+    );
+    w!(
+        "      /begin MEMORY_SEGMENT calibration {}",
+        quote("Characteristics: segment 0, page 0 working (RAM), page 1 reference (read-only)")
+    );
+    w!(
+        "        DATA RAM INTERN {:#010X} {:#X} -1 -1 -1 -1 -1",
+        desc.memory.calibration_base,
+        desc.calibration_size
+    );
     w!("        /begin IF_DATA XCP");
     w!("          /begin SEGMENT 0 2 0 0 0");
     w!("            /begin CHECKSUM XCP_CRC_32 MAX_BLOCK_SIZE 0x10000 /end CHECKSUM");
@@ -500,8 +540,15 @@ pub fn generate(desc: &Description) -> String {
     w!("          /end SEGMENT");
     w!("        /end IF_DATA");
     w!("      /end MEMORY_SEGMENT");
-    w!("      /begin MEMORY_SEGMENT measurement {}", quote("Measurements: sampled every control cycle (read-only)"));
-    w!("        VARIABLES RAM INTERN {:#010X} {:#X} -1 -1 -1 -1 -1", desc.memory.measurement_base, desc.measurement_size);
+    w!(
+        "      /begin MEMORY_SEGMENT measurement {}",
+        quote("Measurements: sampled every control cycle (read-only)")
+    );
+    w!(
+        "        VARIABLES RAM INTERN {:#010X} {:#X} -1 -1 -1 -1 -1",
+        desc.memory.measurement_base,
+        desc.measurement_size
+    );
     w!("      /end MEMORY_SEGMENT");
     w!("    /end MOD_PAR");
 
@@ -518,7 +565,11 @@ pub fn generate(desc: &Description) -> String {
     // dynamic DAQ: up to max_odt ODTs in all and max_odt_entries per ODT (refused beyond
     // with ERR_MEMORY_OVERFLOW; the A2L has no field for these with dynamic lists)
     w!("      /begin DAQ");
-    w!("        /* at most {} ODTs in all, {} entries per ODT */", x.max_odt, x.max_odt_entries);
+    w!(
+        "        /* at most {} ODTs in all, {} entries per ODT */",
+        x.max_odt,
+        x.max_odt_entries
+    );
     w!(
         "        DYNAMIC {} {} 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {} NO_OVERLOAD_INDICATION",
         x.max_daq,
@@ -526,7 +577,10 @@ pub fn generate(desc: &Description) -> String {
         crate::slave::MAX_ODT_ENTRY_SIZE
     );
     w!("        PRESCALER_SUPPORTED");
-    w!("        /begin TIMESTAMP_SUPPORTED {} SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED", x.timestamp_ticks_us);
+    w!(
+        "        /begin TIMESTAMP_SUPPORTED {} SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED",
+        x.timestamp_ticks_us
+    );
     for e in &desc.events {
         let (cycle, unit) = time_cycle(e.period_us);
         w!(
@@ -547,16 +601,39 @@ pub fn generate(desc: &Description) -> String {
     w!("    /end IF_DATA");
 
     for (unit, name) in &cms {
-        w!("    /begin COMPU_METHOD {name} {} IDENTICAL \"%12.6\" {} /end COMPU_METHOD", quote(&format!("1:1 [{unit}]")), quote(unit));
+        w!(
+            "    /begin COMPU_METHOD {name} {} IDENTICAL \"%12.6\" {} /end COMPU_METHOD",
+            quote(&format!("1:1 [{unit}]")),
+            quote(unit)
+        );
     }
-    for ty in [ScalarType::F32, ScalarType::U8, ScalarType::U16, ScalarType::U32] {
-        w!("    /begin RECORD_LAYOUT {} FNC_VALUES 1 {} COLUMN_DIR DIRECT /end RECORD_LAYOUT", record_layout(ty), ty.a2l());
+    for ty in [
+        ScalarType::F32,
+        ScalarType::U8,
+        ScalarType::U16,
+        ScalarType::U32,
+    ] {
+        w!(
+            "    /begin RECORD_LAYOUT {} FNC_VALUES 1 {} COLUMN_DIR DIRECT /end RECORD_LAYOUT",
+            record_layout(ty),
+            ty.a2l()
+        );
     }
 
     for m in &desc.measurements {
         let (lo, hi) = type_limits(m.ty);
-        w!("    /begin MEASUREMENT {} {}", m.name, quote(&m.description));
-        w!("      {} {} 0 0 {} {}", m.ty.a2l(), cm(&m.unit), num(lo), num(hi));
+        w!(
+            "    /begin MEASUREMENT {} {}",
+            m.name,
+            quote(&m.description)
+        );
+        w!(
+            "      {} {} 0 0 {} {}",
+            m.ty.a2l(),
+            cm(&m.unit),
+            num(lo),
+            num(hi)
+        );
         w!("      ECU_ADDRESS {:#010X}", m.address);
         if m.ty != ScalarType::F32 {
             w!("      FORMAT \"%10.0\"");
@@ -566,10 +643,20 @@ pub fn generate(desc: &Description) -> String {
 
     for c in &desc.characteristics {
         let (while_, text) = match c.writable {
-            WritableWhile::Active => ("may change while ACTIVE", "ACTIVE: may change in any supervisor state"),
-            WritableWhile::Safe => ("may change only in SAFE", "SAFE: may change only while the supervisor is SAFE (else ERR_WRITE_PROTECTED)"),
+            WritableWhile::Active => (
+                "may change while ACTIVE",
+                "ACTIVE: may change in any supervisor state",
+            ),
+            WritableWhile::Safe => (
+                "may change only in SAFE",
+                "SAFE: may change only while the supervisor is SAFE (else ERR_WRITE_PROTECTED)",
+            ),
         };
-        w!("    /begin CHARACTERISTIC {} {}", c.name, quote(&format!("{} ({while_})", c.description)));
+        w!(
+            "    /begin CHARACTERISTIC {} {}",
+            c.name,
+            quote(&format!("{} ({while_})", c.description))
+        );
         w!(
             "      VALUE {:#010X} {} {} {} {} {}",
             c.address,
@@ -584,7 +671,11 @@ pub fn generate(desc: &Description) -> String {
         w!("      /begin ANNOTATION");
         w!("        ANNOTATION_LABEL \"writable\"");
         w!("        ANNOTATION_ORIGIN \"dbc/calibration.toml\"");
-        w!("        /begin ANNOTATION_TEXT {} {} /end ANNOTATION_TEXT", quote(text), quote(&format!("configuration key {}", c.key)));
+        w!(
+            "        /begin ANNOTATION_TEXT {} {} /end ANNOTATION_TEXT",
+            quote(text),
+            quote(&format!("configuration key {}", c.key))
+        );
         w!("      /end ANNOTATION");
         w!("    /end CHARACTERISTIC");
     }
@@ -614,11 +705,17 @@ mod tests {
 
     #[test]
     fn colliding_unit_names_get_distinct_methods() {
-        let t = crate::description::SHIPPED.replace("unit = \"N/s\"", "unit = \"N_per_s\"").replace("unit = \"1/s\"", "unit = \"N/s\"");
+        let t = crate::description::SHIPPED
+            .replace("unit = \"N/s\"", "unit = \"N_per_s\"")
+            .replace("unit = \"1/s\"", "unit = \"N/s\"");
         let d = Description::parse(&t, "t.toml").unwrap();
         let cms = compu_methods(&d);
         let names: std::collections::BTreeSet<_> = cms.iter().map(|(_, m)| m).collect();
         assert_eq!(names.len(), cms.len(), "{cms:?}");
-        assert!(cms.iter().any(|(u, m)| u == "N_per_s" && m == "CM_N_per_s_2"), "{cms:?}");
+        assert!(
+            cms.iter()
+                .any(|(u, m)| u == "N_per_s" && m == "CM_N_per_s_2"),
+            "{cms:?}"
+        );
     }
 }

@@ -60,7 +60,9 @@ impl ScalarType {
         match self {
             Self::F32 => out[..4].copy_from_slice(&(value as f32).to_le_bytes()),
             Self::U8 => out[0] = value.round().clamp(0.0, 255.0) as u8,
-            Self::U16 => out[..2].copy_from_slice(&(value.round().clamp(0.0, 65535.0) as u16).to_le_bytes()),
+            Self::U16 => {
+                out[..2].copy_from_slice(&(value.round().clamp(0.0, 65535.0) as u16).to_le_bytes())
+            }
             Self::U32 => out[..4]
                 .copy_from_slice(&(value.round().clamp(0.0, 4_294_967_295.0) as u32).to_le_bytes()),
         }
@@ -253,7 +255,8 @@ fn is_identifier(s: &str) -> bool {
 impl Description {
     /// The shipped `dbc/calibration.toml`.
     pub fn shipped() -> Self {
-        Self::parse(SHIPPED, "dbc/calibration.toml").expect("the shipped description is valid (unit test)")
+        Self::parse(SHIPPED, "dbc/calibration.toml")
+            .expect("the shipped description is valid (unit test)")
     }
 
     /// Parses and validates `text` (`origin` names it in errors).
@@ -262,12 +265,13 @@ impl Description {
             origin: origin.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        let bad = |key: String, value: &dyn std::fmt::Display, allowed: &str| DescriptionError::Invalid {
-            origin: origin.to_string(),
-            key,
-            value: value.to_string(),
-            allowed: allowed.to_string(),
-        };
+        let bad =
+            |key: String, value: &dyn std::fmt::Display, allowed: &str| DescriptionError::Invalid {
+                origin: origin.to_string(),
+                key,
+                value: value.to_string(),
+                allowed: allowed.to_string(),
+            };
         let x = &raw.xcp;
         for (k, id) in [("xcp.master_id", x.master_id), ("xcp.slave_id", x.slave_id)] {
             if id > 0x7FF {
@@ -278,17 +282,29 @@ impl Description {
             ))
             .is_some()
             {
-                return Err(bad(k.into(), &format_args!("{id:#x}"), "an id the DBC does not use"));
+                return Err(bad(
+                    k.into(),
+                    &format_args!("{id:#x}"),
+                    "an id the DBC does not use",
+                ));
             }
         }
         if x.master_id == x.slave_id {
-            return Err(bad("xcp.slave_id".into(), &x.slave_id, "different from master_id"));
+            return Err(bad(
+                "xcp.slave_id".into(),
+                &x.slave_id,
+                "different from master_id",
+            ));
         }
         if !is_identifier(&x.station) {
             return Err(bad("xcp.station".into(), &x.station, "an A2L identifier"));
         }
         if !(x.daq_bus_share > 0.0 && x.daq_bus_share < 1.0) {
-            return Err(bad("xcp.daq_bus_share".into(), &x.daq_bus_share, "0 < share < 1"));
+            return Err(bad(
+                "xcp.daq_bus_share".into(),
+                &x.daq_bus_share,
+                "0 < share < 1",
+            ));
         }
         if !(10_000..=1_000_000).contains(&x.bitrate) {
             return Err(bad("xcp.bitrate".into(), &x.bitrate, "10000..=1000000"));
@@ -297,10 +313,18 @@ impl Description {
             return Err(bad("xcp.max_daq".into(), &x.max_daq, "1..=64"));
         }
         if !(1..=0xFB).contains(&x.max_odt) {
-            return Err(bad("xcp.max_odt".into(), &x.max_odt, "1..=251 (PIDs 0..0xFB)"));
+            return Err(bad(
+                "xcp.max_odt".into(),
+                &x.max_odt,
+                "1..=251 (PIDs 0..0xFB)",
+            ));
         }
         if !(1..=7).contains(&x.max_odt_entries) {
-            return Err(bad("xcp.max_odt_entries".into(), &x.max_odt_entries, "1..=7"));
+            return Err(bad(
+                "xcp.max_odt_entries".into(),
+                &x.max_odt_entries,
+                "1..=7",
+            ));
         }
         if x.timestamp_ticks_us == 0 {
             return Err(bad("xcp.timestamp_ticks_us".into(), &0, ">= 1"));
@@ -308,15 +332,32 @@ impl Description {
         let mut events = Vec::new();
         for (i, e) in raw.event.iter().enumerate() {
             if usize::from(e.channel) != i {
-                return Err(bad(format!("event[{i}].channel"), &e.channel, &format!("{i} (channels numbered from 0 in order)")));
+                return Err(bad(
+                    format!("event[{i}].channel"),
+                    &e.channel,
+                    &format!("{i} (channels numbered from 0 in order)"),
+                ));
             }
             if !is_identifier(&e.name) {
-                return Err(bad(format!("event[{i}].name"), &e.name, "an A2L identifier"));
+                return Err(bad(
+                    format!("event[{i}].name"),
+                    &e.name,
+                    "an A2L identifier",
+                ));
             }
-            let spec = can_protocol::spec_by_name(&e.message)
-                .ok_or_else(|| bad(format!("event[{i}].message"), &e.message, "a message of dbc/suspension.dbc"))?;
+            let spec = can_protocol::spec_by_name(&e.message).ok_or_else(|| {
+                bad(
+                    format!("event[{i}].message"),
+                    &e.message,
+                    "a message of dbc/suspension.dbc",
+                )
+            })?;
             if spec.cycle_time_ms == 0 {
-                return Err(bad(format!("event[{i}].message"), &e.message, "a cyclic message (GenMsgCycleTime > 0)"));
+                return Err(bad(
+                    format!("event[{i}].message"),
+                    &e.message,
+                    "a cyclic message (GenMsgCycleTime > 0)",
+                ));
             }
             events.push(Event {
                 channel: e.channel,
@@ -333,7 +374,11 @@ impl Description {
         let mut measurements = Vec::new();
         for (i, m) in raw.measurement.into_iter().enumerate() {
             if !is_identifier(&m.name) || !names.insert(m.name.clone()) {
-                return Err(bad(format!("measurement[{i}].name"), &m.name, "a unique A2L identifier"));
+                return Err(bad(
+                    format!("measurement[{i}].name"),
+                    &m.name,
+                    "a unique A2L identifier",
+                ));
             }
             addr = align(addr, m.ty.size());
             measurements.push(Measurement {
@@ -346,27 +391,52 @@ impl Description {
             addr += m.ty.size();
         }
         if measurements.is_empty() || measurements.len() > MAX_MEASUREMENTS {
-            return Err(bad("measurement".into(), &measurements.len(), &format!("1..={MAX_MEASUREMENTS} measurements")));
+            return Err(bad(
+                "measurement".into(),
+                &measurements.len(),
+                &format!("1..={MAX_MEASUREMENTS} measurements"),
+            ));
         }
         let measurement_size = addr - raw.memory.measurement_base;
         let cal_base = raw.memory.calibration_base;
         let cal_end = u64::from(cal_base) + 4 * raw.characteristic.len() as u64;
-        if u64::from(cal_base) < u64::from(addr) && cal_end > u64::from(raw.memory.measurement_base) {
-            return Err(bad("memory.calibration_base".into(), &format_args!("{cal_base:#x}"), "clear of the measurement area"));
+        if u64::from(cal_base) < u64::from(addr) && cal_end > u64::from(raw.memory.measurement_base)
+        {
+            return Err(bad(
+                "memory.calibration_base".into(),
+                &format_args!("{cal_base:#x}"),
+                "clear of the measurement area",
+            ));
         }
         if cal_end > u64::from(u32::MAX) || u64::from(addr) >= u64::from(u32::MAX) {
-            return Err(bad("memory".into(), &format_args!("{cal_end:#x}"), "inside the 32-bit address space"));
+            return Err(bad(
+                "memory".into(),
+                &format_args!("{cal_end:#x}"),
+                "inside the 32-bit address space",
+            ));
         }
         let mut characteristics = Vec::new();
         for (i, c) in raw.characteristic.into_iter().enumerate() {
             if !is_identifier(&c.name) || !names.insert(c.name.clone()) {
-                return Err(bad(format!("characteristic[{i}].name"), &c.name, "a unique A2L identifier"));
+                return Err(bad(
+                    format!("characteristic[{i}].name"),
+                    &c.name,
+                    "a unique A2L identifier",
+                ));
             }
             if !(c.min.is_finite() && c.max.is_finite() && c.min < c.max) {
-                return Err(bad(format!("characteristic[{i}].max"), &c.max, "finite, above min"));
+                return Err(bad(
+                    format!("characteristic[{i}].max"),
+                    &c.max,
+                    "finite, above min",
+                ));
             }
             if c.key.split('.').count() != 2 {
-                return Err(bad(format!("characteristic[{i}].key"), &c.key, "section.key"));
+                return Err(bad(
+                    format!("characteristic[{i}].key"),
+                    &c.key,
+                    "section.key",
+                ));
             }
             let address = cal_base + Characteristic::SIZE * i as u32;
             characteristics.push(Characteristic {
@@ -381,7 +451,11 @@ impl Description {
             });
         }
         if characteristics.is_empty() || characteristics.len() > MAX_CHARACTERISTICS {
-            return Err(bad("characteristic".into(), &characteristics.len(), &format!("1..={MAX_CHARACTERISTICS} characteristics")));
+            return Err(bad(
+                "characteristic".into(),
+                &characteristics.len(),
+                &format!("1..={MAX_CHARACTERISTICS} characteristics"),
+            ));
         }
         let calibration_size = Characteristic::SIZE * characteristics.len() as u32;
         Ok(Self {
@@ -431,7 +505,10 @@ mod tests {
             end = m.address + m.ty.size();
         }
         assert_eq!(end - d.memory.measurement_base, d.measurement_size);
-        assert_eq!(d.events[0].period_us, 1000, "control event at the command's period");
+        assert_eq!(
+            d.events[0].period_us, 1000,
+            "control event at the command's period"
+        );
     }
 
     #[test]

@@ -68,7 +68,11 @@ struct Odt {
 
 impl Odt {
     fn data_bytes(&self) -> usize {
-        self.entries.iter().flatten().map(|e| usize::from(e.size)).sum()
+        self.entries
+            .iter()
+            .flatten()
+            .map(|e| usize::from(e.size))
+            .sum()
     }
 }
 
@@ -88,7 +92,12 @@ impl DaqList {
     /// DTO lengths of one event [bytes], PID and timestamp included.
     fn dto_lengths(&self) -> impl Iterator<Item = usize> + '_ {
         self.odts.iter().enumerate().map(|(i, o)| {
-            1 + o.data_bytes() + if i == 0 && self.timestamp { TIMESTAMP_BYTES } else { 0 }
+            1 + o.data_bytes()
+                + if i == 0 && self.timestamp {
+                    TIMESTAMP_BYTES
+                } else {
+                    0
+                }
         })
     }
 }
@@ -241,7 +250,10 @@ impl XcpSlave {
             .filter_map(|l| {
                 let ev = self.desc.events.get(usize::from(l.event?))?;
                 let per_s = 1e6 / (ev.period_us as f64 * f64::from(l.prescaler.max(1)));
-                let bits: u32 = l.dto_lengths().map(|n| worst_case_frame_bits(n as u32)).sum();
+                let bits: u32 = l
+                    .dto_lengths()
+                    .map(|n| worst_case_frame_bits(n as u32))
+                    .sum();
                 Some(per_s * f64::from(bits))
             })
             .sum()
@@ -254,7 +266,11 @@ impl XcpSlave {
         if !self.connected && code != cmd::CONNECT {
             return None;
         }
-        let reply = if cto.len() > MAX_CTO { Err(ErrorCode::CmdSyntax) } else { self.dispatch(code, cto, cal, now_us) };
+        let reply = if cto.len() > MAX_CTO {
+            Err(ErrorCode::CmdSyntax)
+        } else {
+            self.dispatch(code, cto, cal, now_us)
+        };
         Some(match reply {
             Ok(r) => r,
             Err(e) => vec![PID_ERR, e as u8],
@@ -290,14 +306,22 @@ impl XcpSlave {
                 Ok(vec![PID_RES])
             }
             cmd::GET_STATUS => {
-                let status = if self.daq_running() { STATUS_DAQ_RUNNING } else { 0 };
+                let status = if self.daq_running() {
+                    STATUS_DAQ_RUNNING
+                } else {
+                    0
+                };
                 Ok(vec![PID_RES, status, 0, 0, 0, 0])
             }
             cmd::SYNCH => Err(ErrorCode::CmdSynch),
             cmd::GET_COMM_MODE_INFO => Ok(vec![PID_RES, 0, 0, 0, 0, 0, 0, PROTOCOL_VERSION]),
             cmd::GET_ID => {
                 need(c, 2)?;
-                let len = if c[1] == 1 { self.desc.xcp.station.len() as u32 } else { 0 };
+                let len = if c[1] == 1 {
+                    self.desc.xcp.station.len() as u32
+                } else {
+                    0
+                };
                 self.mta = INFO_BASE;
                 let mut r = vec![PID_RES, 0, 0, 0];
                 r.extend_from_slice(&len.to_le_bytes());
@@ -330,8 +354,15 @@ impl XcpSlave {
             cmd::BUILD_CHECKSUM => {
                 need(c, 8)?;
                 let size = le32(c, 4);
-                if size == 0 || size > 0x1_0000 || !self.mapped(self.mta, size).is_some_and(|a| a != Area::Info) {
-                    return Err(if size == 0 || size > 0x1_0000 { ErrorCode::OutOfRange } else { ErrorCode::AccessDenied });
+                if size == 0
+                    || size > 0x1_0000
+                    || !self.mapped(self.mta, size).is_some_and(|a| a != Area::Info)
+                {
+                    return Err(if size == 0 || size > 0x1_0000 {
+                        ErrorCode::OutOfRange
+                    } else {
+                        ErrorCode::AccessDenied
+                    });
                 }
                 let bytes: Vec<u8> = (0..size).map(|i| self.byte(self.mta + i)).collect();
                 let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&bytes);
@@ -388,7 +419,8 @@ impl XcpSlave {
                 }
                 if src != dst {
                     let values = self.page_values(src);
-                    cal.calibrate(&values, dst == self.ecu_page).map_err(|r| r.code())?;
+                    cal.calibrate(&values, dst == self.ecu_page)
+                        .map_err(|r| r.code())?;
                     self.pages[usize::from(dst)] = self.pages[usize::from(src)].clone();
                 }
                 Ok(vec![PID_RES])
@@ -408,7 +440,16 @@ impl XcpSlave {
             cmd::GET_DAQ_RESOLUTION_INFO => {
                 let ticks = self.desc.xcp.timestamp_ticks_us.to_le_bytes();
                 // timestamp mode: 4 bytes, unit 1 us (0x3 << 4), not fixed
-                Ok(vec![PID_RES, 1, MAX_ODT_ENTRY_SIZE, 1, 0, 0x34, ticks[0], ticks[1]])
+                Ok(vec![
+                    PID_RES,
+                    1,
+                    MAX_ODT_ENTRY_SIZE,
+                    1,
+                    0,
+                    0x34,
+                    ticks[0],
+                    ticks[1],
+                ])
             }
             cmd::GET_DAQ_EVENT_INFO => {
                 need(c, 4)?;
@@ -416,7 +457,15 @@ impl XcpSlave {
                 let ev = self.desc.events.get(i).ok_or(ErrorCode::OutOfRange)?;
                 let (cycle, unit) = time_cycle(ev.period_us);
                 self.mta = INFO_BASE + INFO_STRIDE * (i as u32 + 1);
-                Ok(vec![PID_RES, 0x04, 0xFF, ev.name.len() as u8, cycle, unit, 0])
+                Ok(vec![
+                    PID_RES,
+                    0x04,
+                    0xFF,
+                    ev.name.len() as u8,
+                    cycle,
+                    unit,
+                    0,
+                ])
             }
             cmd::FREE_DAQ => {
                 self.no_daq_running()?;
@@ -435,7 +484,13 @@ impl XcpSlave {
                 if n > self.desc.xcp.max_daq {
                     return Err(ErrorCode::MemoryOverflow);
                 }
-                self.lists = vec![DaqList { prescaler: 1, ..DaqList::default() }; usize::from(n)];
+                self.lists = vec![
+                    DaqList {
+                        prescaler: 1,
+                        ..DaqList::default()
+                    };
+                    usize::from(n)
+                ];
                 self.stage = AllocStage::Daq;
                 Ok(vec![PID_RES])
             }
@@ -469,8 +524,16 @@ impl XcpSlave {
                 if !matches!(self.stage, AllocStage::Odt | AllocStage::Entry) {
                     return Err(ErrorCode::Sequence);
                 }
-                let (daq, odt, n) = (usize::from(le16(c, 2)), usize::from(c[4]), usize::from(c[5]));
-                let o = self.lists.get_mut(daq).and_then(|l| l.odts.get_mut(odt)).ok_or(ErrorCode::OutOfRange)?;
+                let (daq, odt, n) = (
+                    usize::from(le16(c, 2)),
+                    usize::from(c[4]),
+                    usize::from(c[5]),
+                );
+                let o = self
+                    .lists
+                    .get_mut(daq)
+                    .and_then(|l| l.odts.get_mut(odt))
+                    .ok_or(ErrorCode::OutOfRange)?;
                 if n > usize::from(self.desc.xcp.max_odt_entries) {
                     return Err(ErrorCode::MemoryOverflow);
                 }
@@ -480,12 +543,19 @@ impl XcpSlave {
             }
             cmd::SET_DAQ_PTR => {
                 need(c, 6)?;
-                let (daq, odt, entry) = (usize::from(le16(c, 2)), usize::from(c[4]), usize::from(c[5]));
+                let (daq, odt, entry) = (
+                    usize::from(le16(c, 2)),
+                    usize::from(c[4]),
+                    usize::from(c[5]),
+                );
                 let l = self.lists.get(daq).ok_or(ErrorCode::OutOfRange)?;
                 if l.running {
                     return Err(ErrorCode::DaqActive);
                 }
-                l.odts.get(odt).and_then(|o| o.entries.get(entry)).ok_or(ErrorCode::OutOfRange)?;
+                l.odts
+                    .get(odt)
+                    .and_then(|o| o.entries.get(entry))
+                    .ok_or(ErrorCode::OutOfRange)?;
                 self.daq_ptr = Some((daq, odt, entry));
                 Ok(vec![PID_RES])
             }
@@ -515,7 +585,8 @@ impl XcpSlave {
             }
             cmd::SET_DAQ_LIST_MODE => {
                 need(c, 8)?;
-                let (mode, daq, event, prescaler) = (c[1], usize::from(le16(c, 2)), le16(c, 4), c[6]);
+                let (mode, daq, event, prescaler) =
+                    (c[1], usize::from(le16(c, 2)), le16(c, 4), c[6]);
                 let n_events = self.desc.events.len();
                 let l = self.lists.get_mut(daq).ok_or(ErrorCode::OutOfRange)?;
                 if l.running {
@@ -559,14 +630,20 @@ impl XcpSlave {
                 match c[1] {
                     0 => self.lists.iter_mut().for_each(|l| l.running = false),
                     1 => {
-                        let sel: Vec<usize> = (0..self.lists.len()).filter(|&i| self.lists[i].selected).collect();
+                        let sel: Vec<usize> = (0..self.lists.len())
+                            .filter(|&i| self.lists[i].selected)
+                            .collect();
                         self.check_startable(&sel)?;
                         for &i in &sel {
                             self.lists[i].running = true;
                             self.lists[i].prescale_count = 0;
                         }
                     }
-                    2 => self.lists.iter_mut().filter(|l| l.selected).for_each(|l| l.running = false),
+                    2 => self
+                        .lists
+                        .iter_mut()
+                        .filter(|l| l.selected)
+                        .for_each(|l| l.running = false),
                     _ => return Err(ErrorCode::OutOfRange),
                 }
                 self.lists.iter_mut().for_each(|l| l.selected = false);
@@ -591,14 +668,20 @@ impl XcpSlave {
             let l = &self.lists[i];
             if l.event.is_none()
                 || l.odts.is_empty()
-                || l.odts.iter().any(|o| o.entries.is_empty() || o.entries.iter().any(Option::is_none))
+                || l.odts
+                    .iter()
+                    .any(|o| o.entries.is_empty() || o.entries.iter().any(Option::is_none))
                 || l.dto_lengths().any(|n| n > MAX_DTO)
             {
                 return Err(ErrorCode::DaqConfig);
             }
         }
         let load = self.load_of(|l| l.running) + {
-            let only: Vec<&DaqList> = start.iter().map(|&i| &self.lists[i]).filter(|l| !l.running).collect();
+            let only: Vec<&DaqList> = start
+                .iter()
+                .map(|&i| &self.lists[i])
+                .filter(|l| !l.running)
+                .collect();
             self.load_of(|l| only.iter().any(|o| std::ptr::eq(*o, l)))
         };
         if load > self.daq_budget_bits_per_s() {
@@ -638,7 +721,9 @@ impl XcpSlave {
         }
         let base = self.desc.memory.calibration_base;
         let first = (self.mta - base) / Characteristic::SIZE;
-        if (self.mta - base) % Characteristic::SIZE != 0 || u32::from(n) % Characteristic::SIZE != 0 {
+        if !(self.mta - base).is_multiple_of(Characteristic::SIZE)
+            || !u32::from(n).is_multiple_of(Characteristic::SIZE)
+        {
             return Err(ErrorCode::OutOfRange); // no partly written value
         }
         let mut values = self.page_values(WORKING_PAGE);
@@ -649,9 +734,11 @@ impl XcpSlave {
             }
             values[first as usize + k] = v;
         }
-        cal.calibrate(&values, self.ecu_page == WORKING_PAGE).map_err(|r| r.code())?;
+        cal.calibrate(&values, self.ecu_page == WORKING_PAGE)
+            .map_err(|r| r.code())?;
         let at = (self.mta - base) as usize;
-        self.pages[usize::from(WORKING_PAGE)][at..at + usize::from(n)].copy_from_slice(&c[2..2 + usize::from(n)]);
+        self.pages[usize::from(WORKING_PAGE)][at..at + usize::from(n)]
+            .copy_from_slice(&c[2..2 + usize::from(n)]);
         self.mta += u32::from(n);
         Ok(vec![PID_RES])
     }
@@ -675,41 +762,68 @@ impl XcpSlave {
     /// The area and end address of the object containing `addr`.
     fn object_at(&self, addr: u32) -> Option<(Area, u64)> {
         let a = u64::from(addr);
-        let inside = |start: u32, size: u32| a >= u64::from(start) && a < u64::from(start) + u64::from(size);
-        if let Some(m) = self.desc.measurements.iter().find(|m| inside(m.address, m.ty.size())) {
-            return Some((Area::Measurement, u64::from(m.address) + u64::from(m.ty.size())));
+        let inside =
+            |start: u32, size: u32| a >= u64::from(start) && a < u64::from(start) + u64::from(size);
+        if let Some(m) = self
+            .desc
+            .measurements
+            .iter()
+            .find(|m| inside(m.address, m.ty.size()))
+        {
+            return Some((
+                Area::Measurement,
+                u64::from(m.address) + u64::from(m.ty.size()),
+            ));
         }
-        if let Some(c) = self.desc.characteristics.iter().find(|c| inside(c.address, Characteristic::SIZE)) {
-            return Some((Area::Calibration, u64::from(c.address) + u64::from(Characteristic::SIZE)));
+        if let Some(c) = self
+            .desc
+            .characteristics
+            .iter()
+            .find(|c| inside(c.address, Characteristic::SIZE))
+        {
+            return Some((
+                Area::Calibration,
+                u64::from(c.address) + u64::from(Characteristic::SIZE),
+            ));
         }
-        self.info_string(addr).map(|(start, s)| (Area::Info, u64::from(start) + s.len() as u64))
+        self.info_string(addr)
+            .map(|(start, s)| (Area::Info, u64::from(start) + s.len() as u64))
     }
 
     fn info_string(&self, addr: u32) -> Option<(u32, &str)> {
-        let strings = std::iter::once(self.desc.xcp.station.as_str()).chain(self.desc.events.iter().map(|e| e.name.as_str()));
+        let strings = std::iter::once(self.desc.xcp.station.as_str())
+            .chain(self.desc.events.iter().map(|e| e.name.as_str()));
         strings.enumerate().find_map(|(i, s)| {
             let start = INFO_BASE + INFO_STRIDE * i as u32;
-            (addr >= start && u64::from(addr) < u64::from(start) + s.len() as u64).then_some((start, s))
+            (addr >= start && u64::from(addr) < u64::from(start) + s.len() as u64)
+                .then_some((start, s))
         })
     }
 
     /// One mapped byte (the caller checked the mapping).
     fn byte(&self, addr: u32) -> u8 {
         let d = &self.desc;
-        if addr >= d.memory.measurement_base && addr < d.memory.measurement_base + d.measurement_size {
+        if addr >= d.memory.measurement_base
+            && addr < d.memory.measurement_base + d.measurement_size
+        {
             return self.measurements[(addr - d.memory.measurement_base) as usize];
         }
-        if addr >= d.memory.calibration_base && addr < d.memory.calibration_base + d.calibration_size {
-            return self.pages[usize::from(self.xcp_page)][(addr - d.memory.calibration_base) as usize];
+        if addr >= d.memory.calibration_base
+            && addr < d.memory.calibration_base + d.calibration_size
+        {
+            return self.pages[usize::from(self.xcp_page)]
+                [(addr - d.memory.calibration_base) as usize];
         }
-        self.info_string(addr).map_or(0, |(start, s)| s.as_bytes()[(addr - start) as usize])
+        self.info_string(addr)
+            .map_or(0, |(start, s)| s.as_bytes()[(addr - start) as usize])
     }
 
     fn read(&self, addr: u32, n: u8) -> Result<Vec<u8>, ErrorCode> {
         if n == 0 || usize::from(n) > MAX_CTO - 1 {
             return Err(ErrorCode::OutOfRange);
         }
-        self.mapped(addr, u32::from(n)).ok_or(ErrorCode::AccessDenied)?;
+        self.mapped(addr, u32::from(n))
+            .ok_or(ErrorCode::AccessDenied)?;
         Ok((0..u32::from(n)).map(|i| self.byte(addr + i)).collect())
     }
 
@@ -764,7 +878,7 @@ impl XcpSlave {
 
 /// GET_DAQ_EVENT_INFO's time cycle and unit (6 = 1 ms, 3 = 1 us) for a period.
 pub fn time_cycle(period_us: u64) -> (u8, u8) {
-    if period_us % 1000 == 0 && period_us / 1000 <= 255 {
+    if period_us.is_multiple_of(1000) && period_us / 1000 <= 255 {
         ((period_us / 1000) as u8, 6)
     } else {
         (period_us.min(255) as u8, 3)
@@ -773,7 +887,10 @@ pub fn time_cycle(period_us: u64) -> (u8, u8) {
 
 /// Characteristics of `desc` that may change only in SAFE, by index.
 pub fn safe_only(desc: &Description) -> Vec<bool> {
-    desc.characteristics.iter().map(|c| c.writable == WritableWhile::Safe).collect()
+    desc.characteristics
+        .iter()
+        .map(|c| c.writable == WritableWhile::Safe)
+        .collect()
 }
 
 #[cfg(test)]
@@ -799,10 +916,15 @@ mod tests {
 
     fn slave() -> (XcpSlave, Ecu) {
         let d = Description::shipped();
-        let init: Vec<f32> = (0..d.characteristics.len()).map(|i| i as f32 + 1.0).collect();
+        let init: Vec<f32> = (0..d.characteristics.len())
+            .map(|i| i as f32 + 1.0)
+            .collect();
         let mut s = XcpSlave::new(d, &init);
         let mut e = Ecu::default();
-        assert_eq!(s.command(&[cmd::CONNECT, 0], &mut e, 0).unwrap()[0], PID_RES);
+        assert_eq!(
+            s.command(&[cmd::CONNECT, 0], &mut e, 0).unwrap()[0],
+            PID_RES
+        );
         (s, e)
     }
 
@@ -812,7 +934,10 @@ mod tests {
 
     fn set_mta(s: &mut XcpSlave, e: &mut Ecu, a: u32) {
         let b = a.to_le_bytes();
-        assert_eq!(run(s, e, &[cmd::SET_MTA, 0, 0, 0, b[0], b[1], b[2], b[3]]), [PID_RES]);
+        assert_eq!(
+            run(s, e, &[cmd::SET_MTA, 0, 0, 0, b[0], b[1], b[2], b[3]]),
+            [PID_RES]
+        );
     }
 
     #[test]
@@ -835,7 +960,10 @@ mod tests {
         let b = run(&mut s, &mut e, &[cmd::UPLOAD, 7]);
         assert_eq!([&a[1..], &b[1..]].concat(), b"suspension_ecu");
         // one byte past the name is not mapped
-        assert_eq!(run(&mut s, &mut e, &[cmd::UPLOAD, 1]), [PID_ERR, ErrorCode::AccessDenied as u8]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::UPLOAD, 1]),
+            [PID_ERR, ErrorCode::AccessDenied as u8]
+        );
     }
 
     #[test]
@@ -843,7 +971,10 @@ mod tests {
         let (mut s, mut e) = slave();
         assert_eq!(run(&mut s, &mut e, &[0xC0]), [PID_ERR, 0x20]);
         assert_eq!(run(&mut s, &mut e, &[cmd::SET_MTA, 0, 0]), [PID_ERR, 0x21]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::SHORT_UPLOAD, 4, 0, 0, 0, 0, 0, 0]), [PID_ERR, 0x24]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::SHORT_UPLOAD, 4, 0, 0, 0, 0, 0, 0]),
+            [PID_ERR, 0x24]
+        );
         assert_eq!(run(&mut s, &mut e, &[cmd::UPLOAD, 8]), [PID_ERR, 0x22]);
         assert_eq!(run(&mut s, &mut e, &[cmd::SYNCH]), [PID_ERR, 0x00]);
     }
@@ -854,21 +985,40 @@ mod tests {
         let base = s.description().memory.calibration_base;
         set_mta(&mut s, &mut e, base);
         let v = 60.0f32.to_le_bytes();
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]), [PID_ERR, 0x22]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]),
+            [PID_ERR, 0x22]
+        );
         assert_eq!(s.page_values(0)[0], 1.0);
         assert!(e.applied.is_empty());
         let v = 7.5f32.to_le_bytes();
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]), [PID_RES]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]),
+            [PID_RES]
+        );
         assert_eq!(s.page_values(0)[0], 7.5);
         assert_eq!(e.applied.last().unwrap()[0], 7.5);
         // half a value, NaN, a measurement: refused, unchanged
         set_mta(&mut s, &mut e, base);
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 2, 0, 0]), [PID_ERR, 0x22]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::DOWNLOAD, 2, 0, 0]),
+            [PID_ERR, 0x22]
+        );
         let nan = f32::NAN.to_le_bytes();
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, nan[0], nan[1], nan[2], nan[3]]), [PID_ERR, 0x22]);
+        assert_eq!(
+            run(
+                &mut s,
+                &mut e,
+                &[cmd::DOWNLOAD, 4, nan[0], nan[1], nan[2], nan[3]]
+            ),
+            [PID_ERR, 0x22]
+        );
         let mb = s.description().memory.measurement_base;
         set_mta(&mut s, &mut e, mb);
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, 0, 0, 0, 0]), [PID_ERR, 0x23]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, 0, 0, 0, 0]),
+            [PID_ERR, 0x23]
+        );
         assert_eq!(s.page_values(0)[0], 7.5);
         assert_eq!(e.applied.len(), 1);
     }
@@ -880,14 +1030,49 @@ mod tests {
         set_mta(&mut s, &mut e, base);
         let v = 9.0f32.to_le_bytes();
         run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::COPY_CAL_PAGE, 0, 0, 0, 1]), [PID_ERR, 0x23]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::SET_CAL_PAGE, 0x03, 0, 1]), [PID_RES]);
-        assert_eq!(e.applied.last().unwrap()[0], 1.0, "the reference value runs");
-        assert_eq!(run(&mut s, &mut e, &[cmd::GET_CAL_PAGE, 0x01, 0]), [PID_RES, 0, 0, 1]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::COPY_CAL_PAGE, 0, 0, 0, 1]),
+            [PID_ERR, 0x23]
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::SET_CAL_PAGE, 0x03, 0, 1]),
+            [PID_RES]
+        );
+        assert_eq!(
+            e.applied.last().unwrap()[0],
+            1.0,
+            "the reference value runs"
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::GET_CAL_PAGE, 0x01, 0]),
+            [PID_RES, 0, 0, 1]
+        );
         set_mta(&mut s, &mut e, base);
-        assert_eq!(run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]), [PID_ERR, 0x23]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::SHORT_UPLOAD, 4, 0, 0, base as u8, (base >> 8) as u8, (base >> 16) as u8, 0])[1..], 1.0f32.to_le_bytes());
-        assert_eq!(run(&mut s, &mut e, &[cmd::SET_CAL_PAGE, 0x03, 0, 2]), [PID_ERR, 0x26]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::DOWNLOAD, 4, v[0], v[1], v[2], v[3]]),
+            [PID_ERR, 0x23]
+        );
+        assert_eq!(
+            run(
+                &mut s,
+                &mut e,
+                &[
+                    cmd::SHORT_UPLOAD,
+                    4,
+                    0,
+                    0,
+                    base as u8,
+                    (base >> 8) as u8,
+                    (base >> 16) as u8,
+                    0
+                ]
+            )[1..],
+            1.0f32.to_le_bytes()
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::SET_CAL_PAGE, 0x03, 0, 2]),
+            [PID_ERR, 0x26]
+        );
     }
 
     /// FREE_DAQ, one list of `odts` ODTs on event 0 with `entries` entries of 4 bytes each
@@ -901,26 +1086,58 @@ mod tests {
         }
         let base = s.description().memory.measurement_base;
         for o in 0..odts {
-            assert_eq!(run(s, e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, o, entries]), [PID_RES]);
+            assert_eq!(
+                run(s, e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, o, entries]),
+                [PID_RES]
+            );
         }
         for o in 0..odts {
             assert_eq!(run(s, e, &[cmd::SET_DAQ_PTR, 0, 0, 0, o, 0]), [PID_RES]);
             for k in 0..entries {
                 let a = (base + 4 * u32::from(k)).to_le_bytes();
-                let r = run(s, e, &[cmd::WRITE_DAQ, 0xFF, if o == 0 { 2 } else { 4 }, 0, a[0], a[1], a[2], a[3]]);
+                let r = run(
+                    s,
+                    e,
+                    &[
+                        cmd::WRITE_DAQ,
+                        0xFF,
+                        if o == 0 { 2 } else { 4 },
+                        0,
+                        a[0],
+                        a[1],
+                        a[2],
+                        a[3],
+                    ],
+                );
                 if r != [PID_RES] {
                     return r;
                 }
             }
         }
-        run(s, e, &[cmd::SET_DAQ_LIST_MODE, DAQ_MODE_TIMESTAMP, 0, 0, 0, 0, prescaler, 0])
+        run(
+            s,
+            e,
+            &[
+                cmd::SET_DAQ_LIST_MODE,
+                DAQ_MODE_TIMESTAMP,
+                0,
+                0,
+                0,
+                0,
+                prescaler,
+                0,
+            ],
+        )
     }
 
     #[test]
     fn a_daq_list_sends_one_dto_per_odt_with_pid_timestamp_and_values() {
         let (mut s, mut e) = slave();
         assert_eq!(configure(&mut s, &mut e, 2, 1, 2), [PID_RES]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]), [PID_RES, 0]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]),
+            [PID_RES, 0]
+        );
         let d = s.description().clone();
         let mut img = vec![0u8; d.measurement_size as usize];
         let mut values = vec![0.0; d.measurements.len()];
@@ -945,29 +1162,79 @@ mod tests {
         assert_eq!(s.counters().failed, 2);
         // running: the configuration cannot change
         assert_eq!(run(&mut s, &mut e, &[cmd::FREE_DAQ]), [PID_ERR, 0x11]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::GET_STATUS])[1], STATUS_DAQ_RUNNING);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::GET_STATUS])[1],
+            STATUS_DAQ_RUNNING
+        );
     }
 
     #[test]
     fn daq_allocation_beyond_the_limits_or_out_of_sequence_is_refused() {
         let (mut s, mut e) = slave();
         let max_odt = s.description().xcp.max_odt;
-        assert_eq!(run(&mut s, &mut e, &[cmd::ALLOC_ODT, 0, 0, 0, 1]), [PID_ERR, 0x29]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::ALLOC_ODT, 0, 0, 0, 1]),
+            [PID_ERR, 0x29]
+        );
         assert_eq!(run(&mut s, &mut e, &[cmd::FREE_DAQ]), [PID_RES]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::ALLOC_DAQ, 0, 200, 0]), [PID_ERR, 0x30]);
-        assert_eq!(configure(&mut s, &mut e, max_odt + 1, 1, 1), [PID_ERR, 0x30]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, 0, 8]), [PID_ERR, 0x29]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::ALLOC_DAQ, 0, 200, 0]),
+            [PID_ERR, 0x30]
+        );
+        assert_eq!(
+            configure(&mut s, &mut e, max_odt + 1, 1, 1),
+            [PID_ERR, 0x30]
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, 0, 8]),
+            [PID_ERR, 0x29]
+        );
         // entries that overflow an 8-byte DTO, an entry outside every measurement
         assert_eq!(configure(&mut s, &mut e, 1, 2, 1), [PID_RES]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::SET_DAQ_PTR, 0, 0, 0, 0, 0]), [PID_RES]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::WRITE_DAQ, 0xFF, 4, 0, 0, 0, 0, 0]), [PID_ERR, 0x24]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::SET_DAQ_PTR, 0, 0, 0, 0, 0]),
+            [PID_RES]
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::WRITE_DAQ, 0xFF, 4, 0, 0, 0, 0, 0]),
+            [PID_ERR, 0x24]
+        );
         // with the timestamp, 2 + 4 data bytes do not fit the first DTO: refused at start
         let base = s.description().memory.measurement_base.to_le_bytes();
         let next = (s.description().memory.measurement_base + 4).to_le_bytes();
         run(&mut s, &mut e, &[cmd::SET_DAQ_PTR, 0, 0, 0, 0, 0]);
-        run(&mut s, &mut e, &[cmd::WRITE_DAQ, 0xFF, 4, 0, base[0], base[1], base[2], base[3]]);
-        run(&mut s, &mut e, &[cmd::WRITE_DAQ, 0xFF, 2, 0, next[0], next[1], next[2], next[3]]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]), [PID_ERR, 0x2A]);
+        run(
+            &mut s,
+            &mut e,
+            &[
+                cmd::WRITE_DAQ,
+                0xFF,
+                4,
+                0,
+                base[0],
+                base[1],
+                base[2],
+                base[3],
+            ],
+        );
+        run(
+            &mut s,
+            &mut e,
+            &[
+                cmd::WRITE_DAQ,
+                0xFF,
+                2,
+                0,
+                next[0],
+                next[1],
+                next[2],
+                next[3],
+            ],
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]),
+            [PID_ERR, 0x2A]
+        );
         assert!(!s.daq_running());
     }
 
@@ -979,10 +1246,16 @@ mod tests {
         assert_eq!(configure(&mut s, &mut e, max_odt, 1, 1), [PID_RES]);
         let over = s.load_if_started(&[0]);
         assert!(over > s.daq_budget_bits_per_s(), "{over}");
-        assert_eq!(run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]), [PID_ERR, 0x2A]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]),
+            [PID_ERR, 0x2A]
+        );
         // the same every 20th cycle fits (16 DTOs of 5-7 bytes, 100-119 bit, at 50/s)
         assert_eq!(configure(&mut s, &mut e, max_odt, 1, 20), [PID_RES]);
-        assert_eq!(run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]), [PID_RES, 0]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]),
+            [PID_RES, 0]
+        );
         assert!(s.daq_bits_per_s() <= s.daq_budget_bits_per_s());
     }
 }

@@ -550,7 +550,11 @@ fn main() -> ExitCode {
             // configuration the slave starts at the fastest event (8-byte DTOs).
             let x = xcp::Description::shipped();
             let budget = x.xcp.daq_bus_share * bitrate;
-            let fastest = x.events.iter().min_by_key(|e| e.period_us).expect("the description has an event");
+            let fastest = x
+                .events
+                .iter()
+                .min_by_key(|e| e.period_us)
+                .expect("the description has an event");
             let dto_bits = f64::from(can_protocol::worst_case_frame_bits(8));
             let per_event = (budget / (1e6 / fastest.period_us as f64 * dto_bits)).floor();
             let largest = per_event * dto_bits * 1e6 / fastest.period_us as f64;
