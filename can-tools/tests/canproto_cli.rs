@@ -113,8 +113,15 @@ fn encode_then_decode() {
 fn busload_is_printed_and_within_budget() {
     let (code, out, _) = run(&["busload"], "");
     assert_eq!(code, 0);
-    let last = out.lines().last().unwrap();
-    assert!(last.starts_with("worst-case bus load:"), "{out}");
+    let last = out
+        .lines()
+        .find(|l| l.starts_with("worst-case bus load:"))
+        .unwrap_or_else(|| panic!("no load line: {out}"));
+    let daq = out.lines().last().unwrap();
+    assert!(
+        daq.starts_with("XCP DAQ budget") && daq.contains("30.00 %"),
+        "the DAQ budget is the last line: {out}"
+    );
     let pct: f64 = last
         .split('=')
         .nth(1)
