@@ -847,6 +847,41 @@ impl LdoSmcContinuous {
 mod tests {
     use super::*;
 
+    #[test]
+    fn retuned_gains_give_the_same_commands_as_a_controller_built_with_them() {
+        for form in [
+            ObserverForm::Paper,
+            ObserverForm::MeasuredAccel,
+            ObserverForm::MeasuredAccel2,
+        ] {
+            let p = LdoSmcParams {
+                w: 230.0,
+                ..LdoSmcParams::car()
+            };
+            let tuned = LdoSmcParams {
+                s: 4.0,
+                k1: 30.0,
+                w: 400.0,
+                ..p
+            };
+            let mut built = LdoSmc::new(tuned, form, 1e-3);
+            let mut retuned = LdoSmc::new(p, form, 1e-3);
+            retuned.set_gains(4.0, 30.0, 400.0);
+            for k in 0..200 {
+                let t = k as f64 * 1e-3;
+                let input = ControllerInput {
+                    x1: 0.01 * (9.0 * t).sin(),
+                    x2: 0.09 * (9.0 * t).cos(),
+                    accel: Some(-0.8 * (9.0 * t).sin()),
+                };
+                let (a, b) = (built.compute(&input), retuned.compute(&input));
+                assert_eq!(a, b, "{form:?} at step {k}");
+                built.commit(a.v);
+                retuned.commit(b.v);
+            }
+        }
+    }
+
     /// Nominal plant (eq 23) with a constant disturbance, integrated finely, exact states fed to
     /// the continuous law: d1_hat -> d1 with time constant 1/w, sigma follows eq (30).
     #[test]

@@ -232,3 +232,146 @@ fn no_allocation_with_the_production_observer_schedule() {
     assert_eq!(n, 0, "{n} allocations in 10,000 cycles (car-production)");
     assert_eq!(commands, 10_200);
 }
+
+/// [`FakeBus`] with a hook run on the control thread before each frame (its number passed).
+struct HookedBus<F: FnMut(u64)> {
+    bus: FakeBus,
+    hook: F,
+}
+
+impl<F: FnMut(u64)> can_transport::BlockingRx for HookedBus<F> {
+    fn recv_deadline(
+        &mut self,
+        deadline: std::time::Instant,
+    ) -> Result<Option<can_transport::Received>, can_transport::RxError> {
+        (self.hook)(self.bus.k + 1);
+        self.bus.recv_deadline(deadline)
+    }
+    fn take_bus_error(&mut self) -> Option<(can_protocol::BusErrorReport, u64)> {
+        None
+    }
+    fn now_ns(&self) -> u64 {
+        self.bus.now_ns
+    }
+}
+
+impl<F: FnMut(u64)> can_transport::CanTx for HookedBus<F> {
+    fn try_send(&mut self, f: &can_protocol::CanFrame) -> Result<(), can_transport::TxError> {
+        self.bus.try_send(f)
+    }
+}
+
+#[test]
+fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration() {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    let cfg = EcuConfig::car();
+    let stop = Arc::new(AtomicBool::new(false));
+    let result = Arc::new(AtomicU64::new(u64::MAX));
+    let desc = xcp::Description::shipped();
+    let (link, remote) = ecu::rt::XcpLink::new(&desc).unwrap();
+    let ecu::rt::XcpLinkRemote {
+        mut samples,
+        mut requests,
+        mut acks,
+    } = remote;
+    // A configuration the XCP thread validated (S 4, v_max 50), arriving at frame 5,000,
+    // inside the counted window (frames 200 to 10,200).
+    let mut tuned = cfg;
+    tuned.controller.s = 4.0;
+    tuned.limits.v_max = 50.0;
+    tuned.validate().unwrap();
+    let bus = HookedBus {
+        bus: FakeBus {
+            tx: Sender::new(),
+            now_ns: 0,
+            k: 0,
+            start: 200,
+            end: 10_200,
+            sent: 0,
+            result: result.clone(),
+            stop: stop.clone(),
+        },
+        hook: move |k| {
+            if k == 5_000 {
+                let _ = requests.push(ecu::rt::RetuneRequest {
+                    seq: 7,
+                    cfg: tuned,
+                    needs_safe: false,
+                });
+            }
+        },
+    };
+    // The XCP thread's stand-in drains the samples while the loop runs.
+    let done = Arc::new(AtomicBool::new(false));
+    let cycle = desc
+        .measurements
+        .iter()
+        .position(|m| m.name == "cycle")
+        .unwrap();
+    let drain = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let (mut n, mut last, mut monotone) = (0u64, 0.0f64, true);
+            loop {
+                let finished = done.load(Ordering::SeqCst);
+                while let Ok(s) = samples.pop() {
+                    n += 1;
+                    monotone &= s.values[cycle] >= last;
+                    last = s.values[cycle];
+                }
+                if finished {
+                    return (n, last, monotone);
+                }
+                std::thread::yield_now();
+            }
+        })
+    };
+    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0).with_xcp(link);
+    let fin = rt_shell::run_threaded(
+        node,
+        bus,
+        std::time::Instant::now(),
+        rt_shell::LoopConfig {
+            period_us: cfg.period_us,
+        },
+        rt_shell::thread::RtThreadConfig {
+            priority: 0,
+            cpu: None,
+            prefault_stack_bytes: 64 * 1024,
+        },
+        None,
+        |_| {},
+        stop,
+    )
+    .unwrap();
+    done.store(true, Ordering::SeqCst);
+    let (n_samples, last_cycle, monotone) = drain.join().unwrap();
+    let n = result.load(Ordering::SeqCst);
+    assert_eq!(
+        n, 0,
+        "{n} allocations on the control thread in 10,000 cycles with XCP"
+    );
+    let rt = &fin.node;
+    let dropped = rt.xcp().unwrap().dropped();
+    let commands = rt.node().counters().commands;
+    // every command frame (control event) and status frame (status event) sampled: taken or
+    // counted as dropped (the fake bus runs faster than real time, the ring holds 256)
+    assert!(
+        n_samples + dropped >= commands,
+        "{n_samples} + {dropped} < {commands}"
+    );
+    assert!(monotone && last_cycle > 0.0, "cycle counter {last_cycle}");
+    assert_eq!(
+        acks.pop().ok(),
+        Some(ecu::rt::RetuneAck {
+            seq: 7,
+            applied: true
+        })
+    );
+    assert_eq!(
+        rt.node().core().limits.v_max,
+        50.0,
+        "the calibration was applied"
+    );
+}
