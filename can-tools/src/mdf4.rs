@@ -327,3 +327,82 @@ fn add_frame_group(
     }
     Ok(cg)
 }
+
+/// A recorder of everything on a CAN interface into an MDF4 bus log, on its own thread (a
+/// node's shell starts it beside its control thread, which it never touches: its own raw
+/// socket receives every frame on the interface, the node's own included).
+pub mod recorder {
+    use super::{Mdf4CanWriter, Mdf4Error, Mdf4Summary};
+    use can_transport::{BlockingRx, BlockingSocketCan};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+    /// Why the recorder did not start or stopped.
+    #[derive(Debug, thiserror::Error)]
+    pub enum RecordError {
+        /// The interface could not be opened.
+        #[error("MDF4 recording on {ifname}: {message}")]
+        Open {
+            /// Interface.
+            ifname: String,
+            /// The transport's message.
+            message: String,
+        },
+        /// The file.
+        #[error(transparent)]
+        Mdf(#[from] Mdf4Error),
+        /// A receive error.
+        #[error("MDF4 recording on {ifname}: {message}")]
+        Receive {
+            /// Interface.
+            ifname: String,
+            /// The transport's message.
+            message: String,
+        },
+    }
+
+    /// Records `ifname` into `path` until `stop` is set; the thread returns the file's summary.
+    /// Times are wall-clock microseconds (the file's start time is the first frame's), from the
+    /// kernel's receive stamps.
+    pub fn spawn(
+        ifname: &str,
+        path: &std::path::Path,
+        stop: Arc<AtomicBool>,
+    ) -> Result<std::thread::JoinHandle<Result<Mdf4Summary, RecordError>>, RecordError> {
+        let epoch = Instant::now();
+        let wall0_us = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_micros() as u64);
+        let mut sock =
+            BlockingSocketCan::open(ifname, &[], epoch).map_err(|e| RecordError::Open {
+                ifname: ifname.into(),
+                message: e.to_string(),
+            })?;
+        let mut w = Mdf4CanWriter::create(&path.display().to_string(), "CAN")?;
+        let ifname = ifname.to_string();
+        std::thread::Builder::new()
+            .name("mdf4".into())
+            .spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    match sock.recv_deadline(Instant::now() + Duration::from_millis(50)) {
+                        Ok(Some(r)) => {
+                            w.write(wall0_us + r.kernel_ns / 1000, &ifname, &r.rx.frame)?
+                        }
+                        Ok(None) => while sock.take_bus_error().is_some() {},
+                        Err(e) => {
+                            return Err(RecordError::Receive {
+                                ifname: ifname.clone(),
+                                message: e.to_string(),
+                            })
+                        }
+                    }
+                }
+                Ok(w.finish()?)
+            })
+            .map_err(|e| RecordError::Open {
+                ifname: "thread".into(),
+                message: e.to_string(),
+            })
+    }
+}

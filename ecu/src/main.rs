@@ -46,6 +46,10 @@ struct Cli {
     /// systemd's StateDirectory= sets; without either it is not persisted).
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
+    /// Record everything on the CAN interface (the ECU's frames and the others') into FILE, an
+    /// ASAM MDF4 bus log, on a thread of its own (real-time timing).
+    #[arg(long, value_name = "FILE")]
+    record_mdf4: Option<PathBuf>,
     /// Test only: the control thread hangs MS milliseconds after start (the systemd
     /// watchdog test).
     #[arg(long, value_name = "MS", hide = true)]
@@ -154,6 +158,7 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
             state_dir,
             cli.latency_report.as_deref(),
             cli.stall_control_after_ms,
+            cli.record_mdf4.as_deref(),
         );
     }
     // Lockstep (tests): the tokio shell on this thread, real-time if configured.
@@ -225,9 +230,19 @@ fn run_realtime(
     state_dir: Option<std::path::PathBuf>,
     latency_report: Option<&std::path::Path>,
     stall_after_ms: Option<u64>,
+    record_mdf4: Option<&std::path::Path>,
 ) -> Result<()> {
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let recorder = match record_mdf4 {
+        Some(path) => {
+            let h = can_tools::mdf4::recorder::spawn(iface, path, rec_stop.clone())?;
+            info!(file = %path.display(), "recording the bus as MDF4");
+            Some(h)
+        }
+        None => None,
+    };
     if cfg.realtime.mlockall {
         warn_all(rt_shell::thread::lock_memory());
     }
@@ -328,6 +343,14 @@ fn run_realtime(
                 calibrations_refused = x.calibrations.1,
                 "XCP"
             );
+        }
+    }
+    rec_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(h) = recorder {
+        match h.join() {
+            Ok(Ok(sum)) => info!(frames = sum.frames(), "MDF4 recording closed"),
+            Ok(Err(e)) => warn!("{e}"),
+            Err(_) => warn!("the MDF4 recorder panicked"),
         }
     }
     warn_all(fin.thread.warnings.iter().cloned());

@@ -101,11 +101,35 @@ fn main() {
     ];
     write("uds_server", "tester-session", &uds.concat());
     n += 1;
+    // A calibration tool's session ([len, command..., flags] records; flags bit 0/1 fire the
+    // control/status event): identification, a calibration write, a page switch, a DAQ list
+    // configured, started and run, then stopped.
+    let xcp: &[&[u8]] = &[
+        &[2, 0xFA, 0x01, 0],
+        &[1, 0xF5, 0],
+        &[8, 0xF6, 0, 0, 0, 0x00, 0x00, 0x02, 0x00, 0],
+        &[6, 0xF0, 4, 0x00, 0x00, 0x80, 0x40, 0],
+        &[4, 0xEB, 0x03, 0, 1, 0],
+        &[4, 0xEB, 0x03, 0, 0, 0],
+        &[1, 0xD6, 0],
+        &[4, 0xD5, 0, 1, 0, 0],
+        &[5, 0xD4, 0, 0, 0, 1, 0],
+        &[6, 0xD3, 0, 0, 0, 0, 1, 0],
+        &[6, 0xE2, 0, 0, 0, 0, 0, 0],
+        &[8, 0xE1, 0xFF, 4, 0, 0x24, 0x00, 0x01, 0x00, 0],
+        &[8, 0xE0, 0x10, 0, 0, 0, 0, 1, 0, 0],
+        &[4, 0xDE, 1, 0, 0, 3],
+        &[1, 0xDC, 3],
+        &[2, 0xDD, 0, 0],
+    ];
+    write("xcp_slave", "tool-session", &xcp.concat());
+    n += 1;
     for (target, dir) in [
         ("ecu_config", "ecu/config"),
         ("rig_calibration", "rig-bridge/config"),
         ("plant_scenario", "scenarios"),
         ("diag_description", "dbc"),
+        ("calibration_description", "dbc"),
     ] {
         for f in files(&root.join(dir), "toml") {
             write(

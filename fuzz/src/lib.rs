@@ -24,4 +24,6 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("plant_node", targets::plant_node),
     ("uds_server", targets::uds_server),
     ("diag_description", targets::diag_description),
+    ("xcp_slave", targets::xcp_slave),
+    ("calibration_description", targets::calibration_description),
 ];

@@ -551,21 +551,36 @@ pub fn uds_server(data: &[u8]) {
             server.memory_mut().start_cycle();
         }
         if let Reply::Send(r) = server.handle(req, functional, now_us, &live) {
-            assert!(!r.is_empty() && r.len() <= 4095, "response of {} bytes", r.len());
+            assert!(
+                !r.is_empty() && r.len() <= 4095,
+                "response of {} bytes",
+                r.len()
+            );
             if r[0] == 0x7F {
                 assert_eq!(r.len(), 3);
                 assert_eq!(r[1], req[0], "negative response to another service");
                 assert!(
-                    [0x10, 0x11, 0x12, 0x13, 0x14, 0x21, 0x22, 0x24, 0x31, 0x33, 0x35, 0x36, 0x37, 0x78, 0x7E, 0x7F]
-                        .contains(&r[2]),
+                    [
+                        0x10, 0x11, 0x12, 0x13, 0x14, 0x21, 0x22, 0x24, 0x31, 0x33, 0x35, 0x36,
+                        0x37, 0x78, 0x7E, 0x7F
+                    ]
+                    .contains(&r[2]),
                     "NRC {:#04x}",
                     r[2]
                 );
                 if functional {
-                    assert!(![0x11, 0x12, 0x31, 0x7E, 0x7F].contains(&r[2]), "functional NRC {:#04x}", r[2]);
+                    assert!(
+                        ![0x11, 0x12, 0x31, 0x7E, 0x7F].contains(&r[2]),
+                        "functional NRC {:#04x}",
+                        r[2]
+                    );
                 }
             } else {
-                assert_eq!(r[0], req[0].wrapping_add(0x40), "positive response to another service");
+                assert_eq!(
+                    r[0],
+                    req[0].wrapping_add(0x40),
+                    "positive response to another service"
+                );
             }
         }
         assert!(desc.sessions.iter().any(|s| s.id == server.session()));
@@ -598,5 +613,130 @@ pub fn diag_description(data: &[u8]) {
             Reply::Send(r) => assert_eq!(r.len(), 3 + did.length, "DID {:#06x}", did.id),
             Reply::Nothing => panic!("no response to a declared DID"),
         }
+    }
+}
+
+/// Command packets to the XCP slave (each: a length byte 0..=8 and that many bytes, a flags
+/// byte: bit 0 fire the control event, bit 1 the status event), with a calibration target that
+/// refuses S above 50. Every response is at most 8 bytes and either positive (0xFF) or an
+/// error packet with an XCP error code; an error changes no calibration page; no page ever
+/// holds a refused value; every DAQ packet is 1..=8 bytes; the running DAQ lists stay within
+/// the bus budget.
+pub fn xcp_slave(data: &[u8]) {
+    use xcp::{Calibrate, Description, Refusal, XcpSlave};
+    static DESC: OnceLock<Description> = OnceLock::new();
+    struct Cal;
+    impl Calibrate for Cal {
+        fn calibrate(&mut self, values: &[f32], _apply: bool) -> Result<(), Refusal> {
+            if values[0] > 50.0 {
+                Err(Refusal::Invalid("S".into()))
+            } else {
+                Ok(())
+            }
+        }
+    }
+    let desc = DESC.get_or_init(Description::shipped);
+    let initial: Vec<f32> = (0..desc.characteristics.len()).map(|i| i as f32).collect();
+    let mut s = XcpSlave::new(desc.clone(), &initial);
+    let mut cal = Cal;
+    let _ = s.command(&[0xFF, 0], &mut cal, 0);
+    let image: Vec<u8> = (0..desc.measurement_size).map(|i| i as u8).collect();
+    s.set_measurements(&image);
+    let (mut rest, mut now_us) = (data, 0u64);
+    while !rest.is_empty() {
+        let len = usize::from(rest[0] % 9);
+        let end = (1 + len).min(rest.len());
+        let cto = &rest[1..end];
+        let flags = rest.get(end).copied().unwrap_or(0);
+        rest = &rest[(end + 1).min(rest.len())..];
+        now_us += 1000;
+        let pages = [s.page_values(0), s.page_values(1)];
+        if let Some(r) = s.command(cto, &mut cal, now_us) {
+            assert!(!r.is_empty() && r.len() <= 8, "response {r:02x?}");
+            match r[0] {
+                0xFF => {}
+                0xFE => {
+                    assert_eq!(r.len(), 2);
+                    assert!(
+                        [
+                            0x00, 0x10, 0x11, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28, 0x29,
+                            0x2A, 0x30, 0x31
+                        ]
+                        .contains(&r[1]),
+                        "error code {:#04x}",
+                        r[1]
+                    );
+                    assert_eq!(
+                        [s.page_values(0), s.page_values(1)],
+                        pages,
+                        "an error changed a page"
+                    );
+                }
+                other => panic!("PID {other:#04x}"),
+            }
+        }
+        assert!(
+            s.page_values(0)[0] <= 50.0 && s.page_values(1)[0] <= 50.0,
+            "a refused value on a page"
+        );
+        for ev in [0u16, 1] {
+            if flags & (1 << ev) != 0 {
+                s.fire_event(ev, now_us, &mut |dto: &[u8]| {
+                    assert!((1..=8).contains(&dto.len()), "DTO of {} bytes", dto.len());
+                    true
+                });
+            }
+        }
+        assert!(s.daq_bits_per_s() <= s.daq_budget_bits_per_s() + 1e-6);
+    }
+}
+
+/// Any text as `dbc/calibration.toml`. An accepted description has its measurements aligned
+/// and packed without overlap inside the measurement area, the characteristics outside it, and
+/// a slave on it serves GET_ID's name and every measurement's bytes by SHORT_UPLOAD.
+pub fn calibration_description(data: &[u8]) {
+    use xcp::{Calibrate, Description, Refusal, XcpSlave};
+    struct Any;
+    impl Calibrate for Any {
+        fn calibrate(&mut self, _: &[f32], _: bool) -> Result<(), Refusal> {
+            Ok(())
+        }
+    }
+    let Some(text) = text(data) else { return };
+    let Ok(desc) = Description::parse(text, "fuzz.toml") else {
+        return;
+    };
+    let (mb, ms) = (
+        u64::from(desc.memory.measurement_base),
+        u64::from(desc.measurement_size),
+    );
+    let mut end = mb;
+    for m in &desc.measurements {
+        let a = u64::from(m.address);
+        assert!(a >= end && a % u64::from(m.ty.size()) == 0, "{}", m.name);
+        end = a + u64::from(m.ty.size());
+    }
+    assert_eq!(end, mb + ms);
+    for c in &desc.characteristics {
+        let a = u64::from(c.address);
+        assert!(
+            a + 4 <= mb || a >= mb + ms,
+            "{} inside the measurements",
+            c.name
+        );
+    }
+    let mut s = XcpSlave::new(desc.clone(), &vec![0.0; desc.characteristics.len()]);
+    assert!(s
+        .command(&[0xFF, 0], &mut Any, 0)
+        .is_some_and(|r| r[0] == 0xFF));
+    let r = s.command(&[0xFA, 1], &mut Any, 0).expect("GET_ID answered");
+    assert_eq!(r[0], 0xFF);
+    for m in &desc.measurements {
+        let [a0, a1, a2, a3] = m.address.to_le_bytes();
+        let n = m.ty.size() as u8;
+        let r = s
+            .command(&[0xF4, n, 0, 0, a0, a1, a2, a3], &mut Any, 0)
+            .expect("answered");
+        assert_eq!((r[0], r.len()), (0xFF, 1 + usize::from(n)), "{}", m.name);
     }
 }
