@@ -205,6 +205,15 @@ fn serve(
                     slave.command(embedded_can::Frame::data(&r.rx.frame), &mut cal, now_us)
                 {
                     rep.commands += 1;
+                    if let Some(load) = slave.take_refused_load() {
+                        let bitrate = f64::from(desc.xcp.bitrate);
+                        warn!(
+                            load_bit_s = load.round(),
+                            load_percent = format_args!("{:.2}", 100.0 * load / bitrate),
+                            budget_percent = format_args!("{:.2}", 100.0 * desc.xcp.daq_bus_share),
+                            "DAQ start refused: beyond the DAQ bus budget"
+                        );
+                    }
                     let f = CanFrame::new_standard(slave_id, &resp)
                         .expect("responses are at most 8 bytes");
                     if send_retrying(&mut sock, &f).is_err() {

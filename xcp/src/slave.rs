@@ -137,6 +137,7 @@ pub struct XcpSlave {
     daq_ptr: Option<(usize, usize, usize)>,
     counters: DaqCounters,
     last_timestamp_us: u64,
+    refused_load: Option<f64>,
 }
 
 type Reply = Result<Vec<u8>, ErrorCode>;
@@ -185,6 +186,7 @@ impl XcpSlave {
             daq_ptr: None,
             counters: DaqCounters::default(),
             last_timestamp_us: 0,
+            refused_load: None,
         }
     }
 
@@ -663,7 +665,7 @@ impl XcpSlave {
 
     /// Every list of `start` configured (event, every entry written, the first ODT fits its
     /// timestamp) and the running lists with them within the DAQ bus budget.
-    fn check_startable(&self, start: &[usize]) -> Result<(), ErrorCode> {
+    fn check_startable(&mut self, start: &[usize]) -> Result<(), ErrorCode> {
         for &i in start {
             let l = &self.lists[i];
             if l.event.is_none()
@@ -676,18 +678,18 @@ impl XcpSlave {
                 return Err(ErrorCode::DaqConfig);
             }
         }
-        let load = self.load_of(|l| l.running) + {
-            let only: Vec<&DaqList> = start
-                .iter()
-                .map(|&i| &self.lists[i])
-                .filter(|l| !l.running)
-                .collect();
-            self.load_of(|l| only.iter().any(|o| std::ptr::eq(*o, l)))
-        };
+        let load = self.load_if_started(start);
         if load > self.daq_budget_bits_per_s() {
+            self.refused_load = Some(load);
             return Err(ErrorCode::DaqConfig);
         }
         Ok(())
+    }
+
+    /// The worst-case DAQ load [bit/s] of the last start refused for the bus budget, taken
+    /// (the shell logs it: an error packet has no room for the figure).
+    pub fn take_refused_load(&mut self) -> Option<f64> {
+        self.refused_load.take()
     }
 
     /// Worst-case load [bit/s] that the running lists plus the lists in `start` would take;
@@ -1249,6 +1251,11 @@ mod tests {
         assert_eq!(
             run(&mut s, &mut e, &[cmd::START_STOP_DAQ_LIST, 1, 0, 0]),
             [PID_ERR, 0x2A]
+        );
+        assert_eq!(
+            s.take_refused_load(),
+            Some(over),
+            "the figure the shell logs"
         );
         // the same every 20th cycle fits (16 DTOs of 5-7 bytes, 100-119 bit, at 50/s)
         assert_eq!(configure(&mut s, &mut e, max_odt, 1, 20), [PID_RES]);
