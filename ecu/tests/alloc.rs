@@ -162,6 +162,33 @@ impl can_transport::CanTx for FakeBus {
     }
 }
 
+/// `node` on `bus` in a control thread of the real-time shell (no SCHED_FIFO), until `stop`.
+fn run_control_thread<B>(
+    node: ecu::rt::EcuRt,
+    bus: B,
+    period_us: u64,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> rt_shell::Finished<ecu::rt::EcuRt, B>
+where
+    B: can_transport::BlockingRx + can_transport::CanTx + Send,
+{
+    rt_shell::run_threaded(
+        node,
+        bus,
+        std::time::Instant::now(),
+        rt_shell::LoopConfig { period_us },
+        rt_shell::thread::RtThreadConfig {
+            priority: 0,
+            cpu: None,
+            prefault_stack_bytes: 64 * 1024,
+        },
+        None,
+        |_| {},
+        stop,
+    )
+    .unwrap()
+}
+
 #[test]
 fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -182,23 +209,7 @@ fn control_thread_allocates_nothing_in_10000_steady_state_cycles() {
     // With the live values published as the ECU binary does (for the diagnostic thread).
     let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
     let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0).with_live(live_tx);
-    let fin = rt_shell::run_threaded(
-        node,
-        bus,
-        std::time::Instant::now(),
-        rt_shell::LoopConfig {
-            period_us: cfg.period_us,
-        },
-        rt_shell::thread::RtThreadConfig {
-            priority: 0,
-            cpu: None,
-            prefault_stack_bytes: 64 * 1024,
-        },
-        None,
-        |_| {},
-        stop,
-    )
-    .unwrap();
+    let fin = run_control_thread(node, bus, cfg.period_us, stop);
     let rep = fin.result.unwrap();
     let n = result.load(Ordering::SeqCst);
     assert_eq!(
@@ -328,23 +339,7 @@ fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration(
         })
     };
     let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0).with_xcp(link);
-    let fin = rt_shell::run_threaded(
-        node,
-        bus,
-        std::time::Instant::now(),
-        rt_shell::LoopConfig {
-            period_us: cfg.period_us,
-        },
-        rt_shell::thread::RtThreadConfig {
-            priority: 0,
-            cpu: None,
-            prefault_stack_bytes: 64 * 1024,
-        },
-        None,
-        |_| {},
-        stop,
-    )
-    .unwrap();
+    let fin = run_control_thread(node, bus, cfg.period_us, stop);
     done.store(true, Ordering::SeqCst);
     let (n_samples, last_cycle, monotone) = drain.join().unwrap();
     let n = result.load(Ordering::SeqCst);

@@ -3,6 +3,7 @@ slave's description (dbc/calibration.toml) as the tests and tools read it."""
 
 from __future__ import annotations
 
+import socket
 import struct
 import threading
 import tomllib
@@ -81,3 +82,52 @@ def make_master(channel: str, policy=None, timeout: float = 0.5, interface: str 
 
 def f32(b: bytes) -> float:
     return struct.unpack("<f", bytes(b[:4]))[0]
+
+
+# Linux socket options python's socket module may not name.
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+BIG_RCVBUF = 16 << 20  # ~20,000 CAN frames: a reader stalled for seconds loses nothing
+
+
+def enlarge_rcvbuf(master) -> None:
+    """pyxcp's python-can socket gets a 16 MiB receive buffer (root: SO_RCVBUFFORCE), so a
+    response queued behind seconds of DTOs while the VM stalls the reader is not dropped."""
+    sock = master.transport.can_interface.can_interface.socket
+    sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, BIG_RCVBUF)
+
+
+class BusReader(threading.Thread):
+    """Every frame on `can_id`, from a raw socket of its own with a 16 MiB receive buffer and the
+    kernel's drop counter (SO_RXQ_OVFL): what the bus carried, and `kernel_drops` frames this
+    reader lost (so a loss of the reader is not blamed on the sender)."""
+
+    def __init__(self, channel: str, can_id: int):
+        super().__init__(daemon=True)
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", can_id, 0x7FF))
+        s.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, BIG_RCVBUF)
+        s.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        s.bind((channel,))
+        s.settimeout(0.1)
+        self.sock, self.frames, self.kernel_drops = s, [], 0
+        self._halt = threading.Event()
+        self.start()
+
+    def run(self):
+        while not self._halt.is_set():
+            try:
+                data, anc, _, _ = self.sock.recvmsg(16, socket.CMSG_SPACE(4))
+            except socket.timeout:
+                continue
+            _, dlc, payload = struct.unpack("=IB3x8s", data)
+            self.frames.append(payload[:dlc])
+            for level, kind, value in anc:
+                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL:
+                    self.kernel_drops = struct.unpack("=I", value[:4])[0]
+
+    def stop(self) -> list[bytes]:
+        self._halt.set()
+        self.join(2)
+        self.sock.close()
+        return self.frames

@@ -27,7 +27,8 @@ from suspension_inject.rig import ECU_IF, ECU_STATE, STEADY_CLOCK, Rig, missing_
 pyxcp = pytest.importorskip("pyxcp")
 from pyxcp.types import XcpResponseError  # noqa: E402
 
-from canlib.xcpmaster import DESC, FMT, DtoCollector, characteristics, f32, make_master, measurements  # noqa: E402
+from canlib.xcpmaster import (  # noqa: E402
+    DESC, FMT, BusReader, DtoCollector, characteristics, enlarge_rcvbuf, f32, make_master, measurements)
 
 OUT = ARTIFACTS / "xcp"
 MEAS = measurements()
@@ -63,6 +64,7 @@ def master(loop):
     policy = DtoCollector()
     m = make_master(ECU_IF, policy=policy, timeout=2.0)  # the VM's Python reads 1,300 DTO/s behind
     m.transport.connect()
+    enlarge_rcvbuf(m)
     m.connect()
     m.collector = policy
     yield m
@@ -110,20 +112,23 @@ def test_connect_identify_and_upload_every_characteristic(master):
     assert not status.sessionStatus.daqRunning
 
 
+LIST1 = ("sigma", "x1_hat", "x2_hat", "v_applied")
+
+
 def configure_daq(m, prescaler_status: int = 1):
-    """List 0: `cycle` at every control cycle (1 kHz), one 5-byte DTO; list 1: d1_hat,
-    v_applied, accel at the 10 ms status event, one DTO each. 21 % + 6.3 % of 500 kbit/s
-    worst case, inside the 30 % DAQ budget."""
+    """List 0: `cycle` at every control cycle (1 kHz), one 5-byte DTO; list 1: sigma, x1_hat,
+    x2_hat, v_applied at the 10 ms status event, one DTO each (one control cycle's values).
+    21 % + 8.4 % of 500 kbit/s worst case, inside the 30 % DAQ budget."""
     m.freeDaq()
     m.allocDaq(2)
     m.allocOdt(0, 1)
-    m.allocOdt(1, 3)
+    m.allocOdt(1, len(LIST1))
     m.allocOdtEntry(0, 0, 1)
-    for odt in range(3):
+    for odt in range(len(LIST1)):
         m.allocOdtEntry(1, odt, 1)
     m.setDaqPtr(0, 0, 0)
     m.writeDaq(0xFF, 4, 0, MEAS["cycle"][0])
-    for odt, name in enumerate(("d1_hat", "v_applied", "accel")):
+    for odt, name in enumerate(LIST1):
         m.setDaqPtr(1, odt, 0)
         m.writeDaq(0xFF, 4, 0, MEAS[name][0])
     m.setDaqListMode(0x00, 0, 0, 1, 0)
@@ -131,22 +136,26 @@ def configure_daq(m, prescaler_status: int = 1):
 
 
 def decode(dtos, first_pid_1: int):
-    """(cycles of list 0, [(d1_hat, v_applied, accel)] of list 1)."""
+    """(cycles of list 0, [dict of LIST1 values] of list 1)."""
     cycles, rows, cur = [], [], {}
+    n = len(LIST1)
     for _, p in dtos:
         pid = p[0]
         if pid == 0:
             cycles.append(struct.unpack("<I", p[1:5])[0])
-        elif first_pid_1 <= pid < first_pid_1 + 3:
-            cur[pid - first_pid_1] = f32(p[1:5])
-            if pid == first_pid_1 + 2 and len(cur) == 3:
-                rows.append((cur[0], cur[1], cur[2]))
+        elif first_pid_1 <= pid < first_pid_1 + n:
+            if pid == first_pid_1:
                 cur = {}
+            cur[LIST1[pid - first_pid_1]] = f32(p[1:5])
+            if pid == first_pid_1 + n - 1 and len(cur) == n:
+                rows.append(cur)
     return cycles, rows
 
 
 def reactions_us(frames, t0: float, t1: float) -> list[float]:
-    """Sensor frame in to the next command frame out on vcan0, within [t0, t1) [us]."""
+    """Sensor frame in to the next command frame out on vcan0, within [t0, t1) [us]. A pair
+    more than a period apart spans a frame the capture missed (candump in the default VM does)
+    and is left out."""
     sens, cmd = message("SprungSensors").frame_id, message("ActuatorCommand").frame_id
     out, last = [], None
     for f in frames:
@@ -155,7 +164,8 @@ def reactions_us(frames, t0: float, t1: float) -> list[float]:
         if f.id == sens:
             last = f.t
         elif f.id == cmd and last is not None:
-            out.append((f.t - last) * 1e6)
+            if f.t - last < 0.9e-3:
+                out.append((f.t - last) * 1e6)
             last = None
     return out
 
@@ -171,6 +181,7 @@ def test_daq_1khz_for_10s_loses_nothing_and_leaves_the_loop_alone(master):
     reaction time (from the capture of vcan0) with and without DAQ in the same run."""
     m = master
     cap = Candump(OUT / "candump-daq.log", [ECU_IF])
+    reader = BusReader(ECU_IF, DESC["xcp"]["slave_id"])
     t0 = time.time()
     time.sleep(10)
     t1 = time.time()
@@ -186,30 +197,44 @@ def test_daq_1khz_for_10s_loses_nothing_and_leaves_the_loop_alone(master):
     t2 = time.time()
     time.sleep(0.1)
     frames = cap.stop()
+    bus_dtos = [p for p in reader.stop() if p[:1] == b"\x00" and len(p) == 5]
     cycles, rows = decode(m.collector.take(), first_pid_1)
-    slave_id = DESC["xcp"]["slave_id"]
-    on_bus = sum(1 for f in frames if f.id == slave_id and f.data[:1] == b"\x00" and t_start <= f.t)
-    gaps = sum(b - a - 1 for a, b in zip(cycles, cycles[1:]) if b != a + 1)
+    bus_cycles = [struct.unpack("<I", p[1:5])[0] for p in bus_dtos]
+    on_bus = len(bus_cycles)
+    gaps = sum(b - a - 1 for a, b in zip(bus_cycles, bus_cycles[1:]) if b != a + 1)
+    pyxcp_gaps = sum(b - a - 1 for a, b in zip(cycles, cycles[1:]) if b != a + 1)
     cmds = sum(1 for f in frames if f.id == message("ActuatorCommand").frame_id and t_start <= f.t < t2)
     states = {int(f.decode()["EcuState"]) for f in frames if f.id == message("EcuStatus").frame_id and f.decode()}
     r_off, r_on = reactions_us(frames, t0, t1), reactions_us(frames, t_start, t2)
-    res = {"dto_list0": len(cycles), "on_bus_list0": on_bus, "cycle_gaps": gaps, "commands_in_window": cmds,
+    res = {"dto_list0_pyxcp": len(cycles), "dto_list0_on_bus": on_bus, "cycle_gaps_on_bus": gaps,
+           "cycle_gaps_pyxcp": pyxcp_gaps, "reader_kernel_drops": reader.kernel_drops, "commands_in_window": cmds,
            "list1_rows": len(rows), "ecu_states": sorted(states),
            "reaction_us_without_daq": {"n": len(r_off), "p50": round(pct(r_off, 0.5), 1), "p99": round(pct(r_off, 0.99), 1)},
            "reaction_us_with_daq": {"n": len(r_on), "p50": round(pct(r_on, 0.5), 1), "p99": round(pct(r_on, 0.99), 1)},
            "steady_clock": STEADY_CLOCK}
     res["p99_ratio_with_without"] = round(res["reaction_us_with_daq"]["p99"] / res["reaction_us_without_daq"]["p99"], 3)
     record("xcp_daq_1khz_10s" + ("_steady_clock" if STEADY_CLOCK else ""), res)
-    assert gaps == 0 and len(cycles) == on_bus, res
-    assert len(cycles) >= 0.98 * cmds and len(cycles) >= 9000, res
-    assert len(rows) >= 900, res
+    assert reader.kernel_drops == 0, res  # else the reader, not the ECU, lost frames
+    assert gaps == 0 and pyxcp_gaps == 0 and len(cycles) == on_bus, res
+    assert on_bus >= 0.98 * cmds and on_bus >= 9000, res
+    assert len(rows) >= 900, res  # list 1 at the 10 ms status event
     assert states == {ECU_STATE["ACTIVE"]}, res
 
 
+def sigma_slope_error(rows, slope: float) -> float:
+    """Largest |sigma - (slope x1 + x2)| over `rows`, relative to the sample's size: eq (25)
+    with the slope the law runs."""
+    return max(abs(r["sigma"] - (slope * r["x1_hat"] + r["x2_hat"]))
+               / max(abs(r["sigma"]), abs(slope * r["x1_hat"]), abs(r["x2_hat"]), 1e-6) for r in rows)
+
+
 def test_calibration_online_changes_the_loop_and_an_unstable_pole_is_refused(master):
-    """S (the SMC slope) and v_max changed while the loop runs: read back, and the command in
-    the DAQ data follows v_max; then w beyond the discrete-time stability limit and k1 far too
-    large are refused with ERR_OUT_OF_RANGE, nothing changed, the loop still ACTIVE."""
+    """S (the SMC slope 'c') changed while the loop runs: the DAQ data show the law running with
+    it (sigma = S x1 + x2, eq (25), from the same cycle's values); v_max lowered below the
+    commands seen: the command stays within it and the ECU ACTIVE; then w beyond the
+    discrete-time stability limit and k1 far too large are refused with ERR_OUT_OF_RANGE,
+    nothing changed; a SAFE-only value is write protected while ACTIVE; the reference page
+    restores the start values."""
     m = master
     configure_daq(m)
     m.startStopDaqList(2, 0)
@@ -221,45 +246,58 @@ def test_calibration_online_changes_the_loop_and_an_unstable_pole_is_refused(mas
         time.sleep(s)
         return decode(m.collector.take(), first_pid_1)[1]
 
-    before = window()
+    def mode() -> int:
+        a, t = MEAS["mode"]
+        return struct.unpack(FMT[t], bytes(m.shortUpload(1, a))[:1])[0]
+
     s0 = upload_char(m, "S")
+    before = window()
     download_char(m, "S", 4.0)
     assert upload_char(m, "S") == 4.0
+    time.sleep(0.05)
     after_s = window()
-    download_char(m, "v_max", 50.0)
-    assert upload_char(m, "v_max") == 50.0
-    time.sleep(0.1)
+    rms = lambda rows, k: statistics.fmean(r[k] ** 2 for r in rows) ** 0.5  # noqa: E731
+    v_seen = max(abs(r["v_applied"]) for r in after_s)
+    v_cap = round(0.8 * v_seen, 1)
+    download_char(m, "v_max", v_cap)
+    time.sleep(0.05)
     limited = window()
-    rms = lambda rows, i: statistics.fmean(r[i] ** 2 for r in rows) ** 0.5  # noqa: E731
-    v_before, v_limited = max(abs(r[1]) for r in before), max(abs(r[1]) for r in limited)
-    res = {"S": [s0, 4.0], "v_max": [config_value("v_max"), 50.0],
-           "max_abs_v_before": round(v_before, 1), "max_abs_v_limited": round(v_limited, 1),
-           "rms_v_before": round(rms(before, 1), 2), "rms_v_after_S": round(rms(after_s, 1), 2),
-           "rms_accel_before": round(rms(before, 2), 4), "rms_accel_limited": round(rms(limited, 2), 4)}
-    # unstable: the observer pole beyond the limit at 1 ms, a reaching gain far too large
-    for name, bad in (("w", 5000.0), ("k1", 1000.0)):
+    v_limited = max(abs(r["v_applied"]) for r in limited)
+    res = {"S": [s0, 4.0], "rows": [len(before), len(after_s), len(limited)],
+           "sigma_slope_error_before_at_S0": sigma_slope_error(before, s0),
+           "sigma_slope_error_after_at_4": sigma_slope_error(after_s, 4.0),
+           "sigma_slope_error_after_at_S0": sigma_slope_error(after_s, s0),
+           "rms_x2_before": rms(before, "x2_hat"), "rms_x2_after_S": rms(after_s, "x2_hat"),
+           "rms_v_before": rms(before, "v_applied"), "rms_v_after_S": rms(after_s, "v_applied"),
+           "v_max": [config_value("v_max"), v_cap], "max_abs_v_after_S": v_seen, "max_abs_v_limited": v_limited,
+           "rms_x2_limited": rms(limited, "x2_hat"), "mode_after_v_max": mode()}
+    for name, bad in (("w", 5000.0), ("k1", 1000.0)):  # unstable at 1 ms (ecu --check-config)
         old = upload_char(m, name)
         with pytest.raises(XcpResponseError) as e:
             download_char(m, name, bad)
         assert code(e.value) == ERR["out_of_range"], (name, e.value)
         assert upload_char(m, name) == old
         res[f"refused_{name}"] = bad
-    # a SAFE-only value while ACTIVE: write protected
     with pytest.raises(XcpResponseError) as e:
         download_char(m, "max_hold_cycles", 5.0)
     assert code(e.value) == ERR["write_protected"]
     # the reference page holds the start values: switching the ECU to it restores them
     m.setCalPage(0x03, 0, 1)
     assert upload_char(m, "v_max") == config_value("v_max") and upload_char(m, "S") == s0
+    time.sleep(0.05)
     restored = window()
     m.setCalPage(0x03, 0, 0)
     m.copyCalPage(0, 1, 0, 0)
-    res["max_abs_v_restored"] = round(max(abs(r[1]) for r in restored), 1)
+    assert upload_char(m, "S") == s0
+    res["sigma_slope_error_restored_at_S0"] = sigma_slope_error(restored, s0)
     m.startStopSynch(0)
     record("xcp_calibration_online" + ("_steady_clock" if STEADY_CLOCK else ""), res)
-    assert v_limited <= 50.0 + 1e-3 < v_before, res
-    assert res["max_abs_v_restored"] > 50.0, res
-    assert m.getStatus() is not None
+    assert min(res["rows"]) >= 150, res
+    assert res["sigma_slope_error_before_at_S0"] < 1e-4 and res["sigma_slope_error_after_at_4"] < 1e-4, res
+    assert res["sigma_slope_error_after_at_S0"] > 1e-2, res  # the old slope no longer fits
+    assert res["sigma_slope_error_restored_at_S0"] < 1e-4, res
+    assert v_limited <= v_cap + 1e-3, res
+    assert res["mode_after_v_max"] == ECU_STATE["ACTIVE"], res
 
 
 def test_bad_commands_get_their_error_code_and_change_nothing(master):
