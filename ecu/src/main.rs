@@ -340,7 +340,7 @@ fn run_realtime(
                 dtos_failed = x.dtos_failed,
                 responses_failed = x.responses_failed,
                 calibrations_applied = x.calibrations.0,
-                calibrations_refused = x.calibrations.1,
+                calibrations_rejected = x.calibrations.1,
                 "XCP"
             );
         }
