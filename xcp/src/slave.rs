@@ -494,6 +494,7 @@ impl XcpSlave {
                     usize::from(n)
                 ];
                 self.stage = AllocStage::Daq;
+                self.daq_ptr = None;
                 Ok(vec![PID_RES])
             }
             cmd::ALLOC_ODT => {
@@ -518,6 +519,7 @@ impl XcpSlave {
                     pid += l.odts.len() as u8;
                 }
                 self.stage = AllocStage::Odt;
+                self.daq_ptr = None;
                 Ok(vec![PID_RES])
             }
             cmd::ALLOC_ODT_ENTRY => {
@@ -541,6 +543,7 @@ impl XcpSlave {
                 }
                 o.entries = vec![None; n];
                 self.stage = AllocStage::Entry;
+                self.daq_ptr = None;
                 Ok(vec![PID_RES])
             }
             cmd::SET_DAQ_PTR => {
@@ -571,12 +574,18 @@ impl XcpSlave {
                 if self.mapped(address, u32::from(size)) != Some(Area::Measurement) {
                     return Err(ErrorCode::AccessDenied);
                 }
-                let l = &mut self.lists[daq];
+                // the pointer is checked again: an allocation since SET_DAQ_PTR may have
+                // changed the lists under it
+                let l = self.lists.get_mut(daq).ok_or(ErrorCode::Sequence)?;
                 if l.running {
                     return Err(ErrorCode::DaqActive);
                 }
-                let o = &mut l.odts[odt];
-                let old = o.entries[entry].map_or(0, |e| usize::from(e.size));
+                let o = l.odts.get_mut(odt).ok_or(ErrorCode::Sequence)?;
+                let old = o
+                    .entries
+                    .get(entry)
+                    .ok_or(ErrorCode::Sequence)?
+                    .map_or(0, |e| usize::from(e.size));
                 if o.data_bytes() - old + usize::from(size) > MAX_DTO - 1 {
                     return Err(ErrorCode::DaqConfig);
                 }
@@ -1238,6 +1247,33 @@ mod tests {
             [PID_ERR, 0x2A]
         );
         assert!(!s.daq_running());
+    }
+
+    #[test]
+    fn write_daq_after_a_reallocation_under_the_pointer_is_a_sequence_error() {
+        // found by the xcp_slave fuzz target: SET_DAQ_PTR, then ALLOC_ODT_ENTRY shrank the ODT
+        let (mut s, mut e) = slave();
+        run(&mut s, &mut e, &[cmd::FREE_DAQ]);
+        run(&mut s, &mut e, &[cmd::ALLOC_DAQ, 0, 1, 0]);
+        run(&mut s, &mut e, &[cmd::ALLOC_ODT, 0, 0, 0, 1]);
+        run(&mut s, &mut e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, 0, 2]);
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::SET_DAQ_PTR, 0, 0, 0, 0, 1]),
+            [PID_RES]
+        );
+        assert_eq!(
+            run(&mut s, &mut e, &[cmd::ALLOC_ODT_ENTRY, 0, 0, 0, 0, 0]),
+            [PID_RES]
+        );
+        let a = s.description().memory.measurement_base.to_le_bytes();
+        assert_eq!(
+            run(
+                &mut s,
+                &mut e,
+                &[cmd::WRITE_DAQ, 0xFF, 4, 0, a[0], a[1], a[2], a[3]]
+            ),
+            [PID_ERR, ErrorCode::Sequence as u8]
+        );
     }
 
     #[test]
