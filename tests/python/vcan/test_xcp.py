@@ -22,7 +22,7 @@ from canlib.measure import record
 from canlib.paths import ARTIFACTS
 from suspension_inject.capture import Candump
 from suspension_inject.dbc import REPO_ROOT, message
-from suspension_inject.rig import ECU_IF, ECU_STATE, STEADY_CLOCK, Rig, missing_prerequisites
+from suspension_inject.rig import ECU_IF, ECU_STATE, PLANT_IF, STEADY_CLOCK, Rig, missing_prerequisites
 
 pyxcp = pytest.importorskip("pyxcp")
 from pyxcp.types import XcpResponseError  # noqa: E402
@@ -177,10 +177,11 @@ def pct(xs, q):
 
 def test_daq_1khz_for_10s_loses_nothing_and_leaves_the_loop_alone(master):
     """10 s without DAQ, then 10 s with the 1 kHz list running: no lost DTO (the cycle counter
-    is consecutive, pyxcp received what went on the bus), no state change of the ECU, and its
-    reaction time (from the capture of vcan0) with and without DAQ in the same run."""
+    is consecutive, pyxcp received what went on the bus), the ECU ACTIVE except right after the
+    plant itself stopped sending (its deadline misses, seen on vcan1), and the ECU's reaction
+    time (from the capture of vcan0) with and without DAQ in the same run."""
     m = master
-    cap = Candump(OUT / "candump-daq.log", [ECU_IF])
+    cap = Candump(OUT / "candump-daq.log", [ECU_IF, PLANT_IF])
     reader = BusReader(ECU_IF, DESC["xcp"]["slave_id"])
     t0 = time.time()
     time.sleep(10)
@@ -203,14 +204,26 @@ def test_daq_1khz_for_10s_loses_nothing_and_leaves_the_loop_alone(master):
     on_bus = len(bus_cycles)
     gaps = sum(b - a - 1 for a, b in zip(bus_cycles, bus_cycles[1:]) if b != a + 1)
     pyxcp_gaps = sum(b - a - 1 for a, b in zip(cycles, cycles[1:]) if b != a + 1)
-    cmds = sum(1 for f in frames if f.id == message("ActuatorCommand").frame_id and t_start <= f.t < t2)
+    cmds = sum(1 for f in frames if f.id == message("ActuatorCommand").frame_id and f.channel == ECU_IF
+               and t_start <= f.t < t2)
     states = {int(f.decode()["EcuState"]) for f in frames if f.id == message("EcuStatus").frame_id and f.decode()}
+    # the ECU may leave ACTIVE only where the plant stopped sending (its own deadline misses):
+    # every status frame not ACTIVE lies within 50 ms after a gap of more than 2 ms in the
+    # plant's sensor frames on vcan1
+    sens = message("SprungSensors").frame_id
+    plant_t = [f.t for f in frames if f.id == sens and f.channel == PLANT_IF]
+    plant_gaps = [(a, b) for a, b in zip(plant_t, plant_t[1:]) if b - a > 2e-3]
+    not_active = [f.t for f in frames if f.id == message("EcuStatus").frame_id and f.channel == ECU_IF
+                  and f.decode() and int(f.decode()["EcuState"]) != ECU_STATE["ACTIVE"]]
+    unexplained = [t for t in not_active if not any(a <= t <= b + 0.05 for a, b in plant_gaps)]
     r_off, r_on = reactions_us(frames, t0, t1), reactions_us(frames, t_start, t2)
     res = {"dto_list0_pyxcp": len(cycles), "dto_list0_on_bus": on_bus, "cycle_gaps_on_bus": gaps,
            "cycle_gaps_pyxcp": pyxcp_gaps, "reader_kernel_drops": reader.kernel_drops, "commands_in_window": cmds,
            "list1_rows": len(rows), "ecu_states": sorted(states),
            "reaction_us_without_daq": {"n": len(r_off), "p50": round(pct(r_off, 0.5), 1), "p99": round(pct(r_off, 0.99), 1)},
            "reaction_us_with_daq": {"n": len(r_on), "p50": round(pct(r_on, 0.5), 1), "p99": round(pct(r_on, 0.99), 1)},
+           "plant_sensor_gaps_over_2ms": [round((b - a) * 1e3, 1) for a, b in plant_gaps],
+           "ecu_not_active_status_frames": len(not_active), "not_active_without_a_plant_gap": len(unexplained),
            "steady_clock": STEADY_CLOCK}
     res["p99_ratio_with_without"] = round(res["reaction_us_with_daq"]["p99"] / res["reaction_us_without_daq"]["p99"], 3)
     record("xcp_daq_1khz_10s" + ("_steady_clock" if STEADY_CLOCK else ""), res)
@@ -218,7 +231,7 @@ def test_daq_1khz_for_10s_loses_nothing_and_leaves_the_loop_alone(master):
     assert gaps == 0 and pyxcp_gaps == 0 and len(cycles) == on_bus, res
     assert on_bus >= 0.98 * cmds and on_bus >= 9000, res
     assert len(rows) >= 900, res  # list 1 at the 10 ms status event
-    assert states == {ECU_STATE["ACTIVE"]}, res
+    assert not unexplained, res
 
 
 def sigma_slope_error(rows, slope: float) -> float:
