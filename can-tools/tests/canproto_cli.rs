@@ -134,3 +134,46 @@ fn busload_is_printed_and_within_budget() {
         .unwrap();
     assert!(pct > 0.0 && pct <= 50.0, "{pct}");
 }
+
+#[test]
+fn busload_with_the_test_daq_plan_is_within_budget_and_a_larger_one_is_refused() {
+    let plan = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/python/scenarios/xcp-daq-1khz.toml"
+    );
+    let (code, out, err) = run(&["busload", "--daq", plan], "");
+    assert_eq!(code, 0, "{out}{err}");
+    let last = out.lines().last().unwrap();
+    assert!(
+        last.contains("147000 bit/s = 29.40 % (within the 30.00 % budget)"),
+        "{last}"
+    );
+    // two DTOs every millisecond: 42 % worst case, beyond the budget: exit 2
+    let dir = std::env::temp_dir().join(format!("canproto-daq-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let big = dir.join("two-per-ms.toml");
+    std::fs::write(
+        &big,
+        "[[list]]\nevent = \"control\"\nodts = [[\"cycle\"], [\"sigma\"]]\n",
+    )
+    .unwrap();
+    let (code, out, _) = run(&["busload", "--daq", big.to_str().unwrap()], "");
+    assert_eq!(code, 2, "{out}");
+    assert!(
+        out.lines()
+            .last()
+            .unwrap()
+            .contains("BEYOND the 30.00 % budget"),
+        "{out}"
+    );
+    // an unknown measurement: an error naming the file, the key and the value
+    std::fs::write(
+        &big,
+        "[[list]]\nevent = \"control\"\nodts = [[\"nosuch\"]]\n",
+    )
+    .unwrap();
+    let (code, _, err) = run(&["busload", "--daq", big.to_str().unwrap()], "");
+    assert_eq!(code, 1);
+    assert!(err.contains("list[0].odts[0] = nosuch"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

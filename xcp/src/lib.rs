@@ -8,11 +8,13 @@
 //! - [`description`]: `dbc/calibration.toml` (ids, address space, events, measurements,
 //!   characteristics), validated once;
 //! - [`slave`]: the command processor, calibration pages, dynamic DAQ with a bus-load budget;
+//! - [`plan`]: a DAQ configuration in a file, checked and its bus load computed as the slave does;
 //! - [`a2l`]: the A2L generated from the same description.
 #![deny(missing_docs)]
 
 pub mod a2l;
 pub mod description;
+pub mod plan;
 pub mod protocol;
 pub mod slave;
 

@@ -251,12 +251,11 @@ impl XcpSlave {
             .filter(|l| running(l))
             .filter_map(|l| {
                 let ev = self.desc.events.get(usize::from(l.event?))?;
-                let per_s = 1e6 / (ev.period_us as f64 * f64::from(l.prescaler.max(1)));
-                let bits: u32 = l
-                    .dto_lengths()
-                    .map(|n| worst_case_frame_bits(n as u32))
-                    .sum();
-                Some(per_s * f64::from(bits))
+                Some(list_load_bits_per_s(
+                    ev.period_us,
+                    l.prescaler,
+                    l.dto_lengths(),
+                ))
             })
             .sum()
     }
@@ -885,6 +884,19 @@ impl XcpSlave {
             }
         }
     }
+}
+
+/// Worst-case bus load [bit/s] of one DAQ list: DTOs of `dto_lengths` bytes (PID and
+/// timestamp included) each at worst-case bit stuffing, on an event every `period_us`, sent
+/// every `prescaler`-th time. The slave's budget check and `canproto busload --daq` use it.
+pub fn list_load_bits_per_s(
+    period_us: u64,
+    prescaler: u8,
+    dto_lengths: impl Iterator<Item = usize>,
+) -> f64 {
+    let per_s = 1e6 / (period_us as f64 * f64::from(prescaler.max(1)));
+    let bits: u32 = dto_lengths.map(|n| worst_case_frame_bits(n as u32)).sum();
+    per_s * f64::from(bits)
 }
 
 /// GET_DAQ_EVENT_INFO's time cycle and unit (6 = 1 ms, 3 = 1 us) for a period.

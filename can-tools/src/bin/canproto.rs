@@ -111,6 +111,11 @@ enum Cmd {
         /// Bit rate (bit/s).
         #[arg(long, default_value_t = 500_000.0)]
         bitrate: f64,
+        /// A DAQ configuration (TOML: `[[list]]` with `event`, `prescaler`, `timestamp`,
+        /// `odts` of measurement names): its worst-case load on top, and whether the ECU's
+        /// XCP slave would start it (exit 2 if not).
+        #[arg(long, value_name = "FILE")]
+        daq: Option<std::path::PathBuf>,
     },
 }
 
@@ -537,34 +542,7 @@ fn main() -> ExitCode {
         } => echo(&iface, rx_id, tx_id, count, idle_ms),
         Cmd::Forge(a) => forge(a),
         Cmd::Mdf4 { input, output } => mdf4(&input, &output),
-        Cmd::Busload { bitrate } => {
-            let l = bus_load(bitrate);
-            for m in &l.messages {
-                println!("{:<16} id 0x{:03X} dlc {} every {:>3} ms: {:>3} bits worst case, {:>9.0} bit/s", m.spec.name, m.spec.id, m.spec.dlc, m.spec.cycle_time_ms, m.bits, m.bits_per_s);
-            }
-            println!(
-                "worst-case bus load: {:.0} bit/s = {:.2} % of {:.0} bit/s",
-                l.bits_per_s, l.percent, l.bitrate
-            );
-            // XCP measurement on top (dbc/calibration.toml): its budget, and the largest DAQ
-            // configuration the slave starts at the fastest event (8-byte DTOs).
-            let x = xcp::Description::shipped();
-            let budget = x.xcp.daq_bus_share * bitrate;
-            let fastest = x
-                .events
-                .iter()
-                .min_by_key(|e| e.period_us)
-                .expect("the description has an event");
-            let dto_bits = f64::from(can_protocol::worst_case_frame_bits(8));
-            let per_event = (budget / (1e6 / fastest.period_us as f64 * dto_bits)).floor();
-            let largest = per_event * dto_bits * 1e6 / fastest.period_us as f64;
-            println!(
-                "XCP DAQ budget (dbc/calibration.toml daq_bus_share {}): {:.0} bit/s = {:.2} %; largest allowed at the {} event ({} us): {} 8-byte DTO(s) per event = {:.0} bit/s = {:.2} %; total worst case with it {:.2} %",
-                x.xcp.daq_bus_share, budget, 100.0 * budget / bitrate, fastest.name, fastest.period_us, per_event, largest,
-                100.0 * largest / bitrate, l.percent + 100.0 * largest / bitrate
-            );
-            Ok(l.percent <= 50.0)
-        }
+        Cmd::Busload { bitrate, daq } => busload(bitrate, daq.as_deref()),
     };
     match r {
         Ok(true) => ExitCode::SUCCESS,
@@ -574,4 +552,69 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// `canproto busload`: the control traffic's worst-case load, the XCP DAQ budget, and a DAQ
+/// configuration's load (`daq`); `Ok(false)` if a budget is exceeded.
+fn busload(bitrate: f64, daq: Option<&std::path::Path>) -> Result<bool> {
+    let l = bus_load(bitrate);
+    for m in &l.messages {
+        println!(
+            "{:<16} id 0x{:03X} dlc {} every {:>3} ms: {:>3} bits worst case, {:>9.0} bit/s",
+            m.spec.name, m.spec.id, m.spec.dlc, m.spec.cycle_time_ms, m.bits, m.bits_per_s
+        );
+    }
+    println!(
+        "worst-case bus load: {:.0} bit/s = {:.2} % of {:.0} bit/s",
+        l.bits_per_s, l.percent, l.bitrate
+    );
+    // XCP measurement on top (dbc/calibration.toml): its budget, and the largest DAQ
+    // configuration the slave starts at the fastest event (8-byte DTOs).
+    let x = xcp::Description::shipped();
+    let budget = x.xcp.daq_bus_share * bitrate;
+    let fastest = x
+        .events
+        .iter()
+        .min_by_key(|e| e.period_us)
+        .expect("the description has an event");
+    let dto_bits = f64::from(can_protocol::worst_case_frame_bits(8));
+    let per_event = (budget / (1e6 / fastest.period_us as f64 * dto_bits)).floor();
+    let largest = per_event * dto_bits * 1e6 / fastest.period_us as f64;
+    println!(
+        "XCP DAQ budget (dbc/calibration.toml daq_bus_share {}): {:.0} bit/s = {:.2} %; largest allowed at the {} event ({} us): {} 8-byte DTO(s) per event = {:.0} bit/s = {:.2} %; total worst case with it {:.2} %",
+        x.xcp.daq_bus_share, budget, 100.0 * budget / bitrate, fastest.name, fastest.period_us, per_event, largest,
+        100.0 * largest / bitrate, l.percent + 100.0 * largest / bitrate
+    );
+    let mut daq_ok = true;
+    if let Some(path) = daq {
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let plan = xcp::plan::DaqPlan::parse(&text, &path.display().to_string(), &x)?;
+        for (i, list) in plan.lists.iter().enumerate() {
+            let names: Vec<String> = list
+                .odts
+                .iter()
+                .map(|o| o.iter().map(|e| e.0.as_str()).collect::<Vec<_>>().join("+"))
+                .collect();
+            println!(
+                "DAQ list {i} on {} / {}{}: {} ODT(s) [{}]: {:.0} bit/s = {:.2} %",
+                x.events[usize::from(list.event)].name,
+                list.prescaler,
+                if list.timestamp { ", timestamps" } else { "" },
+                list.odts.len(),
+                names.join(", "),
+                list.bits_per_s,
+                100.0 * list.bits_per_s / bitrate
+            );
+        }
+        let total = plan.bits_per_s();
+        daq_ok = total <= budget;
+        println!(
+            "DAQ configuration {}: {:.0} bit/s = {:.2} % ({} the {:.2} % budget); total worst case with the control traffic {:.2} %",
+            path.display(), total, 100.0 * total / bitrate,
+            if daq_ok { "within" } else { "BEYOND" }, 100.0 * budget / bitrate,
+            l.percent + 100.0 * total / bitrate
+        );
+    }
+    Ok(l.percent <= 50.0 && daq_ok)
 }

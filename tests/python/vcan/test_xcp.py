@@ -112,27 +112,35 @@ def test_connect_identify_and_upload_every_characteristic(master):
     assert not status.sessionStatus.daqRunning
 
 
-LIST1 = ("sigma", "x1_hat", "x2_hat", "v_applied")
+PLAN = tomllib.loads((REPO_ROOT / "tests" / "python" / "scenarios" / "xcp-daq-1khz.toml").read_text())
+EVENTS = {e["name"]: e["channel"] for e in DESC["event"]}
+# list 0 carries the cycle counter alone; list 1 one value per ODT (decode() reads them so)
+assert PLAN["list"][0]["odts"] == [["cycle"]] and all(len(o) == 1 for o in PLAN["list"][1]["odts"])
+LIST1 = tuple(o[0] for o in PLAN["list"][1]["odts"])
 
 
-def configure_daq(m, prescaler_status: int = 1):
-    """List 0: `cycle` at every control cycle (1 kHz), one 5-byte DTO; list 1: sigma, x1_hat,
-    x2_hat, v_applied at the 10 ms status event, one DTO each (one control cycle's values).
-    21 % + 8.4 % of 500 kbit/s worst case, inside the 30 % DAQ budget."""
+def configure_daq(m):
+    """The DAQ configuration of tests/python/scenarios/xcp-daq-1khz.toml (its bus load:
+    `canproto busload --daq` on that file), set up as a tool does: FREE_DAQ, ALLOC_DAQ,
+    ALLOC_ODT per list, ALLOC_ODT_ENTRY per ODT, SET_DAQ_PTR and WRITE_DAQ per ODT,
+    SET_DAQ_LIST_MODE per list."""
+    lists = PLAN["list"]
     m.freeDaq()
-    m.allocDaq(2)
-    m.allocOdt(0, 1)
-    m.allocOdt(1, len(LIST1))
-    m.allocOdtEntry(0, 0, 1)
-    for odt in range(len(LIST1)):
-        m.allocOdtEntry(1, odt, 1)
-    m.setDaqPtr(0, 0, 0)
-    m.writeDaq(0xFF, 4, 0, MEAS["cycle"][0])
-    for odt, name in enumerate(LIST1):
-        m.setDaqPtr(1, odt, 0)
-        m.writeDaq(0xFF, 4, 0, MEAS[name][0])
-    m.setDaqListMode(0x00, 0, 0, 1, 0)
-    m.setDaqListMode(0x00, 1, 1, prescaler_status, 0)
+    m.allocDaq(len(lists))
+    for i, lst in enumerate(lists):
+        m.allocOdt(i, len(lst["odts"]))
+    for i, lst in enumerate(lists):
+        for k, odt in enumerate(lst["odts"]):
+            m.allocOdtEntry(i, k, len(odt))
+    for i, lst in enumerate(lists):
+        for k, odt in enumerate(lst["odts"]):
+            m.setDaqPtr(i, k, 0)
+            for name in odt:
+                addr, ty = MEAS[name]
+                m.writeDaq(0xFF, struct.calcsize(FMT[ty]), 0, addr)
+    for i, lst in enumerate(lists):
+        mode = 0x10 if lst.get("timestamp", False) else 0x00
+        m.setDaqListMode(mode, i, EVENTS[lst["event"]], lst.get("prescaler", 1), 0)
 
 
 def decode(dtos, first_pid_1: int):
