@@ -587,7 +587,7 @@ fn busload(bitrate: f64, daq: Option<&std::path::Path>) -> Result<bool> {
     );
     let mut daq_ok = true;
     if let Some(path) = daq {
-        let text = std::fs::read_to_string(&path)
+        let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read {}", path.display()))?;
         let plan = xcp::plan::DaqPlan::parse(&text, &path.display().to_string(), &x)?;
         for (i, list) in plan.lists.iter().enumerate() {
