@@ -161,6 +161,9 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
             cli.record_mdf4.as_deref(),
         );
     }
+    if cli.record_mdf4.is_some() {
+        anyhow::bail!("--record-mdf4 needs --timing realtime (the lockstep shell does not record)");
+    }
     // Lockstep (tests): the tokio shell on this thread, real-time if configured.
     if cfg.realtime.mlockall {
         warn_all(rt_shell::thread::lock_memory());

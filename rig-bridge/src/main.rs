@@ -92,6 +92,10 @@ struct Args {
     /// the end.
     #[arg(long)]
     metrics: Option<PathBuf>,
+    /// Real time: record everything on the CAN interface into FILE, an ASAM MDF4 bus log, on a
+    /// thread of its own.
+    #[arg(long, value_name = "FILE")]
+    record_mdf4: Option<PathBuf>,
 }
 
 /// Bus period [us] (DBC: SprungSensors every 1 ms).
@@ -146,12 +150,16 @@ fn main() -> Result<()> {
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
+    if args.record_mdf4.is_some() && args.timing != Timing::Realtime {
+        anyhow::bail!("--record-mdf4 needs --timing realtime (the lockstep shell does not record)");
+    }
     let opts = RunOptions {
         timing: args.timing,
         lockstep_timeout: std::time::Duration::from_millis(args.lockstep_timeout_ms),
         start_wait: std::time::Duration::from_millis(args.lockstep_start_wait_ms),
         max_resends: args.lockstep_resends,
         max_cycles,
+        record_mdf4: args.record_mdf4.clone(),
     };
     match args.bench {
         BenchKind::Linux => {
@@ -191,13 +199,14 @@ fn main() -> Result<()> {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct RunOptions {
     timing: Timing,
     lockstep_timeout: std::time::Duration,
     start_wait: std::time::Duration,
     max_resends: u32,
     max_cycles: Option<u64>,
+    record_mdf4: Option<PathBuf>,
 }
 
 /// The metrics file: `{"summary": {"row", "extras", "bridge", ...}, "shell": {...}}`, the same
@@ -320,6 +329,15 @@ fn run_rt<B: Bench + Send>(
     }
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, reset.clone())
         .context("installing the SIGUSR1 handler")?;
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let recorder = match &opts.record_mdf4 {
+        Some(p) => Some(can_tools::mdf4::recorder::spawn(
+            iface,
+            p,
+            rec_stop.clone(),
+        )?),
+        None => None,
+    };
     let cmd_id = can_protocol::messages::ActuatorCommand::SPEC.can_id();
     let epoch = std::time::Instant::now();
     let bus = can_transport::BlockingSocketCan::open(iface, &[cmd_id], epoch)
@@ -359,6 +377,14 @@ fn run_rt<B: Bench + Send>(
         stop,
     )
     .context("cannot start the control thread")?;
+    rec_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(h) = recorder {
+        match h.join() {
+            Ok(Ok(sum)) => tracing::info!(frames = sum.frames(), "MDF4 recording closed"),
+            Ok(Err(e)) => tracing::warn!("{e}"),
+            Err(_) => tracing::warn!("the MDF4 recorder panicked"),
+        }
+    }
     for w in &fin.thread.warnings {
         tracing::warn!("{w}");
     }

@@ -52,6 +52,10 @@ struct Cli {
     /// say ACTIVE, at most this long [ms], then start the road (exit status 1 if it never does).
     #[arg(long, value_name = "MS")]
     hold_until_active_ms: Option<u64>,
+    /// Realtime only: record everything on the CAN interface into FILE, an ASAM MDF4 bus log,
+    /// on a thread of its own.
+    #[arg(long, value_name = "FILE")]
+    record_mdf4: Option<PathBuf>,
 }
 
 #[derive(Copy, Clone, Debug, ValueEnum)]
@@ -138,7 +142,19 @@ fn main() -> Result<()> {
                 (None, _) => None,
             };
             if mode == TimingMode::Realtime {
-                return run_node_realtime(sc, &can, hold_cycles, cli.trace, cli.metrics);
+                return run_node_realtime(
+                    sc,
+                    &can,
+                    hold_cycles,
+                    cli.trace,
+                    cli.metrics,
+                    cli.record_mdf4,
+                );
+            }
+            if cli.record_mdf4.is_some() {
+                anyhow::bail!(
+                    "--record-mdf4 needs the realtime timing (the lockstep shell does not record)"
+                );
             }
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
@@ -254,9 +270,15 @@ fn run_node_realtime(
     hold_cycles: Option<u64>,
     trace: Option<PathBuf>,
     metrics: Option<PathBuf>,
+    record_mdf4: Option<PathBuf>,
 ) -> Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let recorder = match &record_mdf4 {
+        Some(p) => Some(can_tools::mdf4::recorder::spawn(can, p, rec_stop.clone())?),
+        None => None,
+    };
     let priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
     let node: PlantNode = sc.build_node()?;
     let cycle_us = node.config().cycle_us;
@@ -314,6 +336,17 @@ fn run_node_realtime(
     .context("cannot start the control thread")?;
     for w in &fin.thread.warnings {
         eprintln!("plant-emulator: warning: {w}");
+    }
+    rec_stop.store(true, Ordering::Relaxed);
+    if let Some(h) = recorder {
+        match h.join() {
+            Ok(Ok(sum)) => eprintln!(
+                "plant-emulator: MDF4 recording closed: {} frames",
+                sum.frames()
+            ),
+            Ok(Err(e)) => eprintln!("plant-emulator: warning: {e}"),
+            Err(_) => eprintln!("plant-emulator: warning: the MDF4 recorder panicked"),
+        }
     }
     let lp = fin.result.context("CAN I/O failed")?;
     let plant = fin.node;
