@@ -3,6 +3,7 @@ slave's description (dbc/calibration.toml) as the tests and tools read it."""
 
 from __future__ import annotations
 
+import re
 import socket
 import struct
 import threading
@@ -36,6 +37,19 @@ def characteristics() -> dict[str, int]:
     """name -> address (f32 each, from calibration_base in file order)."""
     base = DESC["memory"]["calibration_base"]
     return {c["name"]: base + 4 * i for i, c in enumerate(DESC["characteristic"])}
+
+
+A2L_TYPES = {"FLOAT32_IEEE": "f32", "UBYTE": "u8", "UWORD": "u16", "ULONG": "u32"}
+
+
+def a2l_addresses(text: str) -> tuple[dict[str, tuple[int, str]], dict[str, int]]:
+    """(measurements name -> (ECU_ADDRESS, type), characteristics name -> address) of an A2L
+    as `ecu --a2l` writes it (pyxcp has no A2L reader; this reads the two blocks it needs)."""
+    meas = {m.group(1): (int(m.group(3), 16), A2L_TYPES[m.group(2)]) for m in re.finditer(
+        r"/begin MEASUREMENT (\w+) \"[^\"]*\"\s+(\w+) .*?ECU_ADDRESS (0x[0-9A-Fa-f]+)", text, re.S)}
+    chars = {m.group(1): int(m.group(2), 16) for m in re.finditer(
+        r"/begin CHARACTERISTIC (\w+) \"[^\"]*\"\s+VALUE (0x[0-9A-Fa-f]+)", text)}
+    return meas, chars
 
 
 class DtoCollector(FrameAcquisitionPolicy):

@@ -4,13 +4,15 @@ The closed loop runs in real time (plant, ECU, the tier's routes and splice: `Ri
 ECU on the observer whose pole is the calibratable `w` (`observer = "measured-accel-2"`; the
 shipped internal-model observer has no such pole). The master is pyxcp 0.29 over python-can
 socketcan on vcan0, its error handler off so each negative response is seen as sent. Ids,
-addresses, events and characteristics come from dbc/calibration.toml.
+events and characteristics come from dbc/calibration.toml, the addresses from the A2L the ECU
+generates (`ecu --a2l`, checked against the description).
 """
 
 from __future__ import annotations
 
 import re
 import statistics
+import subprocess
 import struct
 import time
 import tomllib
@@ -22,17 +24,32 @@ from canlib.measure import record
 from canlib.paths import ARTIFACTS
 from suspension_inject.capture import Candump
 from suspension_inject.dbc import REPO_ROOT, message
+from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, ECU_STATE, PLANT_IF, STEADY_CLOCK, Rig, missing_prerequisites
 
 pyxcp = pytest.importorskip("pyxcp")
 from pyxcp.types import XcpResponseError  # noqa: E402
 
 from canlib.xcpmaster import (  # noqa: E402
-    DESC, FMT, BusReader, DtoCollector, characteristics, enlarge_rcvbuf, f32, make_master, measurements)
+    DESC, FMT, BusReader, DtoCollector, a2l_addresses, characteristics, enlarge_rcvbuf, f32, make_master,
+    measurements)
 
 OUT = ARTIFACTS / "xcp"
-MEAS = measurements()
-CHARS = characteristics()
+def _from_the_a2l():
+    """The addresses pyxcp uses, from the A2L the ECU generates (`ecu --a2l`), checked against
+    dbc/calibration.toml's packing rule."""
+    exe = binary("ecu")
+    if exe is None:
+        return measurements(), characteristics()
+    OUT.mkdir(parents=True, exist_ok=True)
+    a2l = OUT / f"{DESC['xcp']['station']}.a2l"
+    subprocess.run([exe, "--a2l", str(a2l)], check=True, capture_output=True)
+    meas, chars = a2l_addresses(a2l.read_text())
+    assert (meas, chars) == (measurements(), characteristics()), "the A2L and the description disagree"
+    return meas, chars
+
+
+MEAS, CHARS = _from_the_a2l()
 ERR = {"cmd_unknown": 0x20, "cmd_syntax": 0x21, "out_of_range": 0x22, "write_protected": 0x23,
        "access_denied": 0x24, "sequence": 0x29, "daq_config": 0x2A, "memory_overflow": 0x30}
 
