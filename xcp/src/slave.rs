@@ -8,7 +8,7 @@
 //! A calibration write (DOWNLOAD, SET_CAL_PAGE, COPY_CAL_PAGE) goes through [`Calibrate`]:
 //! the page changes only if the ECU accepts the values, so a refused value changes nothing.
 
-use crate::description::{Characteristic, Description, WritableWhile};
+use crate::description::{Characteristic, Description};
 use crate::protocol::{cmd, ErrorCode, *};
 use can_protocol::worst_case_frame_bits;
 
@@ -136,7 +136,6 @@ pub struct XcpSlave {
     stage: AllocStage,
     daq_ptr: Option<(usize, usize, usize)>,
     counters: DaqCounters,
-    last_timestamp_us: u64,
     refused_load: Option<f64>,
 }
 
@@ -185,7 +184,6 @@ impl XcpSlave {
             stage: AllocStage::Freed,
             daq_ptr: None,
             counters: DaqCounters::default(),
-            last_timestamp_us: 0,
             refused_load: None,
         }
     }
@@ -849,7 +847,6 @@ impl XcpSlave {
             return;
         }
         self.counters.events += 1;
-        self.last_timestamp_us = now_us;
         let ts = self.timestamp(now_us).to_le_bytes();
         let mut dto = [0u8; MAX_DTO];
         for li in 0..self.lists.len() {
@@ -906,14 +903,6 @@ pub fn time_cycle(period_us: u64) -> (u8, u8) {
     } else {
         (period_us.min(255) as u8, 3)
     }
-}
-
-/// Characteristics of `desc` that may change only in SAFE, by index.
-pub fn safe_only(desc: &Description) -> Vec<bool> {
-    desc.characteristics
-        .iter()
-        .map(|c| c.writable == WritableWhile::Safe)
-        .collect()
 }
 
 #[cfg(test)]
