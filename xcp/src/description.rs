@@ -32,6 +32,34 @@ pub enum DescriptionError {
     },
 }
 
+impl DescriptionError {
+    /// `key = value` of `origin` is not `allowed`.
+    pub(crate) fn invalid(
+        origin: &str,
+        key: String,
+        value: &dyn std::fmt::Display,
+        allowed: &str,
+    ) -> Self {
+        Self::Invalid {
+            origin: origin.to_string(),
+            key,
+            value: value.to_string(),
+            allowed: allowed.to_string(),
+        }
+    }
+}
+
+/// `text` as the TOML schema `T` (`origin` names the file in the error).
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    origin: &str,
+) -> Result<T, DescriptionError> {
+    toml::from_str(text).map_err(|e| DescriptionError::Parse {
+        origin: origin.to_string(),
+        message: e.to_string().trim_end().to_string(),
+    })
+}
+
 /// Scalar encodings (little endian, the slave's byte order).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -261,17 +289,10 @@ impl Description {
 
     /// Parses and validates `text` (`origin` names it in errors).
     pub fn parse(text: &str, origin: &str) -> Result<Self, DescriptionError> {
-        let raw: DescriptionToml = toml::from_str(text).map_err(|e| DescriptionError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        let bad =
-            |key: String, value: &dyn std::fmt::Display, allowed: &str| DescriptionError::Invalid {
-                origin: origin.to_string(),
-                key,
-                value: value.to_string(),
-                allowed: allowed.to_string(),
-            };
+        let raw: DescriptionToml = parse_toml(text, origin)?;
+        let bad = |key: String, value: &dyn std::fmt::Display, allowed: &str| {
+            DescriptionError::invalid(origin, key, value, allowed)
+        };
         let x = &raw.xcp;
         for (k, id) in [("xcp.master_id", x.master_id), ("xcp.slave_id", x.slave_id)] {
             if id > 0x7FF {

@@ -3,7 +3,7 @@
 //! configures). Checked against the description as the slave would check it, and its
 //! worst-case bus load computed as the slave computes it ([`list_load_bits_per_s`]).
 
-use crate::description::{Description, DescriptionError};
+use crate::description::{parse_toml, Description, DescriptionError};
 use crate::slave::{list_load_bits_per_s, MAX_ODT_ENTRY_SIZE};
 use serde::Deserialize;
 
@@ -54,17 +54,10 @@ impl DaqPlan {
     /// Parses `text` (`origin` names it in errors) against `desc`: known events and
     /// measurements, the description's DAQ limits, every ODT within one 8-byte DTO.
     pub fn parse(text: &str, origin: &str, desc: &Description) -> Result<Self, DescriptionError> {
-        let raw: PlanToml = toml::from_str(text).map_err(|e| DescriptionError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        let bad =
-            |key: String, value: &dyn std::fmt::Display, allowed: &str| DescriptionError::Invalid {
-                origin: origin.to_string(),
-                key,
-                value: value.to_string(),
-                allowed: allowed.to_string(),
-            };
+        let raw: PlanToml = parse_toml(text, origin)?;
+        let bad = |key: String, value: &dyn std::fmt::Display, allowed: &str| {
+            DescriptionError::invalid(origin, key, value, allowed)
+        };
         let x = &desc.xcp;
         if raw.list.is_empty() || raw.list.len() > usize::from(x.max_daq) {
             return Err(bad(
