@@ -79,7 +79,7 @@ def loop():
 @pytest.fixture
 def master(loop):
     policy = DtoCollector()
-    m = make_master(ECU_IF, policy=policy, timeout=2.0)  # the VM's Python reads 1,300 DTO/s behind
+    m = make_master(ECU_IF, policy=policy, timeout=2.0)  # T1 2 s: the VM's Python reads behind the DAQ stream
     m.transport.connect()
     enlarge_rcvbuf(m)
     m.connect()
