@@ -426,6 +426,8 @@ pub struct PlantStatus {
     pub flag_error_passive: bool,
     /// CAN controller bus-off.
     pub flag_bus_off: bool,
+    /// The road input has been still for at least 1 s.
+    pub flag_stationary: bool,
     /// CAN error frames since start, mod 256.
     pub error_frames: u8,
 }
@@ -447,6 +449,7 @@ impl AppMessage for PlantStatus {
         msg.set_deadline_misses_phys_saturating(f64::from(self.deadline_misses))?;
         msg.set_flag_error_passive_phys_saturating(b(self.flag_error_passive))?;
         msg.set_flag_bus_off_phys_saturating(b(self.flag_bus_off))?;
+        msg.set_flag_stationary_phys_saturating(b(self.flag_stationary))?;
         msg.set_error_frames_phys_saturating(f64::from(self.error_frames))?;
         copy(payload, msg.raw());
         Ok(())
@@ -467,6 +470,7 @@ impl AppMessage for PlantStatus {
             deadline_misses: msg.deadline_misses_phys() as u8,
             flag_error_passive: msg.flag_error_passive_phys() != 0.0,
             flag_bus_off: msg.flag_bus_off_phys() != 0.0,
+            flag_stationary: msg.flag_stationary_phys() != 0.0,
             error_frames: msg.error_frames_phys() as u8,
         })
     }
@@ -765,6 +769,7 @@ mod tests {
             deadline_misses: 250,
             flag_error_passive: true,
             flag_bus_off: false,
+            flag_stationary: true,
             error_frames: 17,
         };
         let f = ps.encode_with_counter(1).unwrap();

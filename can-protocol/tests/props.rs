@@ -78,7 +78,7 @@ proptest! {
         prop_assert_eq!(EcuStatus { d1_hat: s.d1_hat, sigma: s.sigma, ..y }, s);
         let p = PlantStatus { state: PlantState::from_raw(pstate).unwrap(), flag_cmd_timeout: bit(pflags, 0), flag_cmd_invalid: bit(pflags, 1), flag_spoof_detected: bit(pflags, 2),
             flag_e_stop: bit(pflags, 3), flag_actuator_saturated: bit(pflags, 4), flag_travel_limit: bit(pflags, 5), flag_current_limit: bit(pflags, 6), flag_deadline_miss: bit(pflags, 7),
-            rejected_commands: rej, deadline_misses: ovr, flag_error_passive: bit(stats[0] as u8, 0), flag_bus_off: bit(stats[0] as u8, 1), error_frames: rej };
+            rejected_commands: rej, deadline_misses: ovr, flag_error_passive: bit(stats[0] as u8, 0), flag_bus_off: bit(stats[0] as u8, 1), flag_stationary: bit(stats[0] as u8, 2), error_frames: rej };
         prop_assert_eq!(Receiver::<PlantStatus>::new().receive_frame(&Sender::<PlantStatus>::new().encode(&p).unwrap(), 0).value.unwrap(), p);
         let e = EcuStats { state_transitions: stats[0], rejected_total: stats[1], overruns_total: stats[2], tx_dropped: stats[3] };
         prop_assert_eq!(Receiver::<EcuStats>::new().receive_frame(&Sender::<EcuStats>::new().encode(&e).unwrap(), 0).value.unwrap(), e);

@@ -105,6 +105,33 @@ struct RawDid {
     scale: Option<f64>,
     unit: Option<String>,
     sessions: Vec<String>,
+    key: Option<String>,
+    write: Option<String>,
+    description: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSecurityLevel {
+    level: u8,
+    name: String,
+    seed_length: usize,
+    key_length: usize,
+    max_attempts: u8,
+    delay_ms: u32,
+    sessions: Vec<String>,
+    description: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRoutine {
+    id: u16,
+    name: String,
+    sessions: Vec<String>,
+    security: Option<String>,
+    #[serde(default)]
+    parameters: std::collections::BTreeMap<String, f64>,
     description: String,
 }
 
@@ -114,9 +141,51 @@ struct Raw {
     isotp: IsoTpIds,
     timing: Timing,
     session: Vec<Session>,
+    security_level: Vec<RawSecurityLevel>,
     did: Vec<RawDid>,
+    routine: Vec<RawRoutine>,
     fault_memory: FaultMemoryConfig,
     dtc: Vec<RawDtc>,
+}
+
+/// A security level of 0x27 SecurityAccess: requestSeed is sub-function `level`, sendKey
+/// `level + 1`. The key is the first `key_length` bytes of HMAC-SHA256(secret, seed), the
+/// secret being the ECU's key file (never in the repository).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SecurityLevel {
+    /// requestSeed sub-function (odd, 0x01..=0x41).
+    pub level: u8,
+    /// Name (referenced by DIDs and routines).
+    pub name: String,
+    /// Seed length [bytes].
+    pub seed_length: usize,
+    /// Key length [bytes] (at most 32, the HMAC-SHA256 length).
+    pub key_length: usize,
+    /// Failed sendKey attempts before the delay timer starts (0x36).
+    pub max_attempts: u8,
+    /// The delay timer [ms] (0x37 until it runs out; it survives a restart).
+    pub delay_ms: u32,
+    /// Bit `i` set: available in session `Description::sessions[i]`.
+    pub session_mask: u32,
+    /// What it unlocks.
+    pub description: String,
+}
+
+/// A routine of 0x31 RoutineControl.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Routine {
+    /// Routine identifier.
+    pub id: u16,
+    /// Name (what the application runs).
+    pub name: String,
+    /// Bit `i` set: may be controlled in session `Description::sessions[i]`.
+    pub session_mask: u32,
+    /// Index into `Description::security_levels` that must be unlocked, if any.
+    pub security: Option<usize>,
+    /// The application's parameters (names and values; the application validates them).
+    pub parameters: std::collections::BTreeMap<String, f64>,
+    /// What it does.
+    pub description: String,
 }
 
 /// `[fault_memory]`.
@@ -211,6 +280,11 @@ pub struct Did {
     pub unit: String,
     /// Bit `i` set: readable in session `Description::sessions[i]`.
     pub session_mask: u32,
+    /// The configuration key it reads (and writes), for calibration DIDs.
+    pub key: Option<String>,
+    /// Index into `Description::security_levels` that must be unlocked to write it with 0x2E
+    /// (`None`: read-only). Writes are allowed in the sessions it may be read in.
+    pub write: Option<usize>,
     /// What it is.
     pub description: String,
 }
@@ -224,8 +298,12 @@ pub struct Description {
     pub timing: Timing,
     /// Sessions; index 0 is the default session (id 0x01).
     pub sessions: Vec<Session>,
+    /// Security levels of 0x27.
+    pub security_levels: Vec<SecurityLevel>,
     /// Data identifiers, sorted by id.
     pub dids: Vec<Did>,
+    /// Routines of 0x31.
+    pub routines: Vec<Routine>,
     /// Fault memory settings.
     pub fault_memory: FaultMemoryConfig,
     /// Trouble codes, in the file's order.
@@ -309,6 +387,68 @@ impl Description {
                 ));
             }
         }
+        let mask_of = |key: String, names: &[String]| {
+            let mut mask = 0u32;
+            for name in names {
+                let Some(k) = raw.session.iter().position(|s| &s.name == name) else {
+                    return Err(bad(key, name.clone(), "a session declared in [[session]]"));
+                };
+                mask |= 1 << k;
+            }
+            Ok(mask)
+        };
+        let mut security_levels = Vec::with_capacity(raw.security_level.len());
+        for (i, l) in raw.security_level.iter().enumerate() {
+            if l.level % 2 == 0 || !(0x01..=0x41).contains(&l.level) {
+                return Err(bad(
+                    format!("security_level[{i}].level"),
+                    format!("{:#04x}", l.level),
+                    "an odd requestSeed sub-function in 0x01..=0x41",
+                ));
+            }
+            if raw.security_level[..i]
+                .iter()
+                .any(|o| o.level == l.level || o.name == l.name)
+            {
+                return Err(bad(
+                    format!("security_level[{i}]"),
+                    format!("{:#04x} {:?}", l.level, l.name),
+                    "a unique level and name",
+                ));
+            }
+            if !(4..=32).contains(&l.seed_length) || !(4..=32).contains(&l.key_length) {
+                return Err(bad(
+                    format!("security_level[{i}].seed_length"),
+                    format!("{} / {}", l.seed_length, l.key_length),
+                    "seed_length and key_length 4..=32 (HMAC-SHA256 gives 32 bytes)",
+                ));
+            }
+            if l.max_attempts == 0 || l.delay_ms == 0 {
+                return Err(bad(
+                    format!("security_level[{i}].max_attempts"),
+                    format!("{} / {} ms", l.max_attempts, l.delay_ms),
+                    "max_attempts >= 1 and delay_ms > 0",
+                ));
+            }
+            security_levels.push(SecurityLevel {
+                level: l.level,
+                name: l.name.clone(),
+                seed_length: l.seed_length,
+                key_length: l.key_length,
+                max_attempts: l.max_attempts,
+                delay_ms: l.delay_ms,
+                session_mask: mask_of(format!("security_level[{i}].sessions"), &l.sessions)?,
+                description: l.description.clone(),
+            });
+        }
+        let level_of = |key: String, name: &Option<String>| match name {
+            None => Ok(None),
+            Some(n) => security_levels
+                .iter()
+                .position(|l| &l.name == n)
+                .map(Some)
+                .ok_or_else(|| bad(key, n.clone(), "a level declared in [[security_level]]")),
+        };
         let mut dids = Vec::with_capacity(raw.did.len());
         for (i, d) in raw.did.iter().enumerate() {
             let length = match (d.data_type.number_len(), d.length) {
@@ -340,16 +480,16 @@ impl Description {
                     "a unique id and name",
                 ));
             }
-            let mut session_mask = 0u32;
-            for name in &d.sessions {
-                let Some(k) = raw.session.iter().position(|s| &s.name == name) else {
-                    return Err(bad(
-                        format!("did[{i}].sessions"),
-                        name.clone(),
-                        "a session declared in [[session]]",
-                    ));
-                };
-                session_mask |= 1 << k;
+            let session_mask = mask_of(format!("did[{i}].sessions"), &d.sessions)?;
+            let write = level_of(format!("did[{i}].write"), &d.write)?;
+            if (write.is_some() && d.key.is_none())
+                || (d.key.is_some() && d.data_type == DataType::Ascii)
+            {
+                return Err(bad(
+                    format!("did[{i}].key"),
+                    format!("{:?}", d.key),
+                    "a configuration key on a number DID, required for a writable DID",
+                ));
             }
             dids.push(Did {
                 id: d.id,
@@ -359,10 +499,40 @@ impl Description {
                 scale,
                 unit: d.unit.clone().unwrap_or_default(),
                 session_mask,
+                key: d.key.clone(),
+                write,
                 description: d.description.clone(),
             });
         }
         dids.sort_by_key(|d| d.id);
+        let mut routines = Vec::with_capacity(raw.routine.len());
+        for (i, r) in raw.routine.iter().enumerate() {
+            if raw.routine[..i]
+                .iter()
+                .any(|o| o.id == r.id || o.name == r.name)
+            {
+                return Err(bad(
+                    format!("routine[{i}].id"),
+                    format!("{:#06x} {:?}", r.id, r.name),
+                    "a unique id and name",
+                ));
+            }
+            if let Some((k, v)) = r.parameters.iter().find(|(_, v)| !v.is_finite()) {
+                return Err(bad(
+                    format!("routine[{i}].parameters.{k}"),
+                    v.to_string(),
+                    "a finite number",
+                ));
+            }
+            routines.push(Routine {
+                id: r.id,
+                name: r.name.clone(),
+                session_mask: mask_of(format!("routine[{i}].sessions"), &r.sessions)?,
+                security: level_of(format!("routine[{i}].security"), &r.security)?,
+                parameters: r.parameters.clone(),
+                description: r.description.clone(),
+            });
+        }
         for (i, id) in raw.fault_memory.snapshot_dids.iter().enumerate() {
             let d = dids.iter().find(|d| d.id == *id);
             if d.is_none_or(|d| d.data_type == DataType::Ascii) {
@@ -443,11 +613,18 @@ impl Description {
             isotp: raw.isotp,
             timing: raw.timing,
             sessions: raw.session,
+            security_levels,
             dids,
+            routines,
             fault_memory: raw.fault_memory,
             dtcs,
             crc32: crc32(text.as_bytes()),
         })
+    }
+
+    /// The routine with identifier `id`.
+    pub fn routine(&self, id: u16) -> Option<&Routine> {
+        self.routines.iter().find(|r| r.id == id)
     }
 
     /// The DID with identifier `id`.
@@ -480,7 +657,7 @@ mod tests {
         };
         let e = bad("physical_request = 0x7E0", "physical_request = 0x800");
         assert!(e.contains("isotp.physical_request = 0x800"), "{e}");
-        let e = bad("length = 16", "length = 0");
+        let e = bad("\nlength = 16", "\nlength = 0");
         assert!(e.contains("did[0].length") && e.contains("1..=64"), "{e}");
         let e = bad("sessions = [\"extended\"]", "sessions = [\"programming\"]");
         assert!(e.contains("sessions = programming"), "{e}");
@@ -499,5 +676,19 @@ mod tests {
         assert!(e.contains("snapshot_dids[0] = 0xf195"), "{e}");
         let e = bad("[timing]", "[timing]\nbogus = 1");
         assert!(e.contains("t.toml") && e.contains("bogus"), "{e}");
+        let e = bad("level = 0x01", "level = 0x02");
+        assert!(e.contains("security_level[0].level = 0x02"), "{e}");
+        let e = bad("write = \"calibration\"", "write = \"programming\"");
+        assert!(
+            e.contains("did[") && e.contains("write = programming"),
+            "{e}"
+        );
+        let e = bad("key = \"controller.S\"\n", "");
+        assert!(
+            e.contains(".key") && e.contains("required for a writable DID"),
+            "{e}"
+        );
+        let e = bad("command = 200.0", "command = nan");
+        assert!(e.contains("routine[0].parameters.command = NaN"), "{e}");
     }
 }

@@ -2,8 +2,88 @@
 
 use automotive_diag::uds::{UdsCommand, UdsError};
 
-use crate::description::{DataType, Description, Did};
+use crate::description::{DataType, Description, Did, Routine};
 use crate::fault_memory::{status, FaultMemory};
+use crate::security::{KeyVerdict, Security};
+
+/// Why the application refused a write, a reset or a routine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// The value is outside what the validator accepts (0x31 requestOutOfRange).
+    OutOfRange,
+    /// Not in this state (0x22 conditionsNotCorrect): not SAFE, the plant moving, busy.
+    ConditionsNotCorrect,
+    /// Out of order (0x24 requestSequenceError): a stop or results of a routine never started.
+    SequenceError,
+}
+
+impl From<Refusal> for UdsError {
+    fn from(r: Refusal) -> Self {
+        match r {
+            Refusal::OutOfRange => UdsError::RequestOutOfRange,
+            Refusal::ConditionsNotCorrect => UdsError::ConditionsNotCorrect,
+            Refusal::SequenceError => UdsError::RequestSequenceError,
+        }
+    }
+}
+
+/// 0x31's control types.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RoutineOp {
+    /// 0x01 startRoutine.
+    Start,
+    /// 0x02 stopRoutine.
+    Stop,
+    /// 0x03 requestRoutineResults.
+    Results,
+}
+
+/// A routine's answer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RoutineReply {
+    /// The status record to send.
+    Record(Vec<u8>),
+    /// Results asked while it runs: answered with 0x78 responsePending, asked again later.
+    Running,
+}
+
+/// What the server needs from the ECU beyond its live values: calibration values, the reset,
+/// the routines, and entropy for seeds. Implemented by the shell; every method returns at
+/// once or within a control period.
+pub trait Application {
+    /// The running value of the configuration key `key`.
+    fn read_value(&self, key: &str) -> Option<f64>;
+    /// Writes `value` to `key` through the validator.
+    fn write_value(&mut self, key: &str, value: f64) -> Result<(), Refusal>;
+    /// A controlled re-initialisation of the control loop (the server answered first).
+    fn reset(&mut self) -> Result<(), Refusal>;
+    /// Controls `routine`.
+    fn routine(&mut self, routine: &Routine, op: RoutineOp) -> Result<RoutineReply, Refusal>;
+    /// Fills `seed` with unpredictable bytes.
+    fn fill_seed(&mut self, seed: &mut [u8]);
+}
+
+/// An application with nothing to calibrate, reset or run (tests, tools).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoApplication;
+
+impl Application for NoApplication {
+    fn read_value(&self, _key: &str) -> Option<f64> {
+        None
+    }
+    fn write_value(&mut self, _key: &str, _value: f64) -> Result<(), Refusal> {
+        Err(Refusal::ConditionsNotCorrect)
+    }
+    fn reset(&mut self) -> Result<(), Refusal> {
+        Err(Refusal::ConditionsNotCorrect)
+    }
+    fn routine(&mut self, _r: &Routine, _op: RoutineOp) -> Result<RoutineReply, Refusal> {
+        Err(Refusal::ConditionsNotCorrect)
+    }
+    fn fill_seed(&mut self, seed: &mut [u8]) {
+        seed.fill(0x5A);
+    }
+}
 
 /// Identification the shell supplies at start (what the binary and its files are).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -49,6 +129,17 @@ pub enum Reply {
     /// Send nothing (suppressed positive response, or a negative response that a
     /// functionally addressed request does not get).
     Nothing,
+    /// Send `0x7F sid 0x78` (responsePending) now and call [`UdsServer::poll`] until it gives
+    /// the final response.
+    Pending(u8),
+}
+
+/// A request answered with 0x78, to be completed.
+#[derive(Debug, Clone)]
+struct PendingRequest {
+    request: Vec<u8>,
+    /// When the last 0x78 went out [us].
+    since_us: u64,
 }
 
 /// Negative response `0x7F sid nrc`.
@@ -69,6 +160,10 @@ pub struct UdsServer {
     session: usize,
     last_request_us: u64,
     memory: FaultMemory,
+    security: Security,
+    /// The key file's bytes (`None`: no key file; 0x27 is refused).
+    secret: Option<Vec<u8>>,
+    pending: Option<PendingRequest>,
 }
 
 impl UdsServer {
@@ -80,13 +175,30 @@ impl UdsServer {
 
     /// A server with the fault memory `memory` (restored by the shell).
     pub fn with_memory(desc: Description, ident: Identification, memory: FaultMemory) -> Self {
+        let security = Security::new(&desc);
         Self {
             desc,
             ident,
             session: 0,
             last_request_us: 0,
             memory,
+            security,
+            secret: None,
+            pending: None,
         }
+    }
+
+    /// With the 0x27 secret `secret` (the key file) and the security state `security`
+    /// (restored by the shell).
+    pub fn with_security(mut self, secret: Option<Vec<u8>>, security: Security) -> Self {
+        self.secret = secret;
+        self.security = security;
+        self
+    }
+
+    /// The security state (the shell persists its attempt counters).
+    pub fn security_mut(&mut self) -> &mut Security {
+        &mut self.security
     }
 
     /// The fault memory.
@@ -104,7 +216,7 @@ impl UdsServer {
         let mut snap = Vec::new();
         for id in &self.desc.fault_memory.snapshot_dids {
             if let Some(did) = self.desc.did(*id) {
-                self.encode(did, live, &mut snap);
+                self.encode(did, live, None, &mut snap);
             }
         }
         self.memory
@@ -113,6 +225,7 @@ impl UdsServer {
 
     fn enter_default_session(&mut self) {
         self.session = 0;
+        self.security.lock();
         self.memory.set_dtc_setting(true); // 0x85 off lasts only outside the default session
     }
 
@@ -135,25 +248,74 @@ impl UdsServer {
         }
     }
 
+    /// Completes a request answered with [`Reply::Pending`]: the final response when it is
+    /// ready, another 0x78 before P2*server runs out, else nothing (call again).
+    pub fn poll(&mut self, now_us: u64, live: &LiveData, app: &mut dyn Application) -> Reply {
+        let Some(p) = self.pending.take() else {
+            return Reply::Nothing;
+        };
+        self.last_request_us = now_us; // a pending request keeps the session alive
+        let sid = p.request[0];
+        match self.routine_control(&p.request, live, app) {
+            Err(UdsError::RequestCorrectlyReceivedResponsePending) => {
+                let p2_star_us = u64::from(self.desc.timing.p2_star_server_ms) * 1000;
+                if now_us.saturating_sub(p.since_us) >= p2_star_us * 4 / 5 {
+                    self.pending = Some(PendingRequest {
+                        since_us: now_us,
+                        ..p
+                    });
+                    return Reply::Pending(sid);
+                }
+                self.pending = Some(p);
+                Reply::Nothing
+            }
+            Ok(Some(resp)) => Reply::Send(resp),
+            Ok(None) => Reply::Nothing,
+            Err(nrc) => Reply::Send(negative(sid, nrc)),
+        }
+    }
+
     /// Serves one request received at `now_us`; `functional`: it came on the functional id.
-    pub fn handle(&mut self, req: &[u8], functional: bool, now_us: u64, live: &LiveData) -> Reply {
+    pub fn handle(
+        &mut self,
+        req: &[u8],
+        functional: bool,
+        now_us: u64,
+        live: &LiveData,
+        app: &mut dyn Application,
+    ) -> Reply {
         self.tick(now_us);
         let Some(&sid) = req.first() else {
             return Reply::Nothing; // no service id: nothing to answer to
         };
         self.last_request_us = now_us;
+        if self.pending.is_some() {
+            // One request at a time: the pending one is completed first.
+            return Reply::Send(negative(sid, UdsError::BusyRepeatRequest));
+        }
         let out = match UdsCommand::try_from(sid) {
             Ok(UdsCommand::DiagnosticSessionControl) => self.session_control(req),
             Ok(UdsCommand::TesterPresent) => Self::tester_present(req),
-            Ok(UdsCommand::ReadDataByIdentifier) => self.read_data(req, live),
+            Ok(UdsCommand::ReadDataByIdentifier) => self.read_data(req, live, app),
             Ok(UdsCommand::ReadDTCInformation) => self.read_dtc(req),
             Ok(UdsCommand::ClearDiagnosticInformation) => self.clear_dtc(req),
             Ok(UdsCommand::ControlDTCSetting) => self.control_dtc_setting(req),
+            Ok(UdsCommand::SecurityAccess) => self.security_access(req, now_us, app),
+            Ok(UdsCommand::WriteDataByIdentifier) => self.write_data(req, app),
+            Ok(UdsCommand::ECUReset) => self.ecu_reset(req, live, app),
+            Ok(UdsCommand::RoutineControl) => self.routine_control(req, live, app),
             _ => Err(UdsError::ServiceNotSupported),
         };
         match out {
             Ok(Some(resp)) => Reply::Send(resp),
             Ok(None) => Reply::Nothing,
+            Err(UdsError::RequestCorrectlyReceivedResponsePending) => {
+                self.pending = Some(PendingRequest {
+                    request: req.to_vec(),
+                    since_us: now_us,
+                });
+                Reply::Pending(sid)
+            }
             // ISO 14229-1 7.5: a functionally addressed request gets none of these.
             Err(
                 UdsError::ServiceNotSupported
@@ -182,6 +344,7 @@ impl UdsServer {
             self.enter_default_session();
         } else {
             self.session = k;
+            self.security.lock(); // a session change relocks (ISO 14229-1 10.4.1)
         }
         if req[1] & SUPPRESS_POSITIVE != 0 {
             return Ok(None);
@@ -207,7 +370,12 @@ impl UdsServer {
 
     /// 0x22: `[0x22, did_hi, did_lo, ...]` -> `[0x62, did, record, did, record, ...]`. DIDs the
     /// server does not have, or not in this session, are left out; if none is left, 0x31.
-    fn read_data(&self, req: &[u8], live: &LiveData) -> Result<Option<Vec<u8>>, UdsError> {
+    fn read_data(
+        &self,
+        req: &[u8],
+        live: &LiveData,
+        app: &dyn Application,
+    ) -> Result<Option<Vec<u8>>, UdsError> {
         if req.len() < 3 || !(req.len() - 1).is_multiple_of(2) {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         }
@@ -221,7 +389,7 @@ impl UdsServer {
                 continue;
             }
             r.extend_from_slice(&pair[..2]);
-            self.encode(did, live, &mut r);
+            self.encode(did, live, Some(app), &mut r);
         }
         if r.len() == 1 {
             return Err(UdsError::RequestOutOfRange);
@@ -366,14 +534,196 @@ impl UdsServer {
         Ok((req[1] & SUPPRESS_POSITIVE == 0).then(|| vec![0xC5, sub]))
     }
 
-    fn encode(&self, did: &Did, live: &LiveData, out: &mut Vec<u8>) {
+    /// 0x27: requestSeed `[0x27, level]` -> `[0x67, level, seed]` (zeros when unlocked);
+    /// sendKey `[0x27, level + 1, key]` -> `[0x67, level + 1]`.
+    fn security_access(
+        &mut self,
+        req: &[u8],
+        now_us: u64,
+        app: &mut dyn Application,
+    ) -> Result<Option<Vec<u8>>, UdsError> {
+        let sub = *req
+            .get(1)
+            .ok_or(UdsError::IncorrectMessageLengthOrInvalidFormat)?
+            & !SUPPRESS_POSITIVE;
+        let in_session = |mask: u32| mask & (1 << self.session) != 0;
+        if !self
+            .desc
+            .security_levels
+            .iter()
+            .any(|l| in_session(l.session_mask))
+        {
+            return Err(UdsError::ServiceNotSupportedInActiveSession);
+        }
+        let seed_request = sub % 2 == 1;
+        let level_id = if seed_request {
+            sub
+        } else {
+            sub.wrapping_sub(1)
+        };
+        let index = self
+            .desc
+            .security_levels
+            .iter()
+            .position(|l| l.level == level_id)
+            .ok_or(UdsError::SubFunctionNotSupported)?;
+        let level = self.desc.security_levels[index].clone();
+        if !in_session(level.session_mask) {
+            return Err(UdsError::SubFunctionNotSupportedInActiveSession);
+        }
+        if seed_request {
+            if req.len() != 2 {
+                return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+            }
+            if self.secret.is_none() {
+                return Err(UdsError::ConditionsNotCorrect); // no key file: nothing can unlock
+            }
+            if self.security.delay_active(index, &level, now_us) {
+                return Err(UdsError::RequiredTimeDelayNotExpired);
+            }
+            let mut r = vec![0x67, sub];
+            if self.security.is_unlocked(index) {
+                r.resize(2 + level.seed_length, 0);
+            } else {
+                let mut seed = vec![0; level.seed_length];
+                app.fill_seed(&mut seed);
+                r.extend_from_slice(&seed);
+                self.security.remember_seed(index, seed);
+            }
+            return Ok(Some(r));
+        }
+        if req.len() != 2 + level.key_length {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        if self.security.seed(index).is_none() {
+            return Err(UdsError::RequestSequenceError);
+        }
+        if self.security.delay_active(index, &level, now_us) {
+            return Err(UdsError::RequiredTimeDelayNotExpired);
+        }
+        let secret = self.secret.as_deref().unwrap_or_default();
+        match self
+            .security
+            .send_key(index, &level, secret, &req[2..], now_us)
+        {
+            KeyVerdict::Unlocked => Ok((req[1] & SUPPRESS_POSITIVE == 0).then(|| vec![0x67, sub])),
+            KeyVerdict::Invalid => Err(UdsError::InvalidKey),
+            KeyVerdict::Exceeded => Err(UdsError::ExceedNumberOfAttempts),
+        }
+    }
+
+    /// 0x2E: `[0x2E, did, value]` -> `[0x6E, did]`, through the application's validator.
+    fn write_data(
+        &mut self,
+        req: &[u8],
+        app: &mut dyn Application,
+    ) -> Result<Option<Vec<u8>>, UdsError> {
+        if req.len() < 4 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let id = u16::from_be_bytes([req[1], req[2]]);
+        let did = self
+            .desc
+            .did(id)
+            .filter(|d| d.write.is_some() && d.session_mask & (1 << self.session) != 0)
+            .ok_or(UdsError::RequestOutOfRange)?;
+        let (Some(level), Some(key)) = (did.write, did.key.as_deref()) else {
+            return Err(UdsError::RequestOutOfRange);
+        };
+        if !self.security.is_unlocked(level) {
+            return Err(UdsError::SecurityAccessDenied);
+        }
+        if req.len() != 3 + did.length {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let value = decode(did, &req[3..]) * did.scale;
+        app.write_value(key, value)?;
+        Ok(Some(vec![0x6E, req[1], req[2]]))
+    }
+
+    /// 0x11 hardReset (0x01), only in INIT or SAFE: `[0x11, 0x01]` -> `[0x51, 0x01]`. The
+    /// session returns to default, security locks, and a new operation cycle starts.
+    fn ecu_reset(
+        &mut self,
+        req: &[u8],
+        live: &LiveData,
+        app: &mut dyn Application,
+    ) -> Result<Option<Vec<u8>>, UdsError> {
+        if req.len() != 2 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let sub = req[1] & !SUPPRESS_POSITIVE;
+        if sub != 0x01 {
+            return Err(UdsError::SubFunctionNotSupported);
+        }
+        const INIT: u8 = 0;
+        const SAFE: u8 = 3;
+        if !matches!(live.ecu_mode, INIT | SAFE) {
+            return Err(UdsError::ConditionsNotCorrect);
+        }
+        app.reset()?;
+        self.enter_default_session();
+        self.memory.start_cycle();
+        Ok((req[1] & SUPPRESS_POSITIVE == 0).then(|| vec![0x51, sub]))
+    }
+
+    /// 0x31: `[0x31, type, rid]` -> `[0x71, type, rid, record]`; results of a running routine
+    /// are pending (0x78) until it ends.
+    fn routine_control(
+        &mut self,
+        req: &[u8],
+        _live: &LiveData,
+        app: &mut dyn Application,
+    ) -> Result<Option<Vec<u8>>, UdsError> {
+        if req.len() < 4 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        }
+        let op = match req[1] & !SUPPRESS_POSITIVE {
+            0x01 => RoutineOp::Start,
+            0x02 => RoutineOp::Stop,
+            0x03 => RoutineOp::Results,
+            _ => return Err(UdsError::SubFunctionNotSupported),
+        };
+        let id = u16::from_be_bytes([req[2], req[3]]);
+        let routine = self
+            .desc
+            .routine(id)
+            .filter(|r| r.session_mask & (1 << self.session) != 0)
+            .ok_or(UdsError::RequestOutOfRange)?
+            .clone();
+        if routine
+            .security
+            .is_some_and(|l| !self.security.is_unlocked(l))
+        {
+            return Err(UdsError::SecurityAccessDenied);
+        }
+        if req.len() != 4 {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat); // no option record
+        }
+        match app.routine(&routine, op)? {
+            RoutineReply::Running => Err(UdsError::RequestCorrectlyReceivedResponsePending),
+            RoutineReply::Record(rec) => {
+                let mut r = vec![0x71, req[1] & !SUPPRESS_POSITIVE, req[2], req[3]];
+                r.extend_from_slice(&rec);
+                Ok((req[1] & SUPPRESS_POSITIVE == 0).then_some(r))
+            }
+        }
+    }
+
+    fn encode(&self, did: &Did, live: &LiveData, app: Option<&dyn Application>, out: &mut Vec<u8>) {
         let text = |s: &str, out: &mut Vec<u8>| {
             let mut b = s.as_bytes().to_vec();
             b.retain(|c| c.is_ascii() && !c.is_ascii_control());
             b.resize(did.length, 0);
             out.extend_from_slice(&b);
         };
+        let calibration = did
+            .key
+            .as_deref()
+            .zip(app)
+            .and_then(|(k, a)| a.read_value(k));
         let number = match did.name.as_str() {
+            _ if did.key.is_some() => calibration.unwrap_or(0.0),
             "software_version" => return text(&self.ident.software_version, out),
             "git_revision" => return text(&self.ident.git_revision, out),
             "dbc_crc32" => f64::from(self.ident.dbc_crc32),
@@ -412,6 +762,21 @@ impl UdsServer {
     }
 }
 
+/// The raw number of `did` in `bytes` (big endian; the caller checked the length).
+fn decode(did: &Did, bytes: &[u8]) -> f64 {
+    let be = |n: usize| {
+        bytes[..n]
+            .iter()
+            .fold(0u64, |acc, &b| acc << 8 | u64::from(b))
+    };
+    match did.data_type {
+        DataType::U8 | DataType::U16 | DataType::U32 => be(did.length) as f64,
+        DataType::I16 => f64::from(be(2) as u16 as i16),
+        DataType::I32 => f64::from(be(4) as u32 as i32),
+        DataType::Ascii => f64::NAN, // never writable (validated)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -429,10 +794,279 @@ mod tests {
     }
 
     fn send(s: &mut UdsServer, req: &[u8], t_us: u64) -> Vec<u8> {
-        match s.handle(req, false, t_us, &LiveData::default()) {
+        match s.handle(req, false, t_us, &LiveData::default(), &mut NoApplication) {
             Reply::Send(r) => r,
             Reply::Nothing => vec![],
+            Reply::Pending(sid) => vec![0x7F, sid, 0x78],
         }
+    }
+
+    /// An application that records what it was asked.
+    #[derive(Default)]
+    struct FakeApp {
+        k1: f64,
+        safe: bool,
+        resets: u32,
+        /// Results polls left before the routine ends (`None`: never started).
+        running: Option<u32>,
+    }
+
+    impl Application for FakeApp {
+        fn read_value(&self, key: &str) -> Option<f64> {
+            (key == "controller.k1").then_some(self.k1)
+        }
+        fn write_value(&mut self, key: &str, value: f64) -> Result<(), Refusal> {
+            match key {
+                "controller.k1" if value <= 1000.0 => {
+                    self.k1 = value;
+                    Ok(())
+                }
+                "controller.k1" => Err(Refusal::OutOfRange),
+                _ if self.safe => Ok(()),
+                _ => Err(Refusal::ConditionsNotCorrect),
+            }
+        }
+        fn reset(&mut self) -> Result<(), Refusal> {
+            self.resets += 1;
+            Ok(())
+        }
+        fn routine(&mut self, _r: &Routine, op: RoutineOp) -> Result<RoutineReply, Refusal> {
+            match (op, self.running) {
+                (RoutineOp::Start, _) if !self.safe => Err(Refusal::ConditionsNotCorrect),
+                (RoutineOp::Start, _) => {
+                    self.running = Some(2);
+                    Ok(RoutineReply::Record(vec![1]))
+                }
+                (_, None) => Err(Refusal::SequenceError),
+                (RoutineOp::Stop, Some(_)) => Ok(RoutineReply::Record(vec![4])),
+                (RoutineOp::Results, Some(0)) => Ok(RoutineReply::Record(vec![2])),
+                (RoutineOp::Results, Some(n)) => {
+                    self.running = Some(n - 1);
+                    Ok(RoutineReply::Running)
+                }
+            }
+        }
+        fn fill_seed(&mut self, seed: &mut [u8]) {
+            seed.fill(7);
+        }
+    }
+
+    const SECRET: &[u8] = b"0123456789abcdef";
+
+    fn secured() -> UdsServer {
+        let d = Description::shipped().unwrap();
+        let sec = Security::new(&d);
+        server().with_security(Some(SECRET.to_vec()), sec)
+    }
+
+    fn ask(s: &mut UdsServer, app: &mut FakeApp, req: &[u8], t_us: u64) -> Vec<u8> {
+        let live = LiveData {
+            ecu_mode: if app.safe { 3 } else { 1 },
+            ..LiveData::default()
+        };
+        match s.handle(req, false, t_us, &live, app) {
+            Reply::Send(r) => r,
+            Reply::Nothing => vec![],
+            Reply::Pending(sid) => vec![0x7F, sid, 0x78],
+        }
+    }
+
+    fn unlock(s: &mut UdsServer, app: &mut FakeApp, t_us: u64) {
+        let seed = ask(s, app, &[0x27, 0x01], t_us);
+        assert_eq!(seed[..2], [0x67, 0x01]);
+        let mut req = vec![0x27, 0x02];
+        req.extend(crate::security::key_for(SECRET, &seed[2..], 16));
+        assert_eq!(ask(s, app, &req, t_us), [0x67, 0x02]);
+    }
+
+    #[test]
+    fn security_access_unlocks_with_the_hmac_key_and_delays_after_three_wrong_keys() {
+        let mut s = secured();
+        let mut app = FakeApp::default();
+        assert_eq!(ask(&mut s, &mut app, &[0x27, 0x01], 0), [0x7F, 0x27, 0x7F]);
+        ask(&mut s, &mut app, &[0x10, 0x03], 0);
+        assert_eq!(ask(&mut s, &mut app, &[0x27, 0x03], 0), [0x7F, 0x27, 0x12]);
+        assert_eq!(ask(&mut s, &mut app, &[0x27], 0), [0x7F, 0x27, 0x13]);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x27, 0x01, 0x00], 0),
+            [0x7F, 0x27, 0x13]
+        );
+        let key = [0x27, 0x02, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0];
+        assert_eq!(
+            ask(&mut s, &mut app, &key, 0),
+            [0x7F, 0x27, 0x24],
+            "no seed"
+        );
+        let seed = ask(&mut s, &mut app, &[0x27, 0x01], 0);
+        assert_eq!(seed, [[0x67, 0x01].as_slice(), &[7; 16]].concat());
+        assert_eq!(ask(&mut s, &mut app, &key[..10], 0), [0x7F, 0x27, 0x13]);
+        assert_eq!(ask(&mut s, &mut app, &key, 0), [0x7F, 0x27, 0x35]);
+        ask(&mut s, &mut app, &[0x27, 0x01], 0);
+        assert_eq!(ask(&mut s, &mut app, &key, 0), [0x7F, 0x27, 0x35]);
+        ask(&mut s, &mut app, &[0x27, 0x01], 0);
+        assert_eq!(ask(&mut s, &mut app, &key, 0), [0x7F, 0x27, 0x36]);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x27, 0x01], 1_000),
+            [0x7F, 0x27, 0x37]
+        );
+        assert!(
+            s.security_mut().take_dirty(),
+            "the counter is to be persisted"
+        );
+        // after the delay, one attempt, then the delay again
+        let after = 10_000_001;
+        for t in (1_000..after).step_by(4_000_000) {
+            ask(&mut s, &mut app, &[0x3E, 0x00], t); // keeps the session (S3)
+        }
+        ask(&mut s, &mut app, &[0x27, 0x01], after);
+        assert_eq!(ask(&mut s, &mut app, &key, after), [0x7F, 0x27, 0x36]);
+        let later = after + 10_000_000;
+        for t in (after..later).step_by(4_000_000) {
+            ask(&mut s, &mut app, &[0x3E, 0x00], t);
+        }
+        unlock(&mut s, &mut app, later);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x27, 0x01], later),
+            [[0x67, 0x01].as_slice(), &[0; 16]].concat(),
+            "unlocked: a zero seed"
+        );
+        ask(&mut s, &mut app, &[0x10, 0x03], later);
+        let k = ask(&mut s, &mut app, &[0x27, 0x01], later);
+        assert_eq!(k[2..], [7; 16], "a session change locks again");
+    }
+
+    #[test]
+    fn no_key_file_refuses_security_access() {
+        let mut s = server();
+        let mut app = FakeApp::default();
+        ask(&mut s, &mut app, &[0x10, 0x03], 0);
+        assert_eq!(ask(&mut s, &mut app, &[0x27, 0x01], 0), [0x7F, 0x27, 0x22]);
+    }
+
+    #[test]
+    fn write_data_needs_the_session_and_security_and_goes_through_the_validator() {
+        let mut s = secured();
+        let mut app = FakeApp {
+            k1: 20.0,
+            ..FakeApp::default()
+        };
+        let write_k1 = |raw: u32| [[0x2E, 0x02, 0x01].as_slice(), &raw.to_be_bytes()].concat();
+        assert_eq!(
+            ask(&mut s, &mut app, &write_k1(1), 0),
+            [0x7F, 0x2E, 0x31],
+            "default session"
+        );
+        ask(&mut s, &mut app, &[0x10, 0x03], 0);
+        assert_eq!(ask(&mut s, &mut app, &write_k1(1), 0), [0x7F, 0x2E, 0x33]);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x22, 0x02, 0x01], 0),
+            [0x62, 0x02, 0x01, 0, 0, 0x4E, 0x20]
+        );
+        unlock(&mut s, &mut app, 0);
+        assert_eq!(ask(&mut s, &mut app, &[0x2E, 0x02], 0), [0x7F, 0x2E, 0x13]);
+        assert_eq!(
+            ask(&mut s, &mut app, &write_k1(1)[..6], 0),
+            [0x7F, 0x2E, 0x13]
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x2E, 0x01, 0x00, 3], 0),
+            [0x7F, 0x2E, 0x31],
+            "read-only"
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &write_k1(30_000), 0),
+            [0x6E, 0x02, 0x01]
+        );
+        assert_eq!(app.k1, 30.0);
+        assert_eq!(
+            ask(&mut s, &mut app, &write_k1(2_000_000), 0),
+            [0x7F, 0x2E, 0x31]
+        );
+        assert_eq!(app.k1, 30.0, "a refused value changes nothing");
+        let hold = [0x2E, 0x02, 0x04, 0x00, 0x05];
+        assert_eq!(
+            ask(&mut s, &mut app, &hold, 0),
+            [0x7F, 0x2E, 0x22],
+            "SAFE only"
+        );
+    }
+
+    #[test]
+    fn ecu_reset_only_in_init_or_safe_and_it_ends_the_session() {
+        let mut s = secured();
+        let mut app = FakeApp::default();
+        assert_eq!(ask(&mut s, &mut app, &[0x11, 0x01], 0), [0x7F, 0x11, 0x22]);
+        assert_eq!(ask(&mut s, &mut app, &[0x11, 0x03], 0), [0x7F, 0x11, 0x12]);
+        assert_eq!(ask(&mut s, &mut app, &[0x11], 0), [0x7F, 0x11, 0x13]);
+        assert_eq!(app.resets, 0);
+        app.safe = true;
+        ask(&mut s, &mut app, &[0x10, 0x03], 0);
+        assert_eq!(ask(&mut s, &mut app, &[0x11, 0x01], 0), [0x51, 0x01]);
+        assert_eq!((app.resets, s.session()), (1, 0x01));
+    }
+
+    #[test]
+    fn routine_control_starts_answers_results_pending_then_the_record() {
+        let mut s = secured();
+        let mut app = FakeApp::default();
+        let start = [0x31, 0x01, 0x02, 0x01];
+        let results = [0x31, 0x03, 0x02, 0x01];
+        assert_eq!(
+            ask(&mut s, &mut app, &start, 0),
+            [0x7F, 0x31, 0x31],
+            "default session"
+        );
+        ask(&mut s, &mut app, &[0x10, 0x03], 0);
+        assert_eq!(ask(&mut s, &mut app, &start, 0), [0x7F, 0x31, 0x33]);
+        unlock(&mut s, &mut app, 0);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x31, 0x01, 0x02], 0),
+            [0x7F, 0x31, 0x13]
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x31, 0x05, 0x02, 0x01], 0),
+            [0x7F, 0x31, 0x12]
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x31, 0x01, 0x12, 0x34], 0),
+            [0x7F, 0x31, 0x31]
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x31, 0x01, 0x02, 0x01, 9], 0),
+            [0x7F, 0x31, 0x13]
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &results, 0),
+            [0x7F, 0x31, 0x24],
+            "never started"
+        );
+        assert_eq!(
+            ask(&mut s, &mut app, &start, 0),
+            [0x7F, 0x31, 0x22],
+            "not SAFE"
+        );
+        app.safe = true;
+        assert_eq!(
+            ask(&mut s, &mut app, &start, 0),
+            [0x71, 0x01, 0x02, 0x01, 1]
+        );
+        assert_eq!(ask(&mut s, &mut app, &results, 0), [0x7F, 0x31, 0x78]);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x3E, 0x00], 0),
+            [0x7F, 0x3E, 0x21],
+            "busy"
+        );
+        let live = LiveData::default();
+        assert_eq!(s.poll(1_000, &live, &mut app), Reply::Nothing);
+        assert_eq!(
+            s.poll(2_000, &live, &mut app),
+            Reply::Send(vec![0x71, 0x03, 0x02, 0x01, 2])
+        );
+        assert_eq!(s.poll(3_000, &live, &mut app), Reply::Nothing);
+        assert_eq!(
+            ask(&mut s, &mut app, &[0x31, 0x02, 0x02, 0x01], 0),
+            [0x71, 0x02, 0x02, 0x01, 4]
+        );
     }
 
     #[test]
@@ -476,8 +1110,13 @@ mod tests {
             d1_hat: -0.25,
             ..LiveData::default()
         };
-        let Reply::Send(r) = s.handle(&[0x22, 0x01, 0x00, 0x12, 0x34, 0x01, 0x02], false, 0, &live)
-        else {
+        let Reply::Send(r) = s.handle(
+            &[0x22, 0x01, 0x00, 0x12, 0x34, 0x01, 0x02],
+            false,
+            0,
+            &live,
+            &mut NoApplication,
+        ) else {
             panic!()
         };
         assert_eq!(r, [0x62, 0x01, 0x00, 1, 0x01, 0x02, 0xFF, 0xFC, 0x2F, 0x70]);
@@ -502,20 +1141,23 @@ mod tests {
     fn unknown_services_are_refused_and_functional_requests_get_no_such_refusal() {
         let mut s = server();
         assert_eq!(send(&mut s, &[0x99], 0), [0x7F, 0x99, 0x11]);
-        assert_eq!(
-            send(&mut s, &[0x31, 0x01, 0x02, 0x00], 0),
-            [0x7F, 0x31, 0x11]
-        );
+        assert_eq!(send(&mut s, &[0x23, 0x11, 0, 0], 0), [0x7F, 0x23, 0x11]);
         let l = LiveData::default();
-        assert_eq!(s.handle(&[0x99], true, 0, &l), Reply::Nothing);
         assert_eq!(
-            s.handle(&[0x3E, 0x00], true, 0, &l),
+            s.handle(&[0x99], true, 0, &l, &mut NoApplication),
+            Reply::Nothing
+        );
+        assert_eq!(
+            s.handle(&[0x3E, 0x00], true, 0, &l, &mut NoApplication),
             Reply::Send(vec![0x7E, 0x00])
         );
-        assert_eq!(s.handle(&[], false, 0, &l), Reply::Nothing);
+        assert_eq!(
+            s.handle(&[], false, 0, &l, &mut NoApplication),
+            Reply::Nothing
+        );
         // length errors are answered even when functional
         assert_eq!(
-            s.handle(&[0x3E], true, 0, &l),
+            s.handle(&[0x3E], true, 0, &l, &mut NoApplication),
             Reply::Send(vec![0x7F, 0x3E, 0x13])
         );
     }
@@ -605,7 +1247,13 @@ mod tests {
             sigma: 1e12,
             ..LiveData::default()
         };
-        let Reply::Send(r) = s.handle(&[0x22, 0x01, 0x02, 0x01, 0x03], false, 0, &live) else {
+        let Reply::Send(r) = s.handle(
+            &[0x22, 0x01, 0x02, 0x01, 0x03],
+            false,
+            0,
+            &live,
+            &mut NoApplication,
+        ) else {
             panic!()
         };
         assert_eq!(

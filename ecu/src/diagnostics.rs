@@ -22,9 +22,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use diag::{Description, FaultMemory, Identification, Reply, UdsServer};
+use can_protocol::{AppMessage, PlantState, PlantStatus};
+use can_transport::{BlockingRx, BlockingSocketCan};
+use diag::{
+    Application, Description, FaultMemory, Identification, Refusal, Reply, Routine, RoutineOp,
+    RoutineReply, Security, UdsServer,
+};
 
+use crate::authority::{AuthorityError, SharedAuthority};
+use crate::calibration::tunable;
 use crate::rt::EcuLive;
+use crate::self_test::{SelfTestParams, SelfTestReport, SelfTestStatus};
 use socketcan_isotp::{IsoTpBehaviour, IsoTpOptions, IsoTpSocket, StandardId};
 use tracing::{info, warn};
 
@@ -46,6 +54,188 @@ pub type LiveRx = triple_buffer::Output<EcuLive>;
 
 /// The fault memory's file in the state directory.
 pub const MEMORY_FILE: &str = "fault-memory.bin";
+
+/// The security attempt counters' file in the state directory.
+pub const SECURITY_FILE: &str = "security.bin";
+
+/// A PlantStatus older than this does not say the plant is stationary [us] (10 periods).
+const PLANT_STATUS_FRESH_US: u64 = 100_000;
+
+/// The shortest key file [bytes] (128 bits).
+pub const MIN_KEY_BYTES: usize = 16;
+
+/// The 0x27 secret from `path` (at least [`MIN_KEY_BYTES`] bytes; surrounding whitespace is
+/// not part of it).
+pub fn load_security_key(path: &Path) -> Result<Vec<u8>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("security key {}: {e}", path.display()))?;
+    let key = bytes.trim_ascii().to_vec();
+    if key.len() < MIN_KEY_BYTES {
+        return Err(format!(
+            "security key {}: {} bytes; at least {MIN_KEY_BYTES}",
+            path.display(),
+            key.len()
+        ));
+    }
+    Ok(key)
+}
+
+/// The security state from `dir` (no file: fresh; a damaged one: every attempt used, the
+/// delay armed, and said), at `now_us`.
+fn load_security(desc: &Description, dir: Option<&Path>, now_us: u64) -> Security {
+    let Some(dir) = dir else {
+        return Security::new(desc);
+    };
+    let path = dir.join(SECURITY_FILE);
+    match std::fs::read(&path) {
+        Ok(bytes) => {
+            let (s, damaged) = Security::from_bytes(desc, &bytes, now_us);
+            if damaged {
+                warn!(file = %path.display(), "security counters damaged: every attempt counted as used");
+            }
+            s
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Security::new(desc),
+        Err(e) => {
+            warn!(file = %path.display(), error = %e, "security counters unreadable: every attempt counted as used");
+            Security::from_bytes(desc, &[], now_us).0
+        }
+    }
+}
+
+/// What the diagnostic thread needs of the rest of the ECU.
+pub struct DiagnosticLinks {
+    /// The control thread's live values.
+    pub live: LiveRx,
+    /// The calibration authority (shared with XCP).
+    pub authority: SharedAuthority,
+    /// The 0x27 secret (`None`: no key file, security access refused).
+    pub security_key: Option<Vec<u8>>,
+}
+
+/// The ECU behind the diagnostic server: calibration through the authority, the reset and
+/// the self-test through the control thread, seeds from the OS.
+struct EcuApplication<'a> {
+    authority: &'a SharedAuthority,
+    live: EcuLive,
+    /// The last PlantStatus and when it came [us, this thread's clock].
+    plant: Option<(PlantStatus, u64)>,
+    now_us: u64,
+    self_test: &'a Result<SelfTestParams, String>,
+    /// The run number of the self-test this thread last started.
+    started_run: &'a mut Option<u32>,
+}
+
+impl EcuApplication<'_> {
+    fn stationary(&self) -> bool {
+        self.plant.is_some_and(|(st, t)| {
+            st.flag_stationary
+                && st.state == PlantState::Running
+                && self.now_us.saturating_sub(t) <= PLANT_STATUS_FRESH_US
+        })
+    }
+}
+
+fn refusal(e: AuthorityError) -> Refusal {
+    match e {
+        AuthorityError::Invalid(_) => Refusal::OutOfRange,
+        AuthorityError::WrongState | AuthorityError::NotAnswered => Refusal::ConditionsNotCorrect,
+    }
+}
+
+impl Application for EcuApplication<'_> {
+    fn read_value(&self, key: &str) -> Option<f64> {
+        let t = tunable(key)?;
+        self.authority.lock().ok().map(|a| (t.get)(a.running()))
+    }
+
+    fn write_value(&mut self, key: &str, value: f64) -> Result<(), Refusal> {
+        let t = tunable(key).ok_or(Refusal::OutOfRange)?;
+        let mut a = self
+            .authority
+            .lock()
+            .map_err(|_| Refusal::ConditionsNotCorrect)?;
+        a.set(&[(t, value)], true, "UDS WriteDataByIdentifier")
+            .map_err(refusal)
+    }
+
+    fn reset(&mut self) -> Result<(), Refusal> {
+        let mut a = self
+            .authority
+            .lock()
+            .map_err(|_| Refusal::ConditionsNotCorrect)?;
+        a.reset().map_err(refusal)
+    }
+
+    fn routine(&mut self, routine: &Routine, op: RoutineOp) -> Result<RoutineReply, Refusal> {
+        if routine.name != "actuator_self_test" {
+            return Err(Refusal::OutOfRange); // described, but not a routine this ECU runs
+        }
+        let report = self.live.self_test;
+        // The live values lag by up to a period: a run this thread started and the live
+        // values do not show yet is running.
+        let shown = |r: &SelfTestReport| self.started_run.is_none_or(|run| r.run >= run);
+        match op {
+            RoutineOp::Start => {
+                let p = self
+                    .self_test
+                    .as_ref()
+                    .map_err(|_| Refusal::ConditionsNotCorrect)?;
+                if !self.stationary() {
+                    return Err(Refusal::ConditionsNotCorrect);
+                }
+                let mut a = self
+                    .authority
+                    .lock()
+                    .map_err(|_| Refusal::ConditionsNotCorrect)?;
+                a.start_self_test(*p).map_err(refusal)?;
+                *self.started_run = Some(report.run.max(self.started_run.unwrap_or(0)) + 1);
+                info!("actuator self-test started");
+                Ok(RoutineReply::Record(
+                    SelfTestReport {
+                        status: SelfTestStatus::Running,
+                        ..SelfTestReport::default()
+                    }
+                    .record()
+                    .to_vec(),
+                ))
+            }
+            RoutineOp::Stop => {
+                let mut a = self
+                    .authority
+                    .lock()
+                    .map_err(|_| Refusal::ConditionsNotCorrect)?;
+                if !a.stop_self_test().map_err(refusal)? {
+                    return Err(Refusal::SequenceError);
+                }
+                info!("actuator self-test stopped");
+                Ok(RoutineReply::Record(
+                    SelfTestReport {
+                        status: SelfTestStatus::Aborted,
+                        ..SelfTestReport::default()
+                    }
+                    .record()
+                    .to_vec(),
+                ))
+            }
+            RoutineOp::Results => {
+                if self.started_run.is_none() && report.status == SelfTestStatus::NeverRun {
+                    return Err(Refusal::SequenceError);
+                }
+                if !shown(&report) || report.status == SelfTestStatus::Running {
+                    return Ok(RoutineReply::Running);
+                }
+                Ok(RoutineReply::Record(report.record().to_vec()))
+            }
+        }
+    }
+
+    fn fill_seed(&mut self, seed: &mut [u8]) {
+        if getrandom::getrandom(seed).is_err() {
+            // No OS entropy: a zero seed that no key matches is better than a guessable one.
+            seed.fill(0);
+        }
+    }
+}
 
 /// Writes `bytes` to `dir/name` atomically: temporary file, fsync, rename, directory fsync.
 pub fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> std::io::Result<()> {
@@ -123,10 +313,30 @@ pub fn spawn(
     iface: &str,
     ident: Identification,
     state_dir: Option<PathBuf>,
-    mut live: LiveRx,
+    links: DiagnosticLinks,
+    epoch: Instant,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<()>, String> {
     let desc = Description::shipped().map_err(|e| e.to_string())?;
+    let self_test = {
+        let running = *links
+            .authority
+            .lock()
+            .map_err(|_| "calibration authority poisoned")?
+            .running();
+        desc.routines
+            .iter()
+            .find(|r| r.name == "actuator_self_test")
+            .ok_or_else(|| "dbc/diagnostics.toml: no routine actuator_self_test".to_string())
+            .and_then(|r| SelfTestParams::new(&r.parameters, &running))
+    };
+    if let Err(e) = &self_test {
+        warn!("{e}: the self-test is refused");
+    }
+    let plant_id =
+        can_protocol::frame::make_id(PlantStatus::SPEC.id, false).ok_or("PlantStatus id")?;
+    let plant = BlockingSocketCan::open(iface, &[plant_id], epoch)
+        .map_err(|e| format!("no diagnostics: PlantStatus socket: {e}"))?;
     if let Some(d) = &state_dir {
         std::fs::create_dir_all(d)
             .map_err(|e| format!("no diagnostics: state directory {}: {e}", d.display()))?;
@@ -152,16 +362,29 @@ pub fn spawn(
         functional = format!("{:#x}", ids.functional_request),
         "diagnostics (UDS over ISO-TP) listening"
     );
+    if links.security_key.is_none() {
+        warn!("no --security-key: security access (0x27), and with it calibration writes and the self-test, are refused");
+    }
+    let security = load_security(&desc, state_dir.as_deref(), 0);
     std::thread::Builder::new()
         .name("diagnostics".into())
         .spawn(move || {
             let _ = rt_shell::thread::leave(); // never real-time
-            let server = UdsServer::with_memory(desc, ident, memory);
+            let server = UdsServer::with_memory(desc, ident, memory)
+                .with_security(links.security_key, security);
+            let mut ctx = Context {
+                live: links.live,
+                authority: links.authority,
+                self_test,
+                plant,
+                plant_status: None,
+                started_run: None,
+            };
             serve(
                 server,
                 physical,
                 functional,
-                &mut live,
+                &mut ctx,
                 state_dir.as_deref(),
                 &stop,
             )
@@ -169,11 +392,44 @@ pub fn spawn(
         .map_err(|e| format!("cannot start the diagnostic thread: {e}"))
 }
 
+/// The diagnostic thread's own state beside the server.
+struct Context {
+    live: LiveRx,
+    authority: SharedAuthority,
+    self_test: Result<SelfTestParams, String>,
+    plant: BlockingSocketCan,
+    plant_status: Option<(PlantStatus, u64)>,
+    started_run: Option<u32>,
+}
+
+impl Context {
+    fn app(&mut self, now_us: u64) -> EcuApplication<'_> {
+        EcuApplication {
+            authority: &self.authority,
+            live: *self.live.read(),
+            plant: self.plant_status,
+            now_us,
+            self_test: &self.self_test,
+            started_run: &mut self.started_run,
+        }
+    }
+
+    /// Takes the PlantStatus frames waiting (never waits).
+    fn drain_plant(&mut self, now_us: u64) {
+        while let Ok(Some(r)) = self.plant.recv_deadline(Instant::now()) {
+            if let Some(st) = PlantStatus::decode_unchecked(embedded_can::Frame::data(&r.rx.frame))
+            {
+                self.plant_status = Some((st, now_us));
+            }
+        }
+    }
+}
+
 fn serve(
     mut server: UdsServer,
     mut physical: IsoTpSocket,
     mut functional: IsoTpSocket,
-    live: &mut LiveRx,
+    ctx: &mut Context,
     state_dir: Option<&Path>,
     stop: &AtomicBool,
 ) {
@@ -181,6 +437,12 @@ fn serve(
     let (mut requests, mut write_errors, mut seq, mut saves) = (0u64, 0u64, 0u64, 0u64);
     let mut next_sample_us = 0u64;
     let mut persist = |server: &mut UdsServer, force: bool| {
+        if let (true, Some(dir)) = (server.security_mut().take_dirty(), state_dir) {
+            let bytes = server.security_mut().to_bytes();
+            if let Err(e) = write_atomic(dir, SECURITY_FILE, &bytes) {
+                warn!(dir = %dir.display(), error = %e, "security counters not saved");
+            }
+        }
         if !(server.memory_mut().take_dirty() || force) {
             return;
         }
@@ -211,13 +473,28 @@ fn serve(
         server.tick(now_us);
         // The tests run every 10 ms on the latest values: a state that lasts (SAFE on a
         // timeout) sends no new status, and is tested all the same.
-        let sample = *live.read();
+        ctx.drain_plant(now_us);
+        let sample = *ctx.live.read();
         if sample.seq != seq || now_us >= next_sample_us {
             seq = sample.seq;
             next_sample_us = now_us + SAMPLE_US;
             server.sample(&sample.data);
         }
         persist(&mut server, false);
+        // A request answered with 0x78 (a running self-test's results) is completed first.
+        let snapshot = ctx.live.read().data;
+        match server.poll(now_us, &snapshot, &mut ctx.app(now_us)) {
+            Reply::Send(resp) => {
+                if let Err(e) = physical.write(&resp) {
+                    write_errors += 1;
+                    warn!(error = %e, "diagnostic response not sent");
+                }
+            }
+            Reply::Pending(sid) => {
+                let _ = physical.write(&[0x7F, sid, 0x78]);
+            }
+            Reply::Nothing => {}
+        }
         if n <= 0 {
             continue;
         }
@@ -240,8 +517,14 @@ fn serve(
                 }
             };
             requests += 1;
-            let snapshot = live.read().data;
-            let reply = server.handle(&request, is_functional, now_us, &snapshot);
+            let snapshot = ctx.live.read().data;
+            let reply = server.handle(
+                &request,
+                is_functional,
+                now_us,
+                &snapshot,
+                &mut ctx.app(now_us),
+            );
             if server.memory().is_dirty() && state_dir.is_some() {
                 // A clear is saved before it is confirmed; the write may outlast P2server,
                 // so the tester is told to wait (0x78 responsePending, within P2*server).
@@ -250,13 +533,16 @@ fn serve(
                 }
                 persist(&mut server, false);
             }
-            if let Reply::Send(resp) = reply {
-                // Responses go out on the physical socket (the response id), whatever the
-                // request's addressing.
-                if let Err(e) = physical.write(&resp) {
-                    write_errors += 1;
-                    warn!(error = %e, "diagnostic response not sent");
-                }
+            // Responses go out on the physical socket (the response id), whatever the
+            // request's addressing.
+            let out = match reply {
+                Reply::Send(resp) => resp,
+                Reply::Pending(sid) => vec![0x7F, sid, 0x78],
+                Reply::Nothing => continue,
+            };
+            if let Err(e) = physical.write(&out) {
+                write_errors += 1;
+                warn!(error = %e, "diagnostic response not sent");
             }
         }
     }

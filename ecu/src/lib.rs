@@ -43,6 +43,8 @@
 //! (`observer = "measured-accel-2"`) is kept for comparison: `docs/random-roads.md`.
 #![deny(missing_docs)]
 
+#[cfg(feature = "shell")]
+pub mod authority;
 pub mod calibration;
 pub mod compensation;
 pub mod config;
@@ -55,6 +57,7 @@ pub mod monitor;
 pub mod node;
 #[cfg(feature = "shell")]
 pub mod rt;
+pub mod self_test;
 #[cfg(feature = "shell")]
 pub mod shell;
 pub mod stability;

@@ -46,6 +46,11 @@ struct Cli {
     /// systemd's StateDirectory= sets; without either it is not persisted).
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
+    /// The 0x27 SecurityAccess secret: a file of at least 16 bytes, kept out of the
+    /// repository (without it, security access and with it calibration writes and the
+    /// actuator self-test are refused). Real-time timing.
+    #[arg(long, value_name = "FILE")]
+    security_key: Option<PathBuf>,
     /// Record everything on the CAN interface (the ECU's frames and the others') into FILE, an
     /// ASAM MDF4 bus log, on a thread of its own (real-time timing).
     #[arg(long, value_name = "FILE")]
@@ -151,14 +156,23 @@ fn run(cli: Cli, inherited_priority: u8) -> Result<()> {
         if state_dir.is_none() {
             warn!("no --state-dir: the fault memory is not persisted");
         }
+        let security_key = cli
+            .security_key
+            .as_deref()
+            .map(ecu::diagnostics::load_security_key)
+            .transpose()
+            .map_err(anyhow::Error::msg)?;
         return run_realtime(
             &cfg,
             &iface,
             &config_text,
-            state_dir,
-            cli.latency_report.as_deref(),
-            cli.stall_control_after_ms,
-            cli.record_mdf4.as_deref(),
+            RealtimeOptions {
+                state_dir,
+                security_key,
+                latency_report: cli.latency_report.as_deref(),
+                stall_after_ms: cli.stall_control_after_ms,
+                record_mdf4: cli.record_mdf4.as_deref(),
+            },
         );
     }
     if cli.record_mdf4.is_some() {
@@ -226,15 +240,28 @@ fn warn_all(ws: impl IntoIterator<Item = String>) {
 const PREFAULT_STACK_BYTES: usize = 256 * 1024;
 
 /// The ECU in its control thread until SIGINT/SIGTERM.
+/// The real-time shell's options from the command line.
+struct RealtimeOptions<'a> {
+    state_dir: Option<PathBuf>,
+    security_key: Option<Vec<u8>>,
+    latency_report: Option<&'a std::path::Path>,
+    stall_after_ms: Option<u64>,
+    record_mdf4: Option<&'a std::path::Path>,
+}
+
 fn run_realtime(
     cfg: &EcuConfig,
     iface: &str,
     config_text: &[u8],
-    state_dir: Option<std::path::PathBuf>,
-    latency_report: Option<&std::path::Path>,
-    stall_after_ms: Option<u64>,
-    record_mdf4: Option<&std::path::Path>,
+    opts: RealtimeOptions<'_>,
 ) -> Result<()> {
+    let RealtimeOptions {
+        state_dir,
+        security_key,
+        latency_report,
+        stall_after_ms,
+        record_mdf4,
+    } = opts;
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
     let rec_stop = Arc::new(AtomicBool::new(false));
@@ -277,23 +304,37 @@ fn run_realtime(
     let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
     node = node.with_live(live_tx);
     let xcp_desc = xcp::Description::shipped();
-    let (xcp_link, xcp_remote) = ecu::rt::XcpLink::new(&xcp_desc).map_err(anyhow::Error::msg)?;
-    node = node.with_xcp(xcp_link);
+    let (xcp_link, xcp_samples) = ecu::rt::XcpLink::new(&xcp_desc).map_err(anyhow::Error::msg)?;
+    let (control_link, control_remote) = ecu::rt::ControlLink::new();
+    node = node.with_xcp(xcp_link).with_control(control_link);
+    let authority = ecu::authority::CalibrationAuthority::new(*cfg, &xcp_desc, control_remote)
+        .map_err(anyhow::Error::msg)?;
     let xcp_stop = Arc::new(AtomicBool::new(false));
-    let xcp_thread =
-        match ecu::xcp_shell::spawn(iface, xcp_desc, *cfg, xcp_remote, epoch, xcp_stop.clone()) {
-            Ok(h) => Some(h),
-            Err(e) => {
-                warn!("{e}");
-                None
-            }
-        };
+    let xcp_thread = match ecu::xcp_shell::spawn(
+        iface,
+        xcp_desc,
+        authority.clone(),
+        xcp_samples,
+        epoch,
+        xcp_stop.clone(),
+    ) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            warn!("{e}");
+            None
+        }
+    };
     let diag_stop = stop.clone();
     let diag_thread = match ecu::diagnostics::spawn(
         iface,
         ecu::diagnostics::identification(config_text),
         state_dir,
-        live_rx,
+        ecu::diagnostics::DiagnosticLinks {
+            live: live_rx,
+            authority,
+            security_key,
+        },
+        epoch,
         diag_stop.clone(),
     ) {
         Ok(h) => Some(h),

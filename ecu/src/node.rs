@@ -16,6 +16,7 @@ use crate::controller::ControlOutput;
 use crate::core::{AnyController, EcuCore, Limits};
 use crate::estimator::{Estimator as _, Measurement};
 use crate::monitor::{Check, PlausibilityMonitor};
+use crate::self_test::{SelfTest, SelfTestParams, SelfTestReport, SelfTestStep};
 use crate::supervisor::{MissAction, Supervisor};
 use can_protocol::{
     AppMessage, BusErrorReport, BusEvent, BusHealth, CanFrame, Command, EcuLatency, EcuMode,
@@ -151,6 +152,8 @@ pub struct EcuNode {
     non_finite: bool,
     counters: NodeCounters,
     bus: BusHealth,
+    self_test: Option<SelfTest>,
+    self_test_report: SelfTestReport,
 }
 
 impl EcuNode {
@@ -224,6 +227,8 @@ impl EcuNode {
             non_finite: false,
             counters: NodeCounters::default(),
             bus: BusHealth::new(),
+            self_test: None,
+            self_test_report: SelfTestReport::default(),
         }
     }
 
@@ -258,6 +263,39 @@ impl EcuNode {
     /// The second-sender detector (`None`: configured off).
     pub fn sender_detector(&self) -> Option<&SecondSenderDetector> {
         self.sender.as_ref()
+    }
+
+    /// Starts the actuator self-test ([`crate::self_test`]): only in SAFE with the force at
+    /// zero (the SAFE ramp over) and no test running. Returns whether it started.
+    pub fn start_self_test(&mut self, p: SelfTestParams) -> bool {
+        if self.sup.state() != EcuMode::Safe || self.ramp_v.is_some() || self.self_test.is_some() {
+            return false;
+        }
+        let t = SelfTest::new(p, self.self_test_report.run.wrapping_add(1));
+        self.self_test_report = t.running();
+        self.self_test = Some(t);
+        true
+    }
+
+    /// Stops a running self-test (aborted; the force ramps to zero). Returns whether one ran.
+    pub fn stop_self_test(&mut self) -> bool {
+        let running = self.self_test.is_some();
+        self.abort_self_test();
+        running
+    }
+
+    /// The last self-test's report (running, or how the last one ended).
+    pub fn self_test_report(&self) -> SelfTestReport {
+        self.self_test_report
+    }
+
+    fn abort_self_test(&mut self) {
+        if let Some(t) = self.self_test.take() {
+            self.self_test_report = t.aborted();
+            if self.sup.state() == EcuMode::Safe {
+                self.ramp_v = self.ramp_step.map(|_| t.command()).filter(|v| *v != 0.0);
+            }
+        }
     }
 
     /// A monitor detected `r`: SAFE is held; entering it now starts the ramp from `v_from`.
@@ -411,12 +449,25 @@ impl EcuNode {
                     self.sup.release(SafetyReason::ImplausibleSensor);
                 }
                 if self.sup.state() == EcuMode::Safe {
-                    // Never the command computed from this frame: the ramp (or 0), which eq (32)
-                    // and the estimator then see as applied.
-                    let v = self.ramp_next();
+                    // Never the command computed from this frame: the self-test's, else the
+                    // ramp (or 0), which eq (32) and the estimator then see as applied.
+                    let v = match self.self_test.as_mut().map(|t| t.on_frame(y.accel_mps2)) {
+                        Some(SelfTestStep::Command(v)) => {
+                            let v_max = self.core.limits.v_max;
+                            v.clamp(-v_max, v_max)
+                        }
+                        Some(SelfTestStep::Done(report)) => {
+                            let from = self.self_test.take().map_or(0.0, |t| t.command());
+                            self.self_test_report = report;
+                            self.ramp_v = self.ramp_step.map(|_| from).filter(|v| *v != 0.0);
+                            self.ramp_next()
+                        }
+                        None => self.ramp_next(),
+                    };
                     self.core.set_applied(v);
                     out.extend(self.command(EcuMode::Safe, v));
                 } else {
+                    self.abort_self_test(); // SAFE left: the law takes over
                     let v = if action.apply { o.applied.v } else { 0.0 };
                     out.extend(self.command(action.mode, v));
                 }
@@ -470,6 +521,9 @@ impl EcuNode {
                 }
                 MissAction::None => {}
             }
+        }
+        if n > 0 || self.sup.state() != EcuMode::Safe {
+            self.abort_self_test(); // a lost frame, or SAFE left
         }
         if let Some(MissAction::Zero(mode)) = self.sup.check_timeout(now_us) {
             self.core.set_applied(0.0);

@@ -7,7 +7,9 @@
 //! [`EcuNode::next_due_us`] (a missed cycle, the SAFE deadline, a status frame) or at the next
 //! tick, whichever is first.
 
+use crate::config::EcuConfig;
 use crate::node::{EcuNode, Outgoing};
+use crate::self_test::{SelfTestParams, SelfTestReport};
 use can_protocol::{
     AppMessage, BusErrorReport, BusState, CanFrame, Command, EcuLatency, EcuMode, RxFrame,
 };
@@ -34,6 +36,8 @@ pub struct EcuLive {
     /// timeout, sensor invalid, non-finite, overrun, transmit overflow, saturated, rate
     /// limited, degraded.
     pub data: diag::LiveData,
+    /// The actuator self-test's state.
+    pub self_test: SelfTestReport,
 }
 
 /// One sample of the measurements of `dbc/calibration.toml`, taken in the control thread
@@ -48,24 +52,123 @@ pub struct XcpSample {
     pub values: [f64; xcp::description::MAX_MEASUREMENTS],
 }
 
-/// A configuration the validator accepted, for the control thread to take between cycles.
-#[derive(Debug, Clone, Copy)]
-pub struct RetuneRequest {
-    /// Echoed in the answer.
-    pub seq: u32,
-    /// The configuration (only its on-line tunable fields are applied).
-    pub cfg: crate::config::EcuConfig,
-    /// A value that may change only in SAFE differs from the running one.
-    pub needs_safe: bool,
+/// What another thread asks of the control thread, taken between two cycles.
+// The ring's slots are sized once for the largest request; boxing the configuration would
+// make the control thread free it.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum ControlRequest {
+    /// A configuration the validator accepted (only its on-line tunable fields are applied);
+    /// `needs_safe`: a value that may change only in SAFE differs from the running one.
+    Retune {
+        /// The configuration.
+        cfg: EcuConfig,
+        /// Refused unless SAFE.
+        needs_safe: bool,
+    },
+    /// Replace the node by this fresh one (0x11 ECUReset), only in INIT or SAFE. It was built
+    /// by the requesting thread, and the node it replaces goes back in the answer, so the
+    /// control thread neither allocates nor frees.
+    Reset(Box<EcuNode>),
+    /// Start the actuator self-test (only in SAFE with the force at zero).
+    SelfTestStart(SelfTestParams),
+    /// Stop it (refused when none runs).
+    SelfTestStop,
 }
 
-/// The control thread's answer to a [`RetuneRequest`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RetuneAck {
+/// A [`ControlRequest`] with its sequence number.
+#[derive(Debug)]
+pub struct ControlMessage {
+    /// Echoed in the answer.
+    pub seq: u32,
+    /// The request.
+    pub request: ControlRequest,
+}
+
+/// The control thread's answer to a [`ControlMessage`].
+#[derive(Debug)]
+pub struct ControlAck {
     /// The request's `seq`.
     pub seq: u32,
-    /// Applied (false: refused, the supervisor is not SAFE).
+    /// Done (false: refused in this state).
     pub applied: bool,
+    /// A reset's node to free: the replaced one, or the refused new one.
+    pub node: Option<Box<EcuNode>>,
+}
+
+/// The control thread's end of the request link (wait-free `rtrb` rings, allocated at
+/// construction).
+#[derive(Debug)]
+pub struct ControlLink {
+    requests: rtrb::Consumer<ControlMessage>,
+    acks: rtrb::Producer<ControlAck>,
+}
+
+/// The requesting end (one at a time: [`crate::authority::CalibrationAuthority`] owns it).
+#[derive(Debug)]
+pub struct ControlRemote {
+    requests: rtrb::Producer<ControlMessage>,
+    acks: rtrb::Consumer<ControlAck>,
+    seq: u32,
+}
+
+/// How long a request waits for the control thread's answer (a live loop answers within a
+/// period; a hung one is the watchdog's).
+const CONTROL_WAIT: std::time::Duration = std::time::Duration::from_millis(200);
+
+/// The control loop did not answer in time (or its ring was full).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NotAnswered;
+
+impl ControlLink {
+    /// Both ends.
+    pub fn new() -> (Self, ControlRemote) {
+        let (requests_tx, requests) = rtrb::RingBuffer::new(4);
+        let (acks, acks_rx) = rtrb::RingBuffer::new(4);
+        (
+            Self { requests, acks },
+            ControlRemote {
+                requests: requests_tx,
+                acks: acks_rx,
+                seq: 0,
+            },
+        )
+    }
+}
+
+impl ControlRemote {
+    /// Queues `request` without waiting; returns its sequence number (answers to earlier
+    /// requests still waiting are dropped here, in this thread).
+    pub fn send(&mut self, request: ControlRequest) -> Result<u32, NotAnswered> {
+        self.seq = self.seq.wrapping_add(1);
+        while self.acks.pop().is_ok() {}
+        self.requests
+            .push(ControlMessage {
+                seq: self.seq,
+                request,
+            })
+            .map_err(|_| NotAnswered)?;
+        Ok(self.seq)
+    }
+
+    /// An answer, if one has come.
+    pub fn try_ack(&mut self) -> Option<ControlAck> {
+        self.acks.pop().ok()
+    }
+
+    /// Sends `request` and waits for its answer.
+    pub fn request(&mut self, request: ControlRequest) -> Result<ControlAck, NotAnswered> {
+        let seq = self.send(request)?;
+        let until = std::time::Instant::now() + CONTROL_WAIT;
+        while std::time::Instant::now() < until {
+            match self.try_ack() {
+                Some(a) if a.seq == seq => return Ok(a),
+                Some(_) => {}
+                None => std::thread::sleep(std::time::Duration::from_micros(200)),
+            }
+        }
+        Err(NotAnswered)
+    }
 }
 
 /// What the control thread samples for a measurement.
@@ -127,22 +230,12 @@ pub struct XcpLink {
     /// (event channel, CAN id of the message that fires it).
     events: Vec<(u16, u32)>,
     samples: rtrb::Producer<XcpSample>,
-    requests: rtrb::Consumer<RetuneRequest>,
-    acks: rtrb::Producer<RetuneAck>,
     cycles: u64,
     dropped: u64,
 }
 
-/// The XCP thread's ends of the link.
-#[derive(Debug)]
-pub struct XcpLinkRemote {
-    /// Samples from the control thread.
-    pub samples: rtrb::Consumer<XcpSample>,
-    /// Configurations to the control thread.
-    pub requests: rtrb::Producer<RetuneRequest>,
-    /// Its answers.
-    pub acks: rtrb::Consumer<RetuneAck>,
-}
+/// The XCP thread's end of the link: samples from the control thread.
+pub type XcpLinkRemote = rtrb::Consumer<XcpSample>;
 
 /// Samples the ring holds (0.25 s of 1 kHz events): the XCP thread drains it every poll.
 pub const XCP_SAMPLE_RING: usize = 256;
@@ -168,23 +261,15 @@ impl XcpLink {
             .map(|e| (e.channel, e.message.id))
             .collect();
         let (samples, samples_rx) = rtrb::RingBuffer::new(XCP_SAMPLE_RING);
-        let (requests_tx, requests) = rtrb::RingBuffer::new(4);
-        let (acks, acks_rx) = rtrb::RingBuffer::new(4);
         Ok((
             Self {
                 sources,
                 events,
                 samples,
-                requests,
-                acks,
                 cycles: 0,
                 dropped: 0,
             },
-            XcpLinkRemote {
-                samples: samples_rx,
-                requests: requests_tx,
-                acks: acks_rx,
-            },
+            samples_rx,
         ))
     }
 
@@ -211,6 +296,7 @@ pub struct EcuRt {
     next_live_us: u64,
     reaction_p99_us: f64,
     xcp: Option<XcpLink>,
+    control: Option<ControlLink>,
 }
 
 impl EcuRt {
@@ -229,6 +315,7 @@ impl EcuRt {
             next_live_us: start_us,
             reaction_p99_us: 0.0,
             xcp: None,
+            control: None,
         }
     }
 
@@ -247,9 +334,15 @@ impl EcuRt {
         self
     }
 
-    /// Samples the XCP measurements into `link` and takes its validated configurations.
+    /// Samples the XCP measurements into `link`.
     pub fn with_xcp(mut self, link: XcpLink) -> Self {
         self.xcp = Some(link);
+        self
+    }
+
+    /// Takes the requests of `link` (calibrations, resets, the self-test) between cycles.
+    pub fn with_control(mut self, link: ControlLink) -> Self {
+        self.control = Some(link);
         self
     }
 
@@ -258,21 +351,39 @@ impl EcuRt {
         self.xcp.as_ref()
     }
 
-    /// Takes the configurations the XCP thread validated, before the cycle runs (so a change
-    /// lands between two cycles).
-    fn take_retunes(&mut self) {
-        let Some(link) = self.xcp.as_mut() else {
+    /// Takes the other threads' requests before the cycle runs (so a change lands between two
+    /// cycles). Wait-free pops and pushes; nothing allocated or freed here.
+    fn take_requests(&mut self) {
+        let Some(link) = self.control.as_mut() else {
             return;
         };
-        while let Ok(req) = link.requests.pop() {
-            let applied = !req.needs_safe || self.node.mode() == EcuMode::Safe;
-            if applied {
-                self.node.retune(&req.cfg);
-            }
-            let _ = link.acks.push(RetuneAck {
-                seq: req.seq,
+        while let Ok(m) = link.requests.pop() {
+            let mode = self.node.mode();
+            let (applied, node) = match m.request {
+                ControlRequest::Retune { cfg, needs_safe } => {
+                    let ok = !needs_safe || mode == EcuMode::Safe;
+                    if ok {
+                        self.node.retune(&cfg);
+                    }
+                    (ok, None)
+                }
+                ControlRequest::Reset(mut fresh) => {
+                    let ok = matches!(mode, EcuMode::Safe | EcuMode::Init);
+                    if ok {
+                        std::mem::swap(&mut self.node, &mut *fresh); // `fresh` now the old one
+                        self.last_mode = self.node.mode();
+                    }
+                    (ok, Some(fresh))
+                }
+                ControlRequest::SelfTestStart(p) => (self.node.start_self_test(p), None),
+                ControlRequest::SelfTestStop => (self.node.stop_self_test(), None),
+            };
+            // 4 slots, one request at a time; were it full, a reset's node would be freed here.
+            let _ = link.acks.push(ControlAck {
+                seq: m.seq,
                 applied,
-            }); // 4 slots, one request at a time
+                node,
+            });
         }
     }
 
@@ -352,6 +463,7 @@ impl EcuRt {
                     reaction_p99_us: self.reaction_p99_us,
                     safe_reason: u8::from(self.node.supervisor().reason()),
                 },
+                self_test: self.node.self_test_report(),
             };
             if let Some(tx) = self.live_tx.as_mut() {
                 tx.write(live);
@@ -371,7 +483,7 @@ impl RtNode for EcuRt {
     type Status = EcuRtStatus;
 
     fn on_frame(&mut self, rx: &RxFrame, now_us: u64) -> Outgoing {
-        self.take_retunes();
+        self.take_requests();
         let out = self.node.on_frame_at(rx, now_us);
         self.track(out, now_us)
     }
@@ -393,7 +505,7 @@ impl RtNode for EcuRt {
                 std::thread::park();
             }
         }
-        self.take_retunes();
+        self.take_requests();
         let out = self.node.on_tick(now_us);
         if now_us >= self.next_tick_us {
             self.next_tick_us += self.period_us;

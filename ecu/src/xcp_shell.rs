@@ -6,11 +6,12 @@
 //! poll, encodes the measurement image and lets the slave send the DAQ packets. A DTO the
 //! socket refuses (its queue full) is counted, never waited for.
 //!
-//! Calibration: the slave's [`Calibrate`] is [`EcuCalibrator`]: the values set in a copy of
-//! the running configuration, the full validator run on it here (range, discrete-time
-//! stability), and only an accepted configuration sent to the control thread, which applies
-//! it between two cycles (or refuses a SAFE-only change while not SAFE) and answers; the XCP
-//! response waits for that answer.
+//! Calibration: the slave's [`Calibrate`] is [`EcuCalibrator`]: the values the tool changed
+//! go to the calibration authority ([`crate::authority`], shared with the diagnostics), which
+//! sets them in a copy of the running configuration, runs the full validator (range,
+//! discrete-time stability) and sends only an accepted configuration to the control thread;
+//! that applies it between two cycles (or refuses a SAFE-only change while not SAFE) and
+//! answers; the XCP response waits for that answer.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -19,17 +20,14 @@ use std::time::{Duration, Instant};
 use can_protocol::CanFrame;
 use can_transport::{BlockingRx, BlockingSocketCan, CanTx};
 use tracing::{info, warn};
-use xcp::{Calibrate, Description, Refusal, WritableWhile, XcpSlave};
+use xcp::{Calibrate, Description, Refusal, XcpSlave};
 
+use crate::authority::{AuthorityError, SharedAuthority};
 use crate::calibration::{tunable, Tunable};
-use crate::config::EcuConfig;
-use crate::rt::{RetuneRequest, XcpLinkRemote};
+use crate::rt::XcpLinkRemote;
 
 /// How long a poll waits for a command before the sample ring is drained again [ms].
 const POLL: Duration = Duration::from_millis(1);
-/// How long a calibration waits for the control thread's answer (a live loop answers within a
-/// period; a hung one is the watchdog's).
-const RETUNE_WAIT: Duration = Duration::from_millis(200);
 
 /// What the XCP thread counted, at exit.
 #[derive(Debug, Clone, Copy, Default)]
@@ -50,27 +48,28 @@ pub struct XcpReport {
 
 /// The ECU's side of calibration (see the module docs).
 pub struct EcuCalibrator {
-    chars: Vec<(&'static Tunable, WritableWhile)>,
-    running: EcuConfig,
-    remote: XcpLinkRemote,
-    seq: u32,
+    chars: Vec<&'static Tunable>,
+    authority: SharedAuthority,
+    /// The page as the XCP tool last set it: a value that differs from it is a change (the
+    /// others may have been changed meanwhile by another tool, and are left as they are).
+    page: Vec<f32>,
+    samples: XcpLinkRemote,
     applied: u64,
     refused: u64,
 }
 
 impl EcuCalibrator {
-    /// For `desc`'s characteristics (an error names a key that cannot change on line),
-    /// starting from `running`.
+    /// For `desc`'s characteristics (an error names a key that cannot change on line).
     pub fn new(
         desc: &Description,
-        running: EcuConfig,
-        remote: XcpLinkRemote,
+        authority: SharedAuthority,
+        samples: XcpLinkRemote,
     ) -> Result<Self, String> {
         let chars = desc
             .characteristics
             .iter()
             .map(|c| {
-                tunable(&c.key).map(|t| (t, c.writable)).ok_or_else(|| {
+                tunable(&c.key).ok_or_else(|| {
                     format!(
                         "dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line",
                         c.name, c.key
@@ -78,11 +77,17 @@ impl EcuCalibrator {
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let page = {
+            let a = authority
+                .lock()
+                .map_err(|_| "calibration authority poisoned")?;
+            chars.iter().map(|t| (t.get)(a.running()) as f32).collect()
+        };
         Ok(Self {
             chars,
-            running,
-            remote,
-            seq: 0,
+            authority,
+            page,
+            samples,
             applied: 0,
             refused: 0,
         })
@@ -90,77 +95,39 @@ impl EcuCalibrator {
 
     /// The running values as a calibration page (f32).
     pub fn page(&self) -> Vec<f32> {
-        self.chars
-            .iter()
-            .map(|(t, _)| (t.get)(&self.running) as f32)
-            .collect()
+        self.page.clone()
     }
 }
 
 impl Calibrate for EcuCalibrator {
     fn calibrate(&mut self, values: &[f32], apply: bool) -> Result<(), Refusal> {
-        let mut cfg = self.running;
-        let mut needs_safe = false;
-        for ((t, when), &v) in self.chars.iter().zip(values) {
-            if (t.get)(&cfg) as f32 == v {
-                continue; // unchanged: keep the running f64 value
-            }
-            (t.set)(&mut cfg, f64::from(v))
-                .map_err(|e| Refusal::Invalid(format!("{}: {e}", t.key)))?;
-            needs_safe |= *when == WritableWhile::Safe;
-        }
-        if let Err(e) = cfg.validate_as("XCP calibration") {
-            self.refused += 1;
-            warn!(error = %e, "calibration refused by the validator");
-            return Err(Refusal::Invalid(e.to_string()));
-        }
-        if !apply {
-            return Ok(());
-        }
-        self.seq = self.seq.wrapping_add(1);
-        let seq = self.seq;
-        while self.remote.acks.pop().is_ok() {} // answers to requests that timed out
-        if self
-            .remote
-            .requests
-            .push(RetuneRequest {
-                seq,
-                cfg,
-                needs_safe,
-            })
-            .is_err()
-        {
+        let changes: Vec<(&'static Tunable, f64)> = self
+            .chars
+            .iter()
+            .zip(values.iter().zip(&self.page))
+            .filter(|(_, (v, old))| v != old) // unchanged: keep the running f64 value
+            .map(|(t, (v, _))| (*t, f64::from(*v)))
+            .collect();
+        let Ok(mut authority) = self.authority.lock() else {
             return Err(Refusal::Busy);
-        }
-        let until = Instant::now() + RETUNE_WAIT;
-        while Instant::now() < until {
-            match self.remote.acks.pop() {
-                Ok(a) if a.seq == seq && a.applied => {
-                    let changed: Vec<String> = self
-                        .chars
-                        .iter()
-                        .filter(|(t, _)| (t.get)(&self.running) != (t.get)(&cfg))
-                        .map(|(t, _)| {
-                            format!("{} {} -> {}", t.key, (t.get)(&self.running), (t.get)(&cfg))
-                        })
-                        .collect();
-                    info!(changes = %changed.join(", "), "calibration applied");
-                    self.running = cfg;
+        };
+        match authority.set(&changes, apply, "XCP calibration") {
+            Ok(()) => {
+                if apply {
+                    self.page = values.to_vec();
                     self.applied += 1;
-                    return Ok(());
                 }
-                Ok(a) if a.seq == seq => {
-                    self.refused += 1;
-                    warn!(
-                        "calibration refused: a SAFE-only value while the supervisor is not SAFE"
-                    );
-                    return Err(Refusal::NotSafe);
-                }
-                _ => std::thread::sleep(Duration::from_micros(200)),
+                Ok(())
+            }
+            Err(e) => {
+                self.refused += 1;
+                Err(match e {
+                    AuthorityError::Invalid(m) => Refusal::Invalid(m),
+                    AuthorityError::WrongState => Refusal::NotSafe,
+                    AuthorityError::NotAnswered => Refusal::Busy,
+                })
             }
         }
-        warn!("calibration not answered by the control loop in time");
-        Err(Refusal::Busy)
     }
 }
 
@@ -169,8 +136,8 @@ impl Calibrate for EcuCalibrator {
 pub fn spawn(
     iface: &str,
     desc: Description,
-    running: EcuConfig,
-    remote: XcpLinkRemote,
+    authority: SharedAuthority,
+    samples: XcpLinkRemote,
     epoch: Instant,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<XcpReport>, String> {
@@ -178,7 +145,7 @@ pub fn spawn(
         .ok_or("xcp.master_id")?;
     let sock =
         BlockingSocketCan::open(iface, &[master], epoch).map_err(|e| format!("XCP off: {e}"))?;
-    let cal = EcuCalibrator::new(&desc, running, remote)?;
+    let cal = EcuCalibrator::new(&desc, authority, samples)?;
     let slave = XcpSlave::new(desc, &cal.page());
     std::thread::Builder::new()
         .name("xcp".into())
@@ -227,7 +194,7 @@ fn serve(
                 std::thread::sleep(POLL);
             }
         }
-        while let Ok(s) = cal.remote.samples.pop() {
+        while let Ok(s) = cal.samples.pop() {
             rep.samples += 1;
             desc.encode_measurements(&s.values[..desc.measurements.len()], &mut image);
             slave.set_measurements(&image);

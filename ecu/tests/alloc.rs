@@ -273,19 +273,16 @@ impl<F: FnMut(u64)> can_transport::CanTx for HookedBus<F> {
 }
 
 #[test]
-fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration() {
+fn control_thread_allocates_nothing_with_xcp_sampling_an_online_calibration_and_a_self_test() {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
     use std::sync::Arc;
     let cfg = EcuConfig::car();
     let stop = Arc::new(AtomicBool::new(false));
     let result = Arc::new(AtomicU64::new(u64::MAX));
     let desc = xcp::Description::shipped();
-    let (link, remote) = ecu::rt::XcpLink::new(&desc).unwrap();
-    let ecu::rt::XcpLinkRemote {
-        mut samples,
-        mut requests,
-        mut acks,
-    } = remote;
+    let (link, mut samples) = ecu::rt::XcpLink::new(&desc).unwrap();
+    let (control, mut remote) = ecu::rt::ControlLink::new();
+    let answers = Arc::new(AtomicU64::new(0));
     // A configuration the XCP thread validated (S 4, v_max 50), arriving at frame 5,000,
     // inside the counted window (frames 200 to 10,200).
     let mut tuned = cfg;
@@ -303,13 +300,38 @@ fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration(
             result: result.clone(),
             stop: stop.clone(),
         },
-        hook: move |k| {
-            if k == 5_000 {
-                let _ = requests.push(ecu::rt::RetuneRequest {
-                    seq: 7,
-                    cfg: tuned,
-                    needs_safe: false,
-                });
+        hook: {
+            let answers = answers.clone();
+            move |k| {
+                // The requesting thread's part runs here between two frames; the answers are
+                // counted: 1 = the calibration applied, 2 = the self-test started (this fake
+                // sensor's acceleration does not fit its position: the monitor holds SAFE).
+                if k == 5_000 {
+                    let _ = remote.send(ecu::rt::ControlRequest::Retune {
+                        cfg: tuned,
+                        needs_safe: false,
+                    });
+                }
+                if k == 5_100 {
+                    let ok = remote
+                        .try_ack()
+                        .is_some_and(|a| a.applied && a.node.is_none());
+                    answers.fetch_add(u64::from(ok), Ordering::SeqCst);
+                    let p = ecu::self_test::SelfTestParams {
+                        command: 100.0,
+                        baseline_frames: 10,
+                        pulse_frames: 10,
+                        window: (2, 5),
+                        max_accel_mps2: 5.0,
+                        expected_step_mps2: 0.3,
+                        ratio_band: (0.5, 2.0),
+                    };
+                    let _ = remote.send(ecu::rt::ControlRequest::SelfTestStart(p));
+                }
+                if k == 5_200 {
+                    let started = remote.try_ack().is_some_and(|a| a.applied);
+                    answers.fetch_add(2 * u64::from(started), Ordering::SeqCst);
+                }
             }
         },
     };
@@ -338,7 +360,9 @@ fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration(
             }
         })
     };
-    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0).with_xcp(link);
+    let node = ecu::rt::EcuRt::new(EcuNode::new(&cfg), cfg.period_us, 0)
+        .with_xcp(link)
+        .with_control(control);
     let fin = run_control_thread(node, bus, cfg.period_us, stop);
     done.store(true, Ordering::SeqCst);
     let (n_samples, last_cycle, monotone) = drain.join().unwrap();
@@ -358,11 +382,15 @@ fn control_thread_allocates_nothing_with_xcp_sampling_and_an_online_calibration(
     );
     assert!(monotone && last_cycle > 0.0, "cycle counter {last_cycle}");
     assert_eq!(
-        acks.pop().ok(),
-        Some(ecu::rt::RetuneAck {
-            seq: 7,
-            applied: true
-        })
+        answers.load(Ordering::SeqCst),
+        3,
+        "the calibration applied and the self-test started"
+    );
+    let st = rt.node().self_test_report();
+    assert_eq!(
+        (st.run, st.status),
+        (1, ecu::self_test::SelfTestStatus::Failed),
+        "the self-test ran to its end (this fake actuator does not push): {st:?}"
     );
     assert_eq!(
         rt.node().core().limits.v_max,

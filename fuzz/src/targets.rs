@@ -521,12 +521,40 @@ pub fn seed_from_capture(text: &str, channel: &str) -> Vec<u8> {
 /// cycle; `dt_ms` the time since the previous request). Any
 /// response is a positive one (its service id + 0x40) or `[0x7F, sid, nrc]` with an NRC of
 /// ISO 14229-1; none is longer than an ISO-TP message (4095 bytes); a functional request never
-/// gets 0x11, 0x12, 0x31, 0x7E or 0x7F; the session is always a declared one.
+/// gets 0x11, 0x12, 0x31, 0x7E or 0x7F; the session is always a declared one. With a secret
+/// the input cannot know, security never unlocks: no sendKey, no write (0x2E) and no routine
+/// (0x31) is ever answered positively, and the application never sees a write or a routine.
 pub fn uds_server(data: &[u8]) {
-    use diag::{Description, Identification, LiveData, Reply, UdsServer};
+    use diag::{
+        Application, Description, Identification, LiveData, Refusal, Reply, Routine, RoutineOp,
+        RoutineReply, Security, UdsServer,
+    };
+    /// Counts what reaches it; accepts everything.
+    struct Counting(u32);
+    impl Application for Counting {
+        fn read_value(&self, _key: &str) -> Option<f64> {
+            Some(1.0)
+        }
+        fn write_value(&mut self, _key: &str, _value: f64) -> Result<(), Refusal> {
+            self.0 += 1;
+            Ok(())
+        }
+        fn reset(&mut self) -> Result<(), Refusal> {
+            Ok(())
+        }
+        fn routine(&mut self, _r: &Routine, _op: RoutineOp) -> Result<RoutineReply, Refusal> {
+            self.0 += 1;
+            Ok(RoutineReply::Running)
+        }
+        fn fill_seed(&mut self, seed: &mut [u8]) {
+            seed.fill(0xA5);
+        }
+    }
     static DESC: OnceLock<Description> = OnceLock::new();
     let desc = DESC.get_or_init(|| Description::shipped().expect("shipped description"));
-    let mut server = UdsServer::new(desc.clone(), Identification::default());
+    let mut server = UdsServer::new(desc.clone(), Identification::default())
+        .with_security(Some(b"not-in-the-input-0123".to_vec()), Security::new(desc));
+    let mut app = Counting(0);
     let live = LiveData {
         d1_hat: f64::NAN,
         sigma: -1e9,
@@ -550,7 +578,11 @@ pub fn uds_server(data: &[u8]) {
         if flags & 4 != 0 {
             server.memory_mut().start_cycle();
         }
-        if let Reply::Send(r) = server.handle(req, functional, now_us, &live) {
+        if let Reply::Send(r) = server.handle(req, functional, now_us, &live, &mut app) {
+            assert!(
+                !matches!(r[..], [0x6E, ..] | [0x71, ..] | [0x67, 0x02, ..]),
+                "{r:02x?} without the secret"
+            );
             assert!(
                 !r.is_empty() && r.len() <= 4095,
                 "response of {} bytes",
@@ -584,6 +616,7 @@ pub fn uds_server(data: &[u8]) {
             }
         }
         assert!(desc.sessions.iter().any(|s| s.id == server.session()));
+        assert_eq!(app.0, 0, "a write or a routine reached the application while locked");
     }
     // The memory's bytes always restore to the same memory (once per input: JSON is slow).
     let m = server.memory();
@@ -609,9 +642,10 @@ pub fn diag_description(data: &[u8]) {
             continue; // not in the default session
         }
         let [hi, lo] = did.id.to_be_bytes();
-        match server.handle(&[0x22, hi, lo], false, 0, &LiveData::default()) {
+        let mut app = diag::NoApplication;
+        match server.handle(&[0x22, hi, lo], false, 0, &LiveData::default(), &mut app) {
             Reply::Send(r) => assert_eq!(r.len(), 3 + did.length, "DID {:#06x}", did.id),
-            Reply::Nothing => panic!("no response to a declared DID"),
+            Reply::Nothing | Reply::Pending(_) => panic!("no response to a declared DID"),
         }
     }
 }

@@ -196,6 +196,8 @@ pub struct PlantNode {
     state: PlantState,
     period_invalid: bool,
     period_saturated: bool,
+    stillness: crate::road::Stillness,
+    stationary: bool,
     period_deadline_miss: bool,
     spoof: SecondSenderDetector,
     estop: bool,
@@ -222,6 +224,8 @@ impl PlantNode {
             state: PlantState::Init,
             period_invalid: false,
             period_saturated: false,
+            stillness: crate::road::Stillness::default(),
+            stationary: false,
             period_deadline_miss: false,
             spoof: SecondSenderDetector::new(cfg.sender_check()),
             estop: false,
@@ -403,6 +407,7 @@ impl PlantNode {
         let dt = self.cfg.cycle_us as f64 * 1e-6;
         let out = self.sim.step(v, dt);
         self.period_saturated |= out.actuator_saturated;
+        self.stationary = self.stillness.on_sample(out.road.dz_mps, now_us);
         self.last_out = Some(out);
         self.cycles += 1;
         self.answered = false;
@@ -454,6 +459,7 @@ impl PlantNode {
             deadline_misses: (self.stats.deadline_misses % 256) as u8,
             flag_error_passive: self.bus.period_flags().error_passive,
             flag_bus_off: self.bus.period_flags().bus_off,
+            flag_stationary: self.stationary,
             error_frames: (self.bus.error_frames() % 256) as u8,
         }
     }

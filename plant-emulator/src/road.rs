@@ -45,6 +45,32 @@ pub struct RoadSample {
     pub dz_mps: f64,
 }
 
+/// Road velocity below which the road counts as still [m/s].
+pub const STILL_MPS: f64 = 1e-6;
+/// How long the road must be still before the plant reports itself stationary [us].
+pub const STILL_FOR_US: u64 = 1_000_000;
+
+/// Whether the road input has been still (|dz_r| < [`STILL_MPS`]) for [`STILL_FOR_US`]: the
+/// car stands, or rolls on a flat stretch, so only the actuator moves the body
+/// (PlantStatus.FlagStationary).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Stillness {
+    still_since_us: Option<u64>,
+}
+
+impl Stillness {
+    /// One road sample at `now_us`; returns whether the plant is stationary.
+    pub fn on_sample(&mut self, dz_mps: f64, now_us: u64) -> bool {
+        if dz_mps.abs() < STILL_MPS {
+            let since = *self.still_since_us.get_or_insert(now_us);
+            now_us.saturating_sub(since) >= STILL_FOR_US
+        } else {
+            self.still_since_us = None;
+            false
+        }
+    }
+}
+
 /// A road profile. `sample` may be called with times that go back by at most one integrator
 /// step (RK4 stages), otherwise with non-decreasing time.
 pub trait Road: Send {

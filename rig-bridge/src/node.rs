@@ -113,6 +113,8 @@ pub struct BridgeNode {
     servo: RoadServoLoop,
     actuator: Actuator,
     road: RoadPlay,
+    stillness: plant_emulator::road::Stillness,
+    stationary: bool,
     cmd_rx: Receiver<Command>,
     sensor_tx: Sender<SensorSample>,
     status_tx: Sender<PlantStatus>,
@@ -186,6 +188,8 @@ impl BridgeNode {
             servo: RoadServoLoop::new(&cal.road_servo),
             actuator,
             road,
+            stillness: plant_emulator::road::Stillness::default(),
+            stationary: false,
             cmd_rx: Receiver::new(),
             sensor_tx: Sender::new(),
             status_tx: Sender::new(),
@@ -359,10 +363,12 @@ impl BridgeNode {
 
     fn road_reference(&mut self, now_us: u64) -> Option<RoadSample> {
         let t = now_us.saturating_sub(self.start_us.unwrap_or(now_us)) as f64 * 1e-6;
-        match &mut self.road {
-            RoadPlay::Hold => Some(RoadSample::default()),
-            RoadPlay::Profile(r) => Some(r.sample(t)),
-        }
+        let sample = match &mut self.road {
+            RoadPlay::Hold => RoadSample::default(),
+            RoadPlay::Profile(r) => r.sample(t),
+        };
+        self.stationary = self.stillness.on_sample(sample.dz_mps, now_us);
+        Some(sample)
     }
 
     /// Step 3: drives for this cycle plus the status frames that are due.
@@ -483,6 +489,7 @@ impl BridgeNode {
             deadline_misses: (self.deadline_misses & 0xFF) as u8,
             flag_error_passive: self.bus.period_flags().error_passive,
             flag_bus_off: self.bus.period_flags().bus_off,
+            flag_stationary: self.stationary,
             error_frames: (self.bus.error_frames() % 256) as u8,
         }
     }
