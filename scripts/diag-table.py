@@ -43,19 +43,50 @@ lines = [
     "| `0x19` | ReadDTCInformation: 0x01 count by status mask, 0x02 DTCs by status mask, 0x04 snapshot record (0x01 first, 0x02 most recent, 0xFF both), 0x06 extended data (0x01 occurrences, 0x02 aging counter, 0x03 fault detection counter, 0xFF all), 0x0A supported DTCs | 0x12 other sub-functions, 0x13 length, 0x31 unknown DTC or record number |",
     "| `0x14` | ClearDiagnosticInformation, group 0xFFFFFF or one DTC | 0x13 length, 0x31 unknown group |",
     "| `0x85` | ControlDTCSetting on (0x01) / off (0x02); back on with the default session | 0x12 other sub-functions, 0x13 length, 0x7F in the default session |",
+    "| `0x27` | SecurityAccess: requestSeed (level), sendKey (level + 1); key = HMAC-SHA256(secret, seed) truncated | 0x12 unknown level, 0x13 length, 0x22 no key file, 0x24 key without seed, 0x35 wrong key, 0x36 last attempt (delay starts), 0x37 delay running, 0x7E/0x7F not in the session |",
+    "| `0x2E` | WriteDataByIdentifier of calibration DIDs, through the ECU's validator (range, discrete-time stability) | 0x13 length, 0x31 DID not writable in the session or value refused by the validator, 0x33 level locked, 0x22 a SAFE-only value while not SAFE |",
+    "| `0x11` | ECUReset hardReset (0x01): the control loop re-initialises (INIT), default session, security locked, new operation cycle | 0x12 other reset types, 0x13 length, 0x22 not INIT or SAFE |",
+    "| `0x31` | RoutineControl start (0x01), stop (0x02), results (0x03); results of a running routine get 0x78 until it ends | 0x12 other types, 0x13 length, 0x31 unknown routine or not in the session, 0x33 level locked, 0x22 conditions (see the routine), 0x24 stop or results before a start, 0x21 a request while one is pending |",
     "| any other | - | 0x11 serviceNotSupported |",
     "",
     "A functionally addressed request gets no 0x11, 0x12, 0x31, 0x7E or 0x7F (ISO 14229-1 7.5).",
     "",
+    "## Security levels",
+    "",
+    "| level (seed / key) | name | seed / key bytes | attempts | delay | sessions | what |",
+    "|---|---|---|---|---|---|---|",
+    *[f"| `{lv['level']:#04x}` / `{lv['level'] + 1:#04x}` | {lv['name']} | {lv['seed_length']} / {lv['key_length']} | "
+      f"{lv['max_attempts']} | {lv['delay_ms']} ms | {', '.join(lv['sessions'])} | {lv['description']} |"
+      for lv in d["security_level"]],
+    "",
+    "The key is the first `key_length` bytes of HMAC-SHA256(secret, seed); the secret is the ECU's",
+    "key file (`ecu --security-key FILE`, at least 16 bytes, never in the repository). The attempt",
+    "counter is persisted (`security.bin` in the state directory, with a CRC-32; a damaged file counts",
+    "as every attempt used), so a restart re-arms the delay. One attempt follows an expired delay.",
+    "",
     "## Data identifiers",
     "",
-    "| DID | name | type | scale | unit | sessions | what |",
-    "|---|---|---|---|---|---|---|",
+    "| DID | name | type | scale | unit | sessions | write (level) | what |",
+    "|---|---|---|---|---|---|---|---|",
 ]
 for x in d["did"]:
     typ = f"ascii[{x['length']}]" if x["type"] == "ascii" else x["type"]
+    write = f"`{x['key']}` ({x['write']})" if "write" in x else "-"
     lines.append(f"| `{x['id']:#06x}` | {x['name']} | {typ} | {x.get('scale', 1)} | {x.get('unit', '')} | "
-                 f"{', '.join(x['sessions'])} | {x['description']} |")
+                 f"{', '.join(x['sessions'])} | {write} | {x['description']} |")
+lines += [
+    "",
+    "## Routines",
+    "",
+    "| RID | name | sessions | level | parameters | what |",
+    "|---|---|---|---|---|---|",
+    *[f"| `{r['id']:#06x}` | {r['name']} | {', '.join(r['sessions'])} | {r.get('security', '-')} | "
+      + ", ".join(f"{k} = {v:g}" for k, v in r.get("parameters", {}).items()) + f" | {r['description']} |"
+      for r in d["routine"]],
+    "",
+    "Result record (0x03, and the stop's answer): status (0 never run, 1 running, 2 passed, 3 failed,",
+    "4 aborted), gain ratio (u16, 0.001), acceleration step (i16, 0.001 m/s^2).",
+]
 fm = d["fault_memory"]
 lines += [
     "",

@@ -36,6 +36,7 @@ IDS = DESC["isotp"]
 DIDS = {d["name"]: d for d in DESC["did"]}
 TIMEOUT_DTC = f'{next(d["code"] for d in DESC["dtc"] if d["name"] == "sensor_timeout"):06x}'
 PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
+SELF_TEST = next(r["id"] for r in DESC["routine"] if r["name"] == "actuator_self_test")
 OUT = ARTIFACTS / "diagnostics"
 
 
@@ -185,7 +186,15 @@ def test_s3_timeout_returns_to_default_session(client):
 # (request, expected response): each negative response a served service defines for its misuse.
 NEGATIVE = [
     ("unknown service", "99", "7f9911"),
-    ("routine control not served yet", "31010200", "7f3111"),
+    ("routine control in the default session", f"3101{SELF_TEST:04x}", "7f3131"),
+    ("routine control, too short", "3101", "7f3113"),
+    ("routine control, unknown control type", f"3105{SELF_TEST:04x}", "7f3112"),
+    ("security access in the default session", "2701", "7f277f"),
+    ("write data in the default session", f"2e{DIDS['cal_k1']['id']:04x}00000001", "7f2e31"),
+    ("write data, read-only identifier", f"2e{DIDS['ecu_mode']['id']:04x}03", "7f2e31"),
+    ("write data, no identifier", "2e", "7f2e13"),
+    ("ECU reset, unknown reset type", "1105", "7f1112"),
+    ("ECU reset, too long", "110100", "7f1113"),
     ("read DTC information without sub-function", "19", "7f1913"),
     ("read DTC information, unknown sub-function", "1903", "7f1912"),
     ("read DTC information by mask, no mask", "1902", "7f1913"),
