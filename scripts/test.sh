@@ -64,7 +64,8 @@ if [[ $NO_VM -eq 0 ]]; then
               tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip
               tests/python/vcan/test_fault_matrix.py tests/python/vcan/test_bus_errors.py
               tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop tests/python/vcan/test_watchdog.py
-              tests/python/vcan/test_xcp.py tests/python/vcan/test_mdf4_record.py)
+              tests/python/vcan/test_xcp.py tests/python/vcan/test_mdf4_record.py
+              tests/python/vcan/test_diag_services.py)
     if [[ "$WHERE" == vm ]]; then
         STEADY_NAME="vcan tier, steady-clock VM (fault matrix, real-time closed loop, watchdog, XCP, MDF4; in the background)"
         STEADY_LOG="$ROOT/tests/artifacts/steady-tier.log"

@@ -331,7 +331,7 @@ pub fn spawn(
             .and_then(|r| SelfTestParams::new(&r.parameters, &running))
     };
     if let Err(e) = &self_test {
-        warn!("{e}: the self-test is refused");
+        warn!("{e}: the self-test is off");
     }
     let plant_id =
         can_protocol::frame::make_id(PlantStatus::SPEC.id, false).ok_or("PlantStatus id")?;
@@ -363,7 +363,7 @@ pub fn spawn(
         "diagnostics (UDS over ISO-TP) listening"
     );
     if links.security_key.is_none() {
-        warn!("no --security-key: security access (0x27), and with it calibration writes and the self-test, are refused");
+        warn!("no --security-key: security access (0x27) is off, so calibration writes and the self-test cannot be unlocked");
     }
     let security = load_security(&desc, state_dir.as_deref(), 0);
     std::thread::Builder::new()

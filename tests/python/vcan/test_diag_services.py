@@ -6,7 +6,8 @@ Security: the key is HMAC-SHA256(secret, seed) truncated to the level's key leng
 (dbc/diagnostics.toml); the secret is a key file made here for the test (never in the
 repository). The closed-loop tests run the plant emulator on vcan0 beside the ECU, on the flat
 road of scenarios/standstill-dead-zone.toml (the plant reports itself stationary after 1 s),
-in real time in the steady-clock VM and in lockstep elsewhere. The ECU's configuration keeps
+in real time in the steady-clock VM (scripts/test.sh runs this file there) and in lockstep
+elsewhere. The ECU's configuration keeps
 SAFE for 100,000 good frames once entered (supervisor.recover_good_frames), so a short stop
 of the plant (SIGSTOP: no sensor frame within T_safe) leaves the ECU SAFE with the plant
 running, which the self-test and the reset need.
@@ -132,6 +133,17 @@ class Ecu:
         return self.node.stop(signal.SIGTERM)
 
 
+def bring_up(c: Client):
+    """Waits for ACTIVE; an ECU that went SAFE before the plant's first frame (alone on the
+    bus it times out, and this configuration keeps SAFE) is reset (0x11, allowed in SAFE)."""
+    deadline = time.monotonic() + 30
+    while (mode := read(c, "ecu_mode")) != MODE["ACTIVE"]:
+        assert time.monotonic() < deadline, f"the ECU never reported ACTIVE (mode {mode})"
+        if mode == MODE["SAFE"]:
+            c.ecu_reset(ECUReset.ResetType.hardReset)
+        time.sleep(0.2)
+
+
 def plant(out: Path, scenario: str) -> Node:
     timing = "realtime" if STEADY_CLOCK else "lockstep"
     return Node("plant", [*fifo_prefix(max(1, RT_PRIO - 5) if RT_PRIO > 0 else 0), binary("plant-emulator"),
@@ -219,7 +231,8 @@ def test_security_access_wrong_keys_engage_the_delay_which_survives_a_restart(ou
             assert any(c.request_seed(LEVEL["level"]).service_data.seed), "a session change locks"
     finally:
         assert ecu.stop() == 0
-    record("diag_security_delay_s", LEVEL["delay_ms"] / 1000, "s")
+    record("diag_security_delay", {"delay_s": LEVEL["delay_ms"] / 1000, "codes": [hex(c) for c in codes],
+                                   "after_restart": "0x37"})
 
 
 def test_calibration_writes_self_test_and_reset_in_the_closed_loop(out):
@@ -236,7 +249,7 @@ def test_calibration_writes_self_test_and_reset_in_the_closed_loop(out):
     rid = SELF_TEST["id"]
     try:
         with client(secret) as c:
-            wait_mode(c, "ACTIVE")
+            bring_up(c)
             c.change_session(3)
             k1 = DIDS["cal_k1"]["id"]
             hold = DIDS["cal_max_hold_cycles"]["id"]
@@ -263,13 +276,13 @@ def test_calibration_writes_self_test_and_reset_in_the_closed_loop(out):
             status, ratio, step = rec[0], struct.unpack(">H", rec[1:3])[0] / 1000, struct.unpack(">h", rec[3:5])[0] / 1000
             (out / "self-test.txt").write_text(f"status {status} gain ratio {ratio} accel step {step} m/s^2\n")
             assert status == PASSED, f"self-test: status {status}, gain ratio {ratio}, step {step} m/s^2"
-            record("self_test_gain_ratio", ratio, "1")
-            record("self_test_accel_step", step, "m/s^2")
-            record("self_test_results_wait_s", took, "s")
+            record("diag_self_test", {"gain_ratio": ratio, "accel_step_mps2": step, "results_wait_s": took,
+                                      "steady_clock": STEADY_CLOCK})
             assert nrc(c.stop_routine, rid) == 0x24, "stop after the end"
+            t0 = time.monotonic()
             c.ecu_reset(ECUReset.ResetType.hardReset)
-            t_init = wait_mode(c, "ACTIVE", 30)
-            record("reset_to_active_s", t_init, "s")
+            wait_mode(c, "ACTIVE", 30)
+            record("diag_reset_to_active_s", time.monotonic() - t0)
             assert nrc(c.write_data_by_identifier, k1, 20.0) == 0x31, "the reset ended the extended session"
             c.change_session(3)
             c.unlock_security_access(LEVEL["level"])
@@ -292,7 +305,7 @@ def test_self_test_is_refused_on_a_moving_road_and_stopped_on_request(out):
         p = plant(out, scenario)
         try:
             with client(secret) as c:
-                wait_mode(c, "ACTIVE")
+                bring_up(c)
                 c.change_session(3)
                 c.unlock_security_access(LEVEL["level"])
                 make_safe(p, c)
