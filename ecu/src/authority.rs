@@ -41,6 +41,9 @@ pub struct CalibrationAuthority {
     /// list may change only in SAFE).
     rules: Vec<(&'static str, WritableWhile)>,
     remote: ControlRemote,
+    /// Incremented with every applied change (a tool's view of the values is stale when its
+    /// generation is older).
+    generation: u64,
 }
 
 /// The shared handle.
@@ -70,12 +73,18 @@ impl CalibrationAuthority {
             running,
             rules,
             remote,
+            generation: 0,
         })))
     }
 
     /// The running configuration.
     pub fn running(&self) -> &EcuConfig {
         &self.running
+    }
+
+    /// Changes applied since start.
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// Sets `changes` in a copy of the running configuration and validates it; with `apply`,
@@ -125,6 +134,7 @@ impl CalibrationAuthority {
             .collect();
         info!(origin, changes = %changed.join(", "), "calibration applied");
         self.running = cfg;
+        self.generation += 1;
         Ok(())
     }
 

@@ -53,6 +53,8 @@ pub struct EcuCalibrator {
     /// The page as the XCP tool last set it: a value that differs from it is a change (the
     /// others may have been changed meanwhile by another tool, and are left as they are).
     page: Vec<f32>,
+    /// The authority's generation `page` reflects.
+    generation: u64,
     samples: XcpLinkRemote,
     applied: u64,
     refused: u64,
@@ -87,6 +89,7 @@ impl EcuCalibrator {
             chars,
             authority,
             page,
+            generation: 0,
             samples,
             applied: 0,
             refused: 0,
@@ -96,6 +99,21 @@ impl EcuCalibrator {
     /// The running values as a calibration page (f32).
     pub fn page(&self) -> Vec<f32> {
         self.page.clone()
+    }
+
+    /// The running values, if another tool changed them since the last call.
+    fn take_external_change(&mut self) -> Option<Vec<f32>> {
+        let a = self.authority.lock().ok()?;
+        if a.generation() == self.generation {
+            return None;
+        }
+        self.generation = a.generation();
+        self.page = self
+            .chars
+            .iter()
+            .map(|t| (t.get)(a.running()) as f32)
+            .collect();
+        Some(self.page.clone())
     }
 }
 
@@ -193,6 +211,9 @@ fn serve(
                 warn!(error = %e, "XCP socket");
                 std::thread::sleep(POLL);
             }
+        }
+        if let Some(values) = cal.take_external_change() {
+            slave.set_working_values(&values); // a diagnostic write: uploads show it
         }
         while let Ok(s) = cal.samples.pop() {
             rep.samples += 1;

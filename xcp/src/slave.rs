@@ -221,6 +221,16 @@ impl XcpSlave {
             .collect()
     }
 
+    /// Sets the working page to `values` (one per characteristic, in order): the running
+    /// values changed through another tool (a diagnostic write), so an upload shows them.
+    pub fn set_working_values(&mut self, values: &[f32]) {
+        let page = &mut self.pages[usize::from(WORKING_PAGE)];
+        for (c, v) in self.desc.characteristics.iter().zip(values) {
+            let at = (c.address - self.desc.memory.calibration_base) as usize;
+            page[at..at + 4].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+
     /// The page the ECU runs with.
     pub fn ecu_page(&self) -> u8 {
         self.ecu_page
@@ -1002,6 +1012,14 @@ mod tests {
             [PID_ERR, 0x22]
         );
         assert_eq!(s.page_values(0)[0], 1.0);
+        let mut other = s.clone();
+        let mut vals = other.page_values(0);
+        vals[0] = 3.25;
+        other.set_working_values(&vals);
+        assert_eq!(
+            (other.page_values(0)[0], other.page_values(1)[0]),
+            (3.25, 1.0)
+        );
         assert!(e.applied.is_empty());
         let v = 7.5f32.to_le_bytes();
         assert_eq!(
