@@ -123,7 +123,8 @@ def test_custom_frames_take_enumeration_labels_and_check_ranges(tmp_path):
 
 def test_every_expectation_kind_is_accepted(tmp_path):
     extra = {"state": 'state = "SAFE"\nwithin_ms = 6\n', "metric": 'name = "detection_ms"\nmax = 10\n',
-             "plant_flag": 'flag = "FlagSpoofDetected"\n', "safety_reason": 'reason = "SECOND_SENDER"\n'}
+             "plant_flag": 'flag = "FlagSpoofDetected"\n', "safety_reason": 'reason = "SECOND_SENDER"\n',
+             "dtc": 'dtc = "sensor_timeout"\nstatus_set = ["confirmedDTC"]\n'}
     body = '[[fault]]\nat_s = 0\nkind = "drop"\n' + "".join(
         f'\n[[expect]]\nkind = "{k}"\n{extra.get(k, "")}' for k in EXPECT_KINDS)
     assert [e.kind for e in load(_file(tmp_path, body)).expects] == list(EXPECT_KINDS)

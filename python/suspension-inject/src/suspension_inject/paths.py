@@ -3,7 +3,8 @@
 The DBC: $SUSPENSION_INJECT_DBC (the CLI's --dbc sets it), else dbc/suspension.dbc of the
 repository this package or the working directory is in, else the copy shipped in the package
 (data/suspension.dbc, a symlink to dbc/suspension.dbc in the source tree; a wheel holds its
-content). Binaries: $SUSPENSION_INJECT_BIN_DIR (--bin-dir), else the repository's
+content). The diagnostic description: dbc/diagnostics.toml of that repository, else the
+packaged copy (data/diagnostics.toml, likewise). Binaries: $SUSPENSION_INJECT_BIN_DIR (--bin-dir), else the repository's
 target/{release,debug} ($CARGO_TARGET_DIR honoured), else PATH."""
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def find_repo() -> Path | None:
 
 REPO_ROOT = find_repo()
 PACKAGED_DBC = Path(__file__).resolve().parent / "data" / "suspension.dbc"
+PACKAGED_DIAGNOSTICS = Path(__file__).resolve().parent / "data" / "diagnostics.toml"
 
 
 def dbc_path() -> Path:
@@ -41,6 +43,12 @@ def dbc_path() -> Path:
     if REPO_ROOT is not None:
         return REPO_ROOT / "dbc" / "suspension.dbc"
     return PACKAGED_DBC
+
+
+def diagnostics_path() -> Path:
+    if REPO_ROOT is not None:
+        return REPO_ROOT / "dbc" / "diagnostics.toml"
+    return PACKAGED_DIAGNOSTICS
 
 
 def binary(name: str) -> Path | None:

@@ -121,7 +121,9 @@ def write(res: RunResult, plots: bool = True) -> Path:
     lines += ["", "## Files", ""]
     for name, what in (("candump.log", "the capture of both interfaces (candump -L)"), ("ecu.log", "the ECU's output"),
                        ("plant.log", "the plant's output"), ("events.json", "what the run did, with wall-clock times"),
-                       ("result.json", "this report as data"), ("plant-trace.csv", "the plant's per-cycle trace")):
+                       ("result.json", "this report as data"), ("plant-trace.csv", "the plant's per-cycle trace"),
+                       ("dtc.json", "the fault memory as read over UDS: at the start, after the faults, after 0x14"),
+                       ("fault-memory.bin", "the ECU's persisted fault memory at its last stop")):
         if (d / name).exists():
             lines.append(f"- [`{name}`]({name}): {what}")
     path = d / "report.md"

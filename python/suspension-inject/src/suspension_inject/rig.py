@@ -229,6 +229,7 @@ class Rig:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.timing = timing or os.environ.get("CANTEST_TIMING", "realtime" if STEADY_CLOCK else "lockstep")
         self.ecu: Node | None = None
+        self.state_dir: Path | None = None  # the ECU's --state-dir (its fault memory)
         self.plant: Node | None = None
         self.exits: dict[str, list[int]] = {"ecu": [], "plant": []}
         self.frames: list[Frame] = []
@@ -269,6 +270,11 @@ class Rig:
         subprocess.run(["cangw", "-F"], capture_output=True)
         self.frames = self.capture.stop()
         (self.dir / "events.json").write_text(json.dumps(self.events, indent=0))
+        if self.state_dir is not None:
+            for f in self.state_dir.glob("fault-memory.bin*"):
+                shutil.copy(f, self.dir / f.name)
+            shutil.rmtree(self.state_dir, ignore_errors=True)
+            self.state_dir = None
         # the trace of the last plant process (a restarted plant's trace starts again at t = 0)
         for i, tmp in enumerate(self._trace_tmp):
             if tmp.exists():
@@ -300,7 +306,12 @@ class Rig:
             config = self.ecu_config_base
         else:
             config = ecu_config(self.dir, self.ecu_config_base)
-        self.ecu = Node("ecu", [exe, "--can", self.ecu_if, "--config", config], self.dir / "ecu.log")
+        if self.state_dir is None:
+            # one per run, kept across ECU restarts; local (tmpfs in the VM): an fsync on the
+            # VM's 9p artifact share stalls the guest. Its memory is copied out at the end.
+            self.state_dir = Path(tempfile.mkdtemp(prefix="ecu-state-"))
+        self.ecu = Node("ecu", [exe, "--can", self.ecu_if, "--config", config, "--state-dir", self.state_dir],
+                        self.dir / "ecu.log")
         self.event("ecu started")
 
     def start(self):

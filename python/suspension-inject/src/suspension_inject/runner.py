@@ -17,12 +17,12 @@ import subprocess
 import time
 from pathlib import Path
 
-from . import criteria, rawcan
+from . import criteria, dtc, rawcan
 from .capture import read_log
 from .dbc import DB, e2e_spec, message
 from .paths import binary
 from .rig import COMMAND, ECU_STATE, ECU_MODE, PLANT_STATE, RT_PRIO, SENSOR, Analysis, Rig, fifo_prefix
-from .scenario import Expect, Fault, Scenario
+from .scenario import DTC_KINDS, Expect, Fault, Scenario
 
 SPLICE_OPS = ("drop", "drop_for", "drop_random", "corrupt", "counter_stuck", "counter_jump", "dlc", "set_signal",
               "delay")
@@ -65,6 +65,7 @@ class RunResult:
     error: str | None
     rig: Rig | None = None
     analysis: Analysis | None = None
+    memory: dtc.MemoryRead | None = None  # the fault memory, when an expectation reads it
 
     @property
     def passed(self) -> bool:
@@ -87,6 +88,12 @@ def preflight(sc: Scenario, ecu_can: str, plant_can: str):
     for b in need:
         if binary(b) is None:
             raise SetupError(f"binary {b} not found (cargo build --release --workspace --bins; or --bin-dir DIR)")
+    if any(e.kind in DTC_KINDS for e in sc.expects):
+        try:
+            import isotp  # noqa: F401
+            import udsoncan  # noqa: F401
+        except ImportError as e:
+            raise SetupError(f"a DTC expectation reads the ECU over UDS: {e} (pip install udsoncan can-isotp)") from None
     import shutil
 
     tools = ["candump", "cangw"] + (["tc"] if any(f.kind == "delay" for f in sc.faults) else [])
@@ -258,7 +265,9 @@ ISSUE6 = {"no_command_from_bad_frame": "bad_commands", "safe_when_data_stops": "
 ISSUE18 = {"safety_reason": "reason", "no_command_from_foreign_frame": "foreign_commands"}
 
 
-def evaluate(sc: Scenario, rig: Rig, an: Analysis, runs: list[FaultRun], t_zero: float) -> tuple[list[Outcome], dict]:
+def evaluate(sc: Scenario, rig: Rig, an: Analysis, runs: list[FaultRun], t_zero: float,
+             memory: dtc.MemoryRead | None = None) -> tuple[list[Outcome], dict]:
+    """The outcome of each expectation; `memory` is what the run read of the fault memory."""
     outcomes, row, cache6, cache18 = [], {}, {}, {}
 
     def issue6(e: Expect):
@@ -292,7 +301,10 @@ def evaluate(sc: Scenario, rig: Rig, an: Analysis, runs: list[FaultRun], t_zero:
 
     for e in sc.expects:
         t0, t1, chosen = _window(runs, e, t_zero)
-        if e.kind in ISSUE6:
+        if e.kind in DTC_KINDS:
+            ok, measured, problem = dtc.judge(e.kind, e.params, memory or dtc.MemoryRead())
+            outcomes.append(Outcome(e, ok, measured, problem))
+        elif e.kind in ISSUE6:
             r6, checks = issue6(e)
             row.update(r6)
             c = checks[ISSUE6[e.kind]]
@@ -405,6 +417,10 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
     runs: list[FaultRun] = []
     error = None
     t_zero = time.time()
+    reads_memory = any(e.kind in DTC_KINDS for e in sc.expects)
+    memory = dtc.MemoryRead() if reads_memory else None
+    # the snapshots of the DTCs an expectation checks
+    codes = sorted({dtc.dtcs()[e.params["dtc"]] for e in sc.expects if e.kind == "dtc"})
     try:
         with rig:
             if "ecu" in sc.start:
@@ -414,6 +430,10 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
             rig.wait_plant("RUNNING", sc.start_timeout_s)
             rig.wait_ecu("ACTIVE", sc.start_timeout_s)
             log(f"{sc.name}: plant RUNNING, ECU ACTIVE")
+            if memory is not None:
+                # what the start set (an ECU started before the plant times out) is not the faults'
+                dtc.clear_at_start(ecu_can, memory)
+                rig.event("fault memory read and cleared (0x19, 0x14)")
             time.sleep(sc.settle_s)
             t_zero = time.time()
             rig.event("timeline start")
@@ -427,6 +447,9 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
                 runs.append(_run_fault(rig, sc, f))
                 t_prev = runs[-1].t_end
             time.sleep(sc.after_s)
+            if memory is not None:
+                dtc.read_then_clear(ecu_can, codes, memory)
+                rig.event("fault memory read, cleared, read again (0x19, 0x14)")
     except (AssertionError, RunError, OSError, subprocess.SubprocessError, ValueError) as e:
         error = f"{type(e).__name__}: {e}" if not isinstance(e, (AssertionError, RunError)) else str(e)
     an = None
@@ -436,7 +459,7 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
         if error is None:
             try:
                 _windows(rig, an, runs)
-                outcomes, row = evaluate(sc, rig, an, runs, t_zero)
+                outcomes, row = evaluate(sc, rig, an, runs, t_zero, memory)
             except RunError as e:
                 error = str(e)
     elif error is None:
@@ -445,7 +468,9 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
     problems = [f"{o.expect.kind}: {o.problem}" for o in outcomes if not o.passed] + ([error] if error else [])
     row = {"fault": sc.name, **row, "passed": error is None and all(o.passed for o in outcomes),
            "note": "; ".join(notes + problems)}
-    return RunResult(sc, out_dir, runs, outcomes, row, error, rig, an)
+    if memory is not None:
+        (out_dir / "dtc.json").write_text(json.dumps(memory.to_json(), indent=1))
+    return RunResult(sc, out_dir, runs, outcomes, row, error, rig, an, memory)
 
 
 def result_json(res: RunResult) -> dict:
@@ -453,5 +478,6 @@ def result_json(res: RunResult) -> dict:
             "expectations": [{"expect": o.expect.label, "passed": o.passed, "measured": o.measured,
                               "problem": o.problem} for o in res.outcomes],
             "faults": [{"fault": r.fault.label, "kind": r.fault.kind, "t0": r.t0, "t1": r.t1, "note": r.note}
-                       for r in res.faults], "row": res.row}
+                       for r in res.faults], "row": res.row,
+            "fault_memory": res.memory.to_json() if res.memory is not None else None}
 

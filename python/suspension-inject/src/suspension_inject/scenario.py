@@ -33,7 +33,9 @@ FAULT_KINDS = {
 }
 EXPECT_KINDS = ("no_command_from_bad_frame", "safe_when_data_stops", "detected", "recovered",
                 "plant_zero_force", "no_crash", "state", "metric", "plant_flag", "safety_reason",
-                "no_command_from_foreign_frame", "safe_latched")
+                "no_command_from_foreign_frame", "safe_latched", "dtc", "no_dtc")
+# Judged on the fault memory read over UDS after the run's last fault, not on a fault window.
+DTC_KINDS = ("dtc", "no_dtc")
 METRICS = ("bus_load", "answered_ratio", "detection_ms", "recovery_ms", "time_to_safe_ms", "rejected_frames",
            "true_rms_mps2", "reaction_p50_us", "reaction_p99_us", "max_bus_silence_ms", "affected_frames")
 
@@ -393,8 +395,59 @@ def _expect(t: _Table, index: int, n_faults: int, has_trace: bool) -> Expect:
         p["reason"] = t.str("reason", required=True, choices=tuple(_labels("EcuSafety", "SafetyReason")))
         flags = [n for n in _signal_names("EcuSafety") if n.startswith("Flag")]
         p["flags"] = t.list_of_str("flags", (), choices=tuple(flags))
+    elif kind in DTC_KINDS:
+        _dtc_expect(t, kind, fault, p)
     t.done()
     return Expect(index, kind, p, fault)
+
+
+def _dtc_expect(t: _Table, kind: str, fault, p: dict):
+    """A fault-memory expectation: DTC names from dbc/diagnostics.toml, status bits by their
+    ISO 14229-1 names, snapshot checks by snapshot DID name (dtc.py)."""
+    from . import dtc
+
+    if fault is not None:
+        t.fail("fault", fault, "absent: a DTC expectation judges the memory read after the run's last fault")
+    names = tuple(dtc.dtcs())
+    if kind == "no_dtc":
+        p["status"] = t.list_of_str("status", ("confirmedDTC",), choices=dtc.STATUS_BITS)
+        if not p["status"]:
+            t.fail("status", p["status"], "a non-empty list of status bits")
+        p["except"] = t.list_of_str("except", (), choices=names)
+        return
+    p["dtc"] = t.str("dtc", required=True, choices=names)
+    p["status_set"] = t.list_of_str("status_set", (), choices=dtc.STATUS_BITS)
+    p["status_clear"] = t.list_of_str("status_clear", (), choices=dtc.STATUS_BITS)
+    both = set(p["status_set"]) & set(p["status_clear"])
+    if both:
+        t.fail("status_clear", p["status_clear"], f"bits not also in status_set ({', '.join(sorted(both))})")
+    if not p["status_set"] and not p["status_clear"]:
+        t.fail("status_set", p["status_set"], "a non-empty list of status bits (or status_clear)")
+    dids = {d["name"]: d for d in dtc.snapshot_dids()}
+    p["snapshots"] = {}
+    for rec in dtc.SNAPSHOT_RECORDS:
+        snap = t.table(f"{rec}_snapshot")
+        if snap is None:
+            continue
+        checks = {}
+        for k, v in snap.data.items():
+            if k not in dids:
+                snap.fail(k, v, f"a snapshot DID of dbc/diagnostics.toml ({', '.join(dids)})")
+            labels = dtc.did_labels(k)
+            if isinstance(v, str) and labels:
+                checks[k] = labels[snap.str(k, choices=tuple(labels))]
+            elif isinstance(v, dict):
+                rng = snap.table(k)
+                checks[k] = {"min": rng.num("min"), "max": rng.num("max")}
+                if checks[k]["min"] is None and checks[k]["max"] is None:
+                    rng.fail("max", None, "given (min, max or both)")
+                rng.done()
+            else:
+                checks[k] = snap.num(k)
+        snap.done()
+        if not checks:
+            t.fail(f"{rec}_snapshot", snap.data, "a table of snapshot DIDs to check")
+        p["snapshots"][rec] = checks
 
 
 def load(path) -> Scenario:
