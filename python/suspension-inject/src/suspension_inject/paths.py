@@ -4,8 +4,9 @@ The DBC: $SUSPENSION_INJECT_DBC (the CLI's --dbc sets it), else dbc/suspension.d
 repository this package or the working directory is in, else the copy shipped in the package
 (data/suspension.dbc, a symlink to dbc/suspension.dbc in the source tree; a wheel holds its
 content). The diagnostic description: dbc/diagnostics.toml of that repository, else the
-packaged copy (data/diagnostics.toml, likewise). Binaries: $SUSPENSION_INJECT_BIN_DIR (--bin-dir), else the repository's
-target/{release,debug} ($CARGO_TARGET_DIR honoured), else PATH."""
+packaged copy (data/diagnostics.toml, likewise). Binaries: $SUSPENSION_INJECT_BIN_DIR
+(--bin-dir), else the repository's target/{release,debug} ($CARGO_TARGET_DIR honoured), else
+PATH."""
 
 from __future__ import annotations
 

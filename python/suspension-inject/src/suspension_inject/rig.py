@@ -3,7 +3,8 @@
 Topology (every fault test): the plant on vcan1, the ECU on vcan0, can-gw forwarding between
 them (the sensor route owned by suspension_inject.splice, which applies per-frame faults), a candump -L
 capture of both interfaces kept as the test's artifact. Extra frames (spoofs, floods) are
-injected with raw sockets.
+injected with raw sockets. The ECU gets a --state-dir of the run's own (its fault memory,
+kept across the run's ECU restarts; fault-memory.bin copied to the artifact at the end).
 
     with Rig(artifact_dir) as rig:
         rig.start()

@@ -433,7 +433,7 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
             if memory is not None:
                 # what the start set (an ECU started before the plant times out) is not the faults'
                 dtc.clear_at_start(ecu_can, memory)
-                rig.event("fault memory read and cleared (0x19, 0x14)")
+                rig.event("uds: DTC statuses read, memory cleared (0x19 0x02, 0x14)")
             time.sleep(sc.settle_s)
             t_zero = time.time()
             rig.event("timeline start")
@@ -449,7 +449,7 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
             time.sleep(sc.after_s)
             if memory is not None:
                 dtc.read_then_clear(ecu_can, codes, memory)
-                rig.event("fault memory read, cleared, read again (0x19, 0x14)")
+                rig.event("uds: DTCs read, memory cleared, read again (0x19 0x02/0x04, 0x14)")
     except (AssertionError, RunError, OSError, subprocess.SubprocessError, ValueError) as e:
         error = f"{type(e).__name__}: {e}" if not isinstance(e, (AssertionError, RunError)) else str(e)
     an = None
