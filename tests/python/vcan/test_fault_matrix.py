@@ -9,8 +9,10 @@ or stale sensor frame; SAFE within T_safe + one cycle when valid data stops; ACT
 3 s after the fault; the plant at zero force within its command timeout when commands stop; no
 crash; detection where the fault must be detected; and each row's own (the flood's bus load, the
 plant's spoof flag, issue 18's SAFE with its reason, no command from a forged or rewritten frame,
-the true RMS sprung acceleration not above passive's). T_safe, the cycle and the command
-timeout are the DBC's E2ETimeoutMs / GenMsgCycleTime.
+the true RMS sprung acceleration not above passive's), and issue 14's: the DTCs the ECU stored
+(read over UDS after the faults: code, status bits, snapshot, or none confirmed; then cleared
+and read empty). T_safe, the cycle and the command timeout are the DBC's E2ETimeoutMs /
+GenMsgCycleTime.
 
 Timing: CI runs this in the steady-clock VM (tests/vm/run.sh --steady-clock; scripts/test.sh),
 whose guest clock counts emulated instructions, so the host's stalls do not show in guest time:

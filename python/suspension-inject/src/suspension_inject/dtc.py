@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import time
 import tomllib
 from functools import lru_cache
 
@@ -88,6 +89,7 @@ class MemoryRead:
     snapshots_after_clear: dict[int, dict[int, dict]] = dataclasses.field(default_factory=dict)
     error: str | None = None  # the read or the clear failed: what and where
     done: bool = False  # read after the faults, cleared and read again
+    seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # each UDS step's time
 
     def to_json(self) -> dict:
         hexed = lambda m: {f"{c:06X} {dtc_name(c)}": bits(s) for c, s in m.items()} if m is not None else None  # noqa: E731
@@ -95,7 +97,7 @@ class MemoryRead:
                 "snapshots": {f"{c:06X}": r for c, r in self.snapshots.items()},
                 "after_clear": hexed(self.after_clear),
                 "snapshots_after_clear": {f"{c:06X}": r for c, r in self.snapshots_after_clear.items()},
-                "error": self.error, "done": self.done}
+                "error": self.error, "done": self.done, "seconds": self.seconds}
 
 
 class Tester:
@@ -162,10 +164,12 @@ def _failure(e: Exception, what: str, iface: str) -> str:
 
 def clear_at_start(iface: str, read: MemoryRead):
     """The statuses before the timeline, then 0x14: the faults' DTCs are then all a run reads."""
+    t0 = time.monotonic()
     try:
         with Tester(iface) as t:
             read.at_start = t.statuses()
             t.clear()
+        read.seconds["at_start"] = round(time.monotonic() - t0, 3)
     except Exception as e:  # noqa: BLE001 (any failure of the tester is the expectation's verdict)
         read.error = _failure(e, "0x19/0x14 before the timeline", iface)
 
@@ -175,6 +179,7 @@ def read_then_clear(iface: str, codes: list[int], read: MemoryRead):
     if read.error:
         return
     step = "0x19 0x02"
+    t0 = time.monotonic()
     try:
         with Tester(iface) as t:
             read.statuses = t.statuses()
@@ -187,6 +192,7 @@ def read_then_clear(iface: str, codes: list[int], read: MemoryRead):
             step = "0x19 0x04 after 0x14"
             read.snapshots_after_clear = {c: t.snapshots(c) for c in codes}
         read.done = True
+        read.seconds["after_faults"] = round(time.monotonic() - t0, 3)
     except Exception as e:  # noqa: BLE001
         read.error = _failure(e, step, iface)
 
@@ -223,7 +229,9 @@ def judge(kind: str, p: dict, read: MemoryRead) -> tuple[bool, str, str]:
             measured.append(f"{rec_name} snapshot " + ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}"
                                                                 for k, v in rec.items()))
             for did, want in checks.items():
-                if not _value_ok(want, rec[did]):
+                if did not in rec:
+                    problems.append(f"{rec_name} snapshot without {did}")
+                elif not _value_ok(want, rec[did]):
                     problems.append(f"{rec_name} snapshot {did} = {rec[did]:g}, must be {_want(want)}")
         after = read.after_clear.get(code, 0)
         left = read.snapshots_after_clear.get(code, {})
