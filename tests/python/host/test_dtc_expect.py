@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-from suspension_inject import dtc
+from suspension_inject import dtc, runner
 from suspension_inject.paths import REPO_ROOT
 from suspension_inject.rig import ECU_STATE
 from suspension_inject.scenario import ScenarioError, load
@@ -139,6 +139,15 @@ def test_a_read_that_failed_or_never_happened_fails_every_dtc_expectation(tmp_pa
         assert dtc.judge(exp.kind, exp.params, failed) == (False, "no read", failed.error)
         ok, _m, problem = dtc.judge(exp.kind, exp.params, never)
         assert not ok and "not read" in problem
+
+
+def test_the_runner_judges_dtc_expectations_on_the_runs_memory_read(tmp_path):
+    sc = _load(tmp_path, TIMEOUT_EXPECT)
+    read = _read(FAILED_THEN_PASSED, {"ecu_mode": ECU_STATE["SAFE"], "good_frames": 9})
+    outcomes, _row = runner.evaluate(sc, None, None, [], 0.0, read)
+    assert [(o.expect.kind, o.passed) for o in outcomes] == [("dtc", True), ("no_dtc", True)]
+    outcomes, _row = runner.evaluate(sc, None, None, [], 0.0, None)
+    assert [o.passed for o in outcomes] == [False, False]
 
 
 def test_every_fault_matrix_row_reads_the_fault_memory():
