@@ -431,7 +431,8 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
             rig.wait_ecu("ACTIVE", sc.start_timeout_s)
             log(f"{sc.name}: plant RUNNING, ECU ACTIVE")
             if memory is not None:
-                # what the start set (an ECU started before the plant times out) is not the faults'
+                # the read after the faults then holds only what they set (an attached ECU's
+                # memory, or what a start set, is cleared)
                 dtc.clear_at_start(ecu_can, memory)
                 rig.event("uds: DTC statuses read, memory cleared (0x19 0x02, 0x14)")
             time.sleep(sc.settle_s)
