@@ -49,6 +49,24 @@ pub struct CalibrationAuthority {
 /// The shared handle.
 pub type SharedAuthority = Arc<Mutex<CalibrationAuthority>>;
 
+/// The tunable key and the rule of each of `desc`'s characteristics, in order (an error names
+/// a characteristic whose key cannot change on line).
+pub fn characteristic_tunables(
+    desc: &xcp::Description,
+) -> Result<Vec<(&'static Tunable, WritableWhile)>, String> {
+    desc.characteristics
+        .iter()
+        .map(|c| {
+            tunable(&c.key).map(|t| (t, c.writable)).ok_or_else(|| {
+                format!(
+                    "dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line",
+                    c.name, c.key
+                )
+            })
+        })
+        .collect()
+}
+
 impl CalibrationAuthority {
     /// Starting from `running`, with the rules of `desc`'s characteristics (an error names a
     /// characteristic whose key cannot change on line).
@@ -57,18 +75,10 @@ impl CalibrationAuthority {
         desc: &xcp::Description,
         remote: ControlRemote,
     ) -> Result<SharedAuthority, String> {
-        let rules = desc
-            .characteristics
-            .iter()
-            .map(|c| {
-                tunable(&c.key).map(|t| (t.key, c.writable)).ok_or_else(|| {
-                    format!(
-                        "dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line",
-                        c.name, c.key
-                    )
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let rules = characteristic_tunables(desc)?
+            .into_iter()
+            .map(|(t, w)| (t.key, w))
+            .collect();
         Ok(Arc::new(Mutex::new(Self {
             running,
             rules,

@@ -22,8 +22,8 @@ use can_transport::{BlockingRx, BlockingSocketCan, CanTx};
 use tracing::{info, warn};
 use xcp::{Calibrate, Description, Refusal, XcpSlave};
 
-use crate::authority::{AuthorityError, SharedAuthority};
-use crate::calibration::{tunable, Tunable};
+use crate::authority::{characteristic_tunables, AuthorityError, SharedAuthority};
+use crate::calibration::Tunable;
 use crate::rt::XcpLinkRemote;
 
 /// How long a poll waits for a command before the sample ring is drained again [ms].
@@ -67,18 +67,10 @@ impl EcuCalibrator {
         authority: SharedAuthority,
         samples: XcpLinkRemote,
     ) -> Result<Self, String> {
-        let chars = desc
-            .characteristics
-            .iter()
-            .map(|c| {
-                tunable(&c.key).ok_or_else(|| {
-                    format!(
-                        "dbc/calibration.toml: characteristic `{}`: key `{}` cannot change on line",
-                        c.name, c.key
-                    )
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let chars: Vec<&'static Tunable> = characteristic_tunables(desc)?
+            .into_iter()
+            .map(|(t, _)| t)
+            .collect();
         let page = {
             let a = authority
                 .lock()

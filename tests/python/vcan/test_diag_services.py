@@ -19,7 +19,6 @@ import hashlib
 import hmac
 import os
 import re
-import shutil
 import signal
 import struct
 import tempfile
@@ -30,7 +29,7 @@ from pathlib import Path
 import pytest
 
 from canlib.measure import record
-from canlib.paths import ARTIFACTS
+from canlib.paths import ARTIFACTS, artifact_dir_with_state
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, Node, ecu_config, fifo_prefix
@@ -174,13 +173,8 @@ def out(request):
     key file (random, made for this test)."""
     if binary("ecu") is None or binary("plant-emulator") is None:
         pytest.skip("target/*/ecu and plant-emulator not built")
-    d = OUT / request.node.name
-    shutil.rmtree(d, ignore_errors=True)
-    d.mkdir(parents=True)
-    local = Path(tempfile.mkdtemp(prefix="ecu-state-"))
-    (d / "state").symlink_to(local)
-    yield d
-    shutil.rmtree(local, ignore_errors=True)
+    with artifact_dir_with_state(OUT, request.node.name) as d:
+        yield d
 
 
 def secret_file(out: Path) -> tuple[Path, bytes]:

@@ -11,18 +11,15 @@ and stops, and the ECU, left without sensor frames, goes SAFE on the timeout aga
 from __future__ import annotations
 
 import random
-import shutil
 import signal
-import tempfile
 import struct
 import time
 import tomllib
-from pathlib import Path
 
 import pytest
 
 from canlib.measure import scenario_for
-from canlib.paths import ARTIFACTS
+from canlib.paths import ARTIFACTS, artifact_dir_with_state
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, RT_PRIO, Node, ecu_config, fifo_prefix
@@ -109,13 +106,8 @@ def out(request):
     an fsync on the VM's 9p artifact share is a round trip through qemu that stalls the guest."""
     if binary("ecu") is None or binary("plant-emulator") is None:
         pytest.skip("target/*/ecu and plant-emulator not built")
-    d = OUT / request.node.name
-    shutil.rmtree(d, ignore_errors=True)
-    d.mkdir(parents=True)
-    local = Path(tempfile.mkdtemp(prefix="ecu-state-"))
-    (d / "state").symlink_to(local)
-    yield d
-    shutil.rmtree(local, ignore_errors=True)
+    with artifact_dir_with_state(OUT, request.node.name) as d:
+        yield d
 
 
 def occurrences_of(c: Client, name: str) -> int:
