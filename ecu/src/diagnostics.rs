@@ -163,7 +163,9 @@ impl Application for EcuApplication<'_> {
             .authority
             .lock()
             .map_err(|_| Refusal::ConditionsNotCorrect)?;
-        a.reset().map_err(refusal)
+        a.reset().map_err(refusal)?;
+        *self.started_run = None; // the new node counts its runs from 0
+        Ok(())
     }
 
     fn routine(&mut self, routine: &Routine, op: RoutineOp) -> Result<RoutineReply, Refusal> {
@@ -188,7 +190,7 @@ impl Application for EcuApplication<'_> {
                     .lock()
                     .map_err(|_| Refusal::ConditionsNotCorrect)?;
                 a.start_self_test(*p).map_err(refusal)?;
-                *self.started_run = Some(report.run.max(self.started_run.unwrap_or(0)) + 1);
+                *self.started_run = Some(report.run + 1); // the node numbers its runs so
                 info!("actuator self-test started");
                 Ok(RoutineReply::Record(
                     SelfTestReport {

@@ -93,9 +93,10 @@ impl EcuCalibrator {
         self.page.clone()
     }
 
-    /// The running values, if another tool changed them since the last call.
+    /// The running values, if another tool changed them since the last call (never waits for
+    /// the lock: a busy authority is looked at again in the next poll).
     fn take_external_change(&mut self) -> Option<Vec<f32>> {
-        let a = self.authority.lock().ok()?;
+        let a = self.authority.try_lock().ok()?;
         if a.generation() == self.generation {
             return None;
         }
