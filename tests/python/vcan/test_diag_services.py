@@ -30,6 +30,7 @@ import pytest
 
 from canlib.measure import record
 from canlib.paths import ARTIFACTS, artifact_dir_with_state
+from canlib.uds import wait_until_serving
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, Node, ecu_config, fifo_prefix
@@ -117,16 +118,7 @@ class Ecu:
     def __init__(self, out: Path, config: Path, key: Path):
         self.node = Node("ecu", [binary("ecu"), "--can", ECU_IF, "--config", config, "--state-dir", out / "state",
                                  "--security-key", key], out / "ecu.log")
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                with client(b"") as c:
-                    c.tester_present()
-                return
-            except Exception:
-                if not self.node.alive() or time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+        wait_until_serving(self.node, lambda: client(b""))
 
     def stop(self) -> int:
         return self.node.stop(signal.SIGTERM)

@@ -20,6 +20,7 @@ import pytest
 
 from canlib.measure import scenario_for
 from canlib.paths import ARTIFACTS, artifact_dir_with_state
+from canlib.uds import wait_until_serving
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, RT_PRIO, Node, ecu_config, fifo_prefix
@@ -70,16 +71,7 @@ class Ecu:
         self.out, self.state = out, state
         self.node = Node("ecu", [binary("ecu"), "--can", ECU_IF, "--config", ecu_config(out),
                                  "--state-dir", state], out / "ecu.log")
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                with client() as c:
-                    c.tester_present()
-                return
-            except Exception:
-                if not self.node.alive() or time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+        wait_until_serving(self.node, client)
 
     def stop(self, sig=signal.SIGTERM) -> int:
         return self.node.stop(sig)
