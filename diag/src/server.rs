@@ -134,6 +134,20 @@ pub enum Reply {
     Pending(u8),
 }
 
+impl Reply {
+    /// The bytes to send, if any (`Pending`: the 0x78 responsePending).
+    pub fn into_bytes(self) -> Option<Vec<u8>> {
+        match self {
+            Reply::Send(r) => Some(r),
+            Reply::Pending(sid) => Some(negative(
+                sid,
+                UdsError::RequestCorrectlyReceivedResponsePending,
+            )),
+            Reply::Nothing => None,
+        }
+    }
+}
+
 /// A request answered with 0x78, to be completed.
 #[derive(Debug, Clone)]
 struct PendingRequest {
@@ -250,13 +264,13 @@ impl UdsServer {
 
     /// Completes a request answered with [`Reply::Pending`]: the final response when it is
     /// ready, another 0x78 before P2*server runs out, else nothing (call again).
-    pub fn poll(&mut self, now_us: u64, live: &LiveData, app: &mut dyn Application) -> Reply {
+    pub fn poll(&mut self, now_us: u64, app: &mut dyn Application) -> Reply {
         let Some(p) = self.pending.take() else {
             return Reply::Nothing;
         };
         self.last_request_us = now_us; // a pending request keeps the session alive
         let sid = p.request[0];
-        match self.routine_control(&p.request, live, app) {
+        match self.routine_control(&p.request, app) {
             Err(UdsError::RequestCorrectlyReceivedResponsePending) => {
                 let p2_star_us = u64::from(self.desc.timing.p2_star_server_ms) * 1000;
                 if now_us.saturating_sub(p.since_us) >= p2_star_us * 4 / 5 {
@@ -302,8 +316,8 @@ impl UdsServer {
             Ok(UdsCommand::ControlDTCSetting) => self.control_dtc_setting(req),
             Ok(UdsCommand::SecurityAccess) => self.security_access(req, now_us, app),
             Ok(UdsCommand::WriteDataByIdentifier) => self.write_data(req, app),
-            Ok(UdsCommand::ECUReset) => self.ecu_reset(req, live, app),
-            Ok(UdsCommand::RoutineControl) => self.routine_control(req, live, app),
+            Ok(UdsCommand::ECUReset) => self.ecu_reset(req, app),
+            Ok(UdsCommand::RoutineControl) => self.routine_control(req, app),
             _ => Err(UdsError::ServiceNotSupported),
         };
         match out {
@@ -641,12 +655,12 @@ impl UdsServer {
         Ok(Some(vec![0x6E, req[1], req[2]]))
     }
 
-    /// 0x11 hardReset (0x01), only in INIT or SAFE: `[0x11, 0x01]` -> `[0x51, 0x01]`. The
-    /// session returns to default, security locks, and a new operation cycle starts.
+    /// 0x11 hardReset (0x01): `[0x11, 0x01]` -> `[0x51, 0x01]` when the application resets
+    /// (the ECU only in INIT or SAFE, a rule of its control loop; else 0x22). The session
+    /// returns to default, security locks, and a new operation cycle starts.
     fn ecu_reset(
         &mut self,
         req: &[u8],
-        live: &LiveData,
         app: &mut dyn Application,
     ) -> Result<Option<Vec<u8>>, UdsError> {
         if req.len() != 2 {
@@ -655,11 +669,6 @@ impl UdsServer {
         let sub = req[1] & !SUPPRESS_POSITIVE;
         if sub != 0x01 {
             return Err(UdsError::SubFunctionNotSupported);
-        }
-        const INIT: u8 = 0;
-        const SAFE: u8 = 3;
-        if !matches!(live.ecu_mode, INIT | SAFE) {
-            return Err(UdsError::ConditionsNotCorrect);
         }
         app.reset()?;
         self.enter_default_session();
@@ -672,7 +681,6 @@ impl UdsServer {
     fn routine_control(
         &mut self,
         req: &[u8],
-        _live: &LiveData,
         app: &mut dyn Application,
     ) -> Result<Option<Vec<u8>>, UdsError> {
         if req.len() < 4 {
@@ -794,11 +802,9 @@ mod tests {
     }
 
     fn send(s: &mut UdsServer, req: &[u8], t_us: u64) -> Vec<u8> {
-        match s.handle(req, false, t_us, &LiveData::default(), &mut NoApplication) {
-            Reply::Send(r) => r,
-            Reply::Nothing => vec![],
-            Reply::Pending(sid) => vec![0x7F, sid, 0x78],
-        }
+        s.handle(req, false, t_us, &LiveData::default(), &mut NoApplication)
+            .into_bytes()
+            .unwrap_or_default()
     }
 
     /// An application that records what it was asked.
@@ -827,6 +833,9 @@ mod tests {
             }
         }
         fn reset(&mut self) -> Result<(), Refusal> {
+            if !self.safe {
+                return Err(Refusal::ConditionsNotCorrect); // as the ECU: INIT or SAFE only
+            }
             self.resets += 1;
             Ok(())
         }
@@ -860,15 +869,9 @@ mod tests {
     }
 
     fn ask(s: &mut UdsServer, app: &mut FakeApp, req: &[u8], t_us: u64) -> Vec<u8> {
-        let live = LiveData {
-            ecu_mode: if app.safe { 3 } else { 1 },
-            ..LiveData::default()
-        };
-        match s.handle(req, false, t_us, &live, app) {
-            Reply::Send(r) => r,
-            Reply::Nothing => vec![],
-            Reply::Pending(sid) => vec![0x7F, sid, 0x78],
-        }
+        s.handle(req, false, t_us, &LiveData::default(), app)
+            .into_bytes()
+            .unwrap_or_default()
     }
 
     fn unlock(s: &mut UdsServer, app: &mut FakeApp, t_us: u64) {
@@ -1056,13 +1059,12 @@ mod tests {
             [0x7F, 0x3E, 0x21],
             "busy"
         );
-        let live = LiveData::default();
-        assert_eq!(s.poll(1_000, &live, &mut app), Reply::Nothing);
+        assert_eq!(s.poll(1_000, &mut app), Reply::Nothing);
         assert_eq!(
-            s.poll(2_000, &live, &mut app),
+            s.poll(2_000, &mut app),
             Reply::Send(vec![0x71, 0x03, 0x02, 0x01, 2])
         );
-        assert_eq!(s.poll(3_000, &live, &mut app), Reply::Nothing);
+        assert_eq!(s.poll(3_000, &mut app), Reply::Nothing);
         assert_eq!(
             ask(&mut s, &mut app, &[0x31, 0x02, 0x02, 0x01], 0),
             [0x71, 0x02, 0x02, 0x01, 4]

@@ -58,8 +58,12 @@ pub const MEMORY_FILE: &str = "fault-memory.bin";
 /// The security attempt counters' file in the state directory.
 pub const SECURITY_FILE: &str = "security.bin";
 
-/// A PlantStatus older than this does not say the plant is stationary [us] (10 periods).
-const PLANT_STATUS_FRESH_US: u64 = 100_000;
+/// A PlantStatus older than this does not say the plant is stationary [us]: 10 of its DBC
+/// periods.
+const PLANT_STATUS_FRESH_US: u64 = 10 * PlantStatus::SPEC.cycle_time_us();
+
+/// The routine of `dbc/diagnostics.toml` this ECU runs.
+const SELF_TEST_ROUTINE: &str = "actuator_self_test";
 
 /// The shortest key file [bytes] (128 bits).
 pub const MIN_KEY_BYTES: usize = 16;
@@ -169,7 +173,7 @@ impl Application for EcuApplication<'_> {
     }
 
     fn routine(&mut self, routine: &Routine, op: RoutineOp) -> Result<RoutineReply, Refusal> {
-        if routine.name != "actuator_self_test" {
+        if routine.name != SELF_TEST_ROUTINE {
             return Err(Refusal::OutOfRange); // described, but not a routine this ECU runs
         }
         let report = self.live.self_test;
@@ -328,8 +332,8 @@ pub fn spawn(
             .running();
         desc.routines
             .iter()
-            .find(|r| r.name == "actuator_self_test")
-            .ok_or_else(|| "dbc/diagnostics.toml: no routine actuator_self_test".to_string())
+            .find(|r| r.name == SELF_TEST_ROUTINE)
+            .ok_or_else(|| format!("dbc/diagnostics.toml: no routine {SELF_TEST_ROUTINE}"))
             .and_then(|r| SelfTestParams::new(&r.parameters, &running))
     };
     if let Err(e) = &self_test {
@@ -484,18 +488,11 @@ fn serve(
         }
         persist(&mut server, false);
         // A request answered with 0x78 (a running self-test's results) is completed first.
-        let snapshot = ctx.live.read().data;
-        match server.poll(now_us, &snapshot, &mut ctx.app(now_us)) {
-            Reply::Send(resp) => {
-                if let Err(e) = physical.write(&resp) {
-                    write_errors += 1;
-                    warn!(error = %e, "diagnostic response not sent");
-                }
+        if let Some(out) = server.poll(now_us, &mut ctx.app(now_us)).into_bytes() {
+            if let Err(e) = physical.write(&out) {
+                write_errors += 1;
+                warn!(error = %e, "diagnostic response not sent");
             }
-            Reply::Pending(sid) => {
-                let _ = physical.write(&[0x7F, sid, 0x78]);
-            }
-            Reply::Nothing => {}
         }
         if n <= 0 {
             continue;
@@ -531,16 +528,16 @@ fn serve(
                 // A clear is saved before it is confirmed; the write may outlast P2server,
                 // so the tester is told to wait (0x78 responsePending, within P2*server).
                 if let (Reply::Send(_), Some(&sid)) = (&reply, request.first()) {
-                    let _ = physical.write(&[0x7F, sid, 0x78]);
+                    if let Some(pending) = Reply::Pending(sid).into_bytes() {
+                        let _ = physical.write(&pending);
+                    }
                 }
                 persist(&mut server, false);
             }
             // Responses go out on the physical socket (the response id), whatever the
             // request's addressing.
-            let out = match reply {
-                Reply::Send(resp) => resp,
-                Reply::Pending(sid) => vec![0x7F, sid, 0x78],
-                Reply::Nothing => continue,
+            let Some(out) = reply.into_bytes() else {
+                continue;
             };
             if let Err(e) = physical.write(&out) {
                 write_errors += 1;
