@@ -2,7 +2,40 @@
 
 from __future__ import annotations
 
+import struct
 import time
+import tomllib
+
+import udsoncan
+
+from suspension_inject.paths import REPO_ROOT
+
+DESC = tomllib.loads((REPO_ROOT / "dbc" / "diagnostics.toml").read_text())
+PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
+
+
+class ScaledCodec(udsoncan.DidCodec):
+    """A number DID of dbc/diagnostics.toml: a raw big-endian integer times its scale (an
+    integer when the scale is 1), both ways."""
+
+    def __init__(self, did: dict):
+        self.fmt, self.scale = PACK[did["type"]], did.get("scale", 1.0)
+
+    def encode(self, value):
+        return struct.pack(self.fmt, round(value / self.scale))
+
+    def decode(self, payload: bytes):
+        (raw,) = struct.unpack(self.fmt, payload)
+        return raw * self.scale if self.scale != 1.0 else raw
+
+    def __len__(self):
+        return struct.calcsize(self.fmt)
+
+
+def codecs() -> dict:
+    """udsoncan's `data_identifiers`: every DID of the description."""
+    return {d["id"]: (udsoncan.AsciiCodec(d["length"]) if d["type"] == "ascii" else ScaledCodec(d))
+            for d in DESC["did"]}
 
 
 def wait_until_serving(node, make_client, timeout_s: float = 30.0):

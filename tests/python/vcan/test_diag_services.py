@@ -30,10 +30,10 @@ import pytest
 
 from canlib.measure import record
 from canlib.paths import ARTIFACTS, artifact_dir_with_state
-from canlib.uds import wait_until_serving
+from canlib.uds import codecs, wait_until_serving
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
-from suspension_inject.rig import ECU_IF, RT_PRIO, STEADY_CLOCK, Node, ecu_config, fifo_prefix
+from suspension_inject.rig import ECU_IF, ECU_STATE, RT_PRIO, STEADY_CLOCK, Node, ecu_config, fifo_prefix
 
 isotp = pytest.importorskip("isotp")
 udsoncan = pytest.importorskip("udsoncan")
@@ -46,27 +46,10 @@ DESC = tomllib.loads((REPO_ROOT / "dbc" / "diagnostics.toml").read_text())
 LEVEL = next(lv for lv in DESC["security_level"] if lv["name"] == "calibration")
 DIDS = {d["name"]: d for d in DESC["did"]}
 SELF_TEST = next(r for r in DESC["routine"] if r["name"] == "actuator_self_test")
-PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
-MODE = {"INIT": 0, "ACTIVE": 1, "SAFE": 3}
+MODE = ECU_STATE  # the DBC's EcuState labels
 # The routine's result record (dbc/diagnostics.toml): status, gain ratio, acceleration step.
 PASSED, ABORTED = 2, 4
 OUT = ARTIFACTS / "diag-services"
-
-
-class Scaled(udsoncan.DidCodec):
-    """A number DID: raw big-endian integer times scale (both ways)."""
-
-    def __init__(self, did: dict):
-        self.fmt, self.scale = PACK[did["type"]], did.get("scale", 1.0)
-
-    def encode(self, value):
-        return struct.pack(self.fmt, round(value / self.scale))
-
-    def decode(self, payload: bytes):
-        return struct.unpack(self.fmt, payload)[0] * self.scale
-
-    def __len__(self):
-        return struct.calcsize(self.fmt)
 
 
 def key_for(secret: bytes, seed: bytes) -> bytes:
@@ -76,8 +59,7 @@ def key_for(secret: bytes, seed: bytes) -> bytes:
 
 def client(secret: bytes) -> Client:
     cfg = dict(udsoncan.configs.default_client_config)
-    cfg["data_identifiers"] = {d["id"]: udsoncan.AsciiCodec(d["length"]) if d["type"] == "ascii" else Scaled(d)
-                               for d in DESC["did"]}
+    cfg["data_identifiers"] = codecs()
     cfg["request_timeout"] = 8.0
     cfg["p2_timeout"] = 2.0
     # The server's P2 (50 ms, from its 0x10 response) is for a car's ECU on a bus; in the

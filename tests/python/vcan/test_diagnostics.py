@@ -10,7 +10,6 @@ response it defines for its misuse (`test_negative_responses`: one case per row)
 
 from __future__ import annotations
 
-import struct
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import zlib
 import pytest
 
 from canlib.paths import ARTIFACTS
+from canlib.uds import codecs
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, ecu_config
@@ -35,31 +35,8 @@ DESC = tomllib.loads(DESC_PATH.read_text())
 IDS = DESC["isotp"]
 DIDS = {d["name"]: d for d in DESC["did"]}
 TIMEOUT_DTC = f'{next(d["code"] for d in DESC["dtc"] if d["name"] == "sensor_timeout"):06x}'
-PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
 SELF_TEST = next(r["id"] for r in DESC["routine"] if r["name"] == "actuator_self_test")
 OUT = ARTIFACTS / "diagnostics"
-
-
-class ScaledCodec(udsoncan.DidCodec):
-    """A number DID of diagnostics.toml: raw big-endian integer times scale."""
-
-    def __init__(self, did: dict):
-        self.fmt, self.scale = PACK[did["type"]], did.get("scale", 1.0)
-
-    def encode(self, *args):  # read-only DIDs
-        raise NotImplementedError
-
-    def decode(self, payload: bytes):
-        (raw,) = struct.unpack(self.fmt, payload)
-        return raw * self.scale if self.scale != 1.0 else raw
-
-    def __len__(self):
-        return struct.calcsize(self.fmt)
-
-
-def codecs() -> dict:
-    return {d["id"]: (udsoncan.AsciiCodec(d["length"]) if d["type"] == "ascii" else ScaledCodec(d))
-            for d in DESC["did"]}
 
 
 def client_config() -> dict:
