@@ -4,29 +4,24 @@ from __future__ import annotations
 
 import struct
 import time
-import tomllib
 
 import udsoncan
 
-from suspension_inject.paths import REPO_ROOT
-
-DESC = tomllib.loads((REPO_ROOT / "dbc" / "diagnostics.toml").read_text())
-PACK = {"u8": ">B", "u16": ">H", "u32": ">I", "i16": ">h", "i32": ">i"}
+from suspension_inject.dtc import PACK, decode_did, description
 
 
 class ScaledCodec(udsoncan.DidCodec):
     """A number DID of dbc/diagnostics.toml: a raw big-endian integer times its scale (an
-    integer when the scale is 1), both ways."""
+    integer without a scale), both ways; decoding is suspension_inject's."""
 
     def __init__(self, did: dict):
-        self.fmt, self.scale = PACK[did["type"]], did.get("scale", 1.0)
+        self.did, self.fmt = did, PACK[did["type"]]
 
     def encode(self, value):
-        return struct.pack(self.fmt, round(value / self.scale))
+        return struct.pack(self.fmt, round(value / self.did.get("scale", 1.0)))
 
     def decode(self, payload: bytes):
-        (raw,) = struct.unpack(self.fmt, payload)
-        return raw * self.scale if self.scale != 1.0 else raw
+        return decode_did(self.did, bytes(payload))
 
     def __len__(self):
         return struct.calcsize(self.fmt)
@@ -35,7 +30,7 @@ class ScaledCodec(udsoncan.DidCodec):
 def codecs() -> dict:
     """udsoncan's `data_identifiers`: every DID of the description."""
     return {d["id"]: (udsoncan.AsciiCodec(d["length"]) if d["type"] == "ascii" else ScaledCodec(d))
-            for d in DESC["did"]}
+            for d in description()["did"]}
 
 
 def wait_until_serving(node, make_client, timeout_s: float = 30.0):

@@ -31,6 +31,7 @@ import pytest
 from canlib.measure import record
 from canlib.paths import ARTIFACTS, artifact_dir_with_state
 from canlib.uds import codecs, wait_until_serving
+from suspension_inject.criteria import T_SAFE
 from suspension_inject.dbc import REPO_ROOT
 from suspension_inject.paths import binary
 from suspension_inject.rig import ECU_IF, ECU_STATE, RT_PRIO, STEADY_CLOCK, Node, ecu_config, fifo_prefix
@@ -47,6 +48,9 @@ LEVEL = next(lv for lv in DESC["security_level"] if lv["name"] == "calibration")
 DIDS = {d["name"]: d for d in DESC["did"]}
 SELF_TEST = next(r for r in DESC["routine"] if r["name"] == "actuator_self_test")
 MODE = ECU_STATE  # the DBC's EcuState labels
+# After SAFE is entered: its force ramp over, and the plant stationary again, which takes 1 s of
+# still road (PlantStatus.FlagStationary in the DBC).
+SETTLE_S = 1.5
 # The routine's result record (dbc/diagnostics.toml): status, gain ratio, acceleration step.
 PASSED, ABORTED = 2, 4
 OUT = ARTIFACTS / "diag-services"
@@ -134,9 +138,10 @@ def latched_safe_config(out: Path) -> Path:
 
 
 def make_safe(p: Node, c: Client):
-    """No sensor frame for 50 ms: SAFE on the timeout, then the plant runs on."""
+    """No sensor frame for 10 T_safe (the DBC's E2ETimeoutMs): SAFE on the timeout, then the
+    plant runs on."""
     os.kill(p.proc.pid, signal.SIGSTOP)
-    time.sleep(0.05)
+    time.sleep(10 * T_SAFE)
     os.kill(p.proc.pid, signal.SIGCONT)
     wait_mode(c, "SAFE", 10)
 
@@ -233,7 +238,7 @@ def test_calibration_writes_self_test_and_reset_in_the_closed_loop(out):
             assert nrc(c.stop_routine, rid) == 0x24, "stop before a start"
             assert nrc(c.ecu_reset, ECUReset.ResetType.hardReset) == 0x22, "reset while ACTIVE"
             make_safe(p, c)
-            time.sleep(1.5)  # the SAFE ramp has ended; the plant is still stationary
+            time.sleep(SETTLE_S)
             c.write_data_by_identifier(hold, 5)
             assert read(c, "cal_max_hold_cycles") == 5
             started = c.start_routine(rid).service_data.routine_status_record
@@ -277,7 +282,7 @@ def test_self_test_is_refused_on_a_moving_road_and_stopped_on_request(out):
                 c.change_session(3)
                 c.unlock_security_access(LEVEL["level"])
                 make_safe(p, c)
-                time.sleep(1.5)
+                time.sleep(SETTLE_S)
                 if moving:
                     assert nrc(c.start_routine, rid) == 0x22, "the plant is not stationary"
                     continue
