@@ -203,11 +203,14 @@ PY
   cat "$W/sweep-full-production.txt"
   echo '```'
   echo
-  echo '## What a better accelerometer buys: `cargo run --release -- sensors`'
+  echo '## What each sensor set buys: `cargo run --release -- sensors`'
   echo
-  echo 'Body accelerometer plus encoder (the DBC'"'"'s set), the accelerometer at two datasheet classes, the'
-  echo 'ECU told the part'"'"'s noise density; `car` and `car-production` observers; passive with the'
-  echo 'dead-zone actuator. A wheel accelerometer and a ride-height sensor are not modelled yet.'
+  echo 'Three sets: body accelerometer plus encoder (the DBC'"'"'s); plus a wheel (unsprung) accelerometer;'
+  echo 'plus a wheel accelerometer and a 12-bit Hall ride-height sensor (48.8 um). Every accelerometer of'
+  echo 'one datasheet class, the ECU told its noise. ECU: `car`, `car-production`, and `car-production`'
+  echo 'with the actuator gain identified (k0 = k m_s0 / m_s = 1.62). The wheel sensors reach the ECU beside'
+  echo 'the bus: the DBC has no room for them (ecu/docs/never-worse-than-passive.md, *Sensor sets*).'
+  echo 'Passive with the dead-zone actuator; cuts for the dead-zone / hysteresis actuators.'
   echo
   echo '```'
   cat "$W/sensors.txt"

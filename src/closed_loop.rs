@@ -8,11 +8,15 @@
 
 use std::time::Instant;
 
-use crate::harness::{self, Lockstep};
+use std::cell::Cell;
+
+use crate::harness::{self, EcuSide, Lockstep, PlantSide};
 use anyhow::{anyhow, bail, Context, Result};
+use can_protocol::{CanFrame, RxFrame};
 use can_transport::InprocBus;
 use ecu::config::{ControllerKind, EcuConfig};
 use ecu::controller::{LdoSmcContinuous, LdoSmcParams};
+use ecu::estimator::{KalmanModel, RideHeightModel, WheelEstimator, WheelMeasurement, WheelModel};
 use ecu::node::EcuNode;
 use plant_emulator::node::{PlantNode, PlantNodeConfig};
 use plant_emulator::prelude::*;
@@ -258,6 +262,86 @@ pub fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode
     Ok((n, cfg, plant, ecu))
 }
 
+/// Below this the wheel accelerometer alone does not tell x3 and x4 (its leaky double
+/// integration's corner) [Hz]: under the body's 1 Hz resonance, whose d1 the observer's drift
+/// follows anyway.
+pub const WHEEL_HIGHPASS_HZ: f64 = 0.5;
+
+/// The ECU's wheel estimator for the wheel sensors fitted to the plant (the ECU told their
+/// data sheets, as it is told the body accelerometer's), or `None` without a wheel
+/// accelerometer.
+fn wheel_estimator(s: &SensorConfig, cfg: &EcuConfig) -> Option<WheelEstimator> {
+    let a = s.wheel_accel?;
+    let e = &cfg.estimator;
+    let model = WheelModel {
+        accel: KalmanModel {
+            accel_noise_density: a.noise_density,
+            accel_band_hz: s.accel_antialias_hz.unwrap_or(0.0),
+            accel_step: a.quantum_mps2,
+            ..KalmanModel::default()
+        },
+        ride_height: s.ride_height.map(|r| RideHeightModel {
+            step_m: r.step_m,
+            noise_m: r.noise_m,
+        }),
+        highpass_hz: WHEEL_HIGHPASS_HZ,
+    };
+    Some(WheelEstimator::new(
+        &cfg.ldo_params(),
+        &model,
+        e.position_step_m,
+        cfg.dt(),
+    ))
+}
+
+/// The plant side of a lockstep run, handing its wheel sensors' samples beside the bus when
+/// they are fitted (the DBC has no frame for them: the `sensors` study).
+struct WheelPlant<'a> {
+    node: &'a mut PlantNode,
+    sample: Option<&'a Cell<WheelMeasurement>>,
+}
+
+impl PlantSide for WheelPlant<'_> {
+    type Error = std::convert::Infallible;
+    fn sense(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<u64, Self::Error> {
+        let t = PlantSide::sense(self.node, now_us, out)?;
+        if let (Some(cell), Some(o)) = (self.sample, self.node.last_output()) {
+            cell.set(WheelMeasurement {
+                accel_mps2: o.sensors.wheel.accel_mps2,
+                deflection_m: o.sensors.wheel.deflection_m,
+            });
+        }
+        Ok(t)
+    }
+    fn on_frame(&mut self, rx: &RxFrame) {
+        PlantSide::on_frame(self.node, rx);
+    }
+    fn actuate(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<(), Self::Error> {
+        PlantSide::actuate(self.node, now_us, out)
+    }
+}
+
+/// The ECU side of a lockstep run, given the wheel sample of the cycle before each frame.
+struct WheelEcu<'a> {
+    node: &'a mut EcuNode,
+    sample: Option<&'a Cell<WheelMeasurement>>,
+}
+
+impl EcuSide for WheelEcu<'_> {
+    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>) {
+        if let Some(cell) = self.sample {
+            self.node.set_wheel_sample(cell.get());
+        }
+        EcuSide::on_frame(self.node, rx, out);
+    }
+    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>) {
+        EcuSide::on_tick(self.node, now_us, out);
+    }
+    fn on_tx_dropped(&mut self) {
+        EcuSide::on_tx_dropped(self.node);
+    }
+}
+
 /// Stack path, lockstep, in-process bus, one thread, deterministic ([`crate::harness`]).
 ///
 /// Cycle k: the plant integrates [k, k+1] periods with the command in force and samples; the
@@ -269,7 +353,12 @@ pub fn run_stack_lockstep(
     keep_trace: bool,
     progress: Option<Progress<'_>>,
 ) -> Result<RunResult> {
-    let (n, _, mut plant, mut ecu) = build_nodes(spec)?;
+    let (n, cfg, mut plant, mut ecu) = build_nodes(spec)?;
+    let wheel = wheel_estimator(&spec.sensors, &cfg);
+    let fitted = wheel.is_some();
+    if let Some(w) = wheel {
+        ecu.fit_wheel_sensors(w);
+    }
     let mut trace = keep_trace.then(Trace::default);
     let mut progress = progress;
     let t0 = Instant::now();
@@ -277,8 +366,17 @@ pub fn run_stack_lockstep(
         cycles: n,
         cycle_us: spec.cycle_us,
     };
-    let Ok(sent) = harness::run_lockstep(&mut plant, Some(&mut ecu), run, |k, plant| {
-        if let (Some(tr), Some(o)) = (trace.as_mut(), plant.last_output()) {
+    let beside = Cell::new(WheelMeasurement::default());
+    let mut plant_side = WheelPlant {
+        node: &mut plant,
+        sample: fitted.then_some(&beside),
+    };
+    let mut ecu_side = WheelEcu {
+        node: &mut ecu,
+        sample: fitted.then_some(&beside),
+    };
+    let Ok(sent) = harness::run_lockstep(&mut plant_side, Some(&mut ecu_side), run, |k, side| {
+        if let (Some(tr), Some(o)) = (trace.as_mut(), side.node.last_output()) {
             tr.push(o);
         }
         if let Some(p) = progress.as_mut() {

@@ -262,17 +262,25 @@ fn production_preset_beats_passive_in_every_full_sweep_cell() {
     }
 }
 
+/// The sensor-set study, run once for the tests below.
+fn sensor_study() -> &'static [suspension::sensor_study::Row] {
+    static ROWS: std::sync::OnceLock<Vec<suspension::sensor_study::Row>> =
+        std::sync::OnceLock::new();
+    ROWS.get_or_init(|| suspension::sensor_study::run_study(1).expect("study"))
+}
+
 /// Issue 16's sensor-set study: with a 25 ug/sqrt(Hz) accelerometer (ADXL355 class) and the
 /// ECU told its noise, the cut goals of default sensors (road 1 >= 95 %, paper road 2 >= 85 %)
-/// are met; the default 100 ug/sqrt(Hz) part misses them (asserted in `tables`' tests).
-/// Measured: road 1 97.6 % (car) / 97.8 % (car-production), paper road 2 90.9 % / 90.5 %
-/// (dead-zone); floors 97 % and 90 %.
+/// are met with the DBC's sensor set; the default 100 ug/sqrt(Hz) part misses them (asserted
+/// in `tables`' tests). Measured: road 1 97.6 % (car) / 97.8 % (car-production), paper road 2
+/// 90.9 % / 90.2 % (dead-zone); floors 97 % and 90 %.
 #[test]
 fn adxl355_class_accelerometer_meets_the_road_1_and_road_2_cut_goals() {
-    let rows = suspension::sensor_study::run_study(1).expect("study");
-    let table = suspension::sensor_study::render(&rows);
+    let rows = sensor_study();
+    let table = suspension::sensor_study::render(rows);
     let adxl = suspension::sensor_study::PARTS[1].name;
-    for r in rows.iter().filter(|r| r.part == adxl) {
+    let dbc = suspension::sensor_study::SETS[0].name;
+    for r in rows.iter().filter(|r| r.part == adxl && r.set == dbc) {
         let floor = match r.road.as_str() {
             "road 1 (bump-dip)" => 97.0,
             "paper road 2" => 90.0,
@@ -280,6 +288,48 @@ fn adxl355_class_accelerometer_meets_the_road_1_and_road_2_cut_goals() {
         };
         for cut in r.cut_pct {
             assert!(cut > floor, "{} {}: {cut:.1} %\n{table}", r.road, r.preset);
+        }
+    }
+}
+
+/// Issue 16's sensor-set study, the richer sets with today's 100 ug/sqrt(Hz) parts: a wheel
+/// accelerometer, with the actuator gain identified (k0 = 1.62) and the production observer,
+/// meets both cut goals (road 1 >= 95 %, paper road 2 >= 85 %); a ride-height sensor beside it
+/// adds a little. Measured (dead-zone / hysteresis): wheel accelerometer road 1 95.6 / 95.7 %,
+/// road 2 85.6 / 87.6 %; with the ride-height sensor 96.6 / 97.2 % and 86.1 / 89.4 %. Floors
+/// 95.4 / 85.4 % and 96.4 / 85.9 %. Every cell of that configuration beats passive (the worst:
+/// ISO A at 10 m/s, 15.3 % with the DBC's set; floor 14 %).
+#[test]
+fn wheel_accelerometer_with_identified_actuator_gain_meets_the_cut_goals_with_default_parts() {
+    use suspension::sensor_study::{PARTS, SETS, VARIANTS};
+    let rows = sensor_study();
+    let table = suspension::sensor_study::render(rows);
+    let find = |road: &str, set: &str| {
+        rows.iter()
+            .find(|r| {
+                r.road == road
+                    && r.part == PARTS[0].name
+                    && r.preset == VARIANTS[2].name
+                    && r.set == set
+            })
+            .unwrap_or_else(|| panic!("no row {road} {set}\n{table}"))
+    };
+    for (set, road1, road2) in [(SETS[1].name, 95.4, 85.4), (SETS[2].name, 96.4, 85.9)] {
+        for (road, floor) in [("road 1 (bump-dip)", road1), ("paper road 2", road2)] {
+            for cut in find(road, set).cut_pct {
+                assert!(
+                    cut > floor,
+                    "{road}, {set}: {cut:.1} % (floor {floor})\n{table}"
+                );
+            }
+        }
+    }
+    for r in rows
+        .iter()
+        .filter(|r| r.part == PARTS[0].name && r.preset == VARIANTS[2].name)
+    {
+        for cut in r.cut_pct {
+            assert!(cut > 14.0, "{} {}: {cut:.1} %\n{table}", r.road, r.set);
         }
     }
 }

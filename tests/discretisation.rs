@@ -22,6 +22,7 @@ fn run(mut c: LdoSmc, dt: f64) -> f64 {
             x1: o.state[0],
             x2: o.state[1],
             accel: Some(o.sprung_accel_mps2),
+            road: None,
         };
         v = c.compute(&input).v;
         c.commit(v);

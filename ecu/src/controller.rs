@@ -127,6 +127,20 @@ pub struct ControllerInput {
     pub x2: f64,
     /// Sprung-mass acceleration estimate at this sample [m/s^2], `None` without accelerometer.
     pub accel: Option<f64>,
+    /// The part of d1 (eq 23) that the wheel sensors explain, `None` without them (the DBC's
+    /// sensor set). Only [`ObserverForm::InternalModel`] uses it.
+    pub road: Option<RoadForce>,
+}
+
+/// The suspension force the unsprung motion puts on the body under the nominal model,
+/// `(k_s0 x3 + b_s0 x4) / m_s0`: eq (23)'s d1 is this plus the model mismatch, so an observer
+/// given it has only the mismatch left to follow.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RoadForce {
+    /// `(k_s0 x3 + b_s0 x4) / m_s0` [m/s^2].
+    pub accel_mps2: f64,
+    /// Its rate `(k_s0 x4 + b_s0 x4') / m_s0` [m/s^3] (for the lead of eq (29)'s input).
+    pub rate_mps3: f64,
 }
 
 /// A controller step's result and internals (for status frames and plots).
@@ -474,7 +488,8 @@ pub struct LdoSmc {
     /// Command applied during the last interval (feeds eqs (23) and (32)).
     v_prev: f64,
     last: ControlOutput,
-    last_in: ControllerInput,
+    /// The state (x1, x2) of the last compute (eq (32)'s input).
+    last_x: [f64; 2],
 }
 
 impl LdoSmc {
@@ -501,7 +516,7 @@ impl LdoSmc {
             im: Box::new(ImFilter::zero()),
             v_prev: 0.0,
             last: ControlOutput::default(),
-            last_in: ControllerInput::default(),
+            last_x: [0.0; 2],
         }
         .rebuild_im()
     }
@@ -656,11 +671,13 @@ impl Controller for LdoSmc {
                 None => self.d1_hat,
             },
             ObserverForm::InternalModel => {
+                // With wheel sensors the filter follows what they leave unexplained.
+                let road = input.road.map_or(0.0, |r| r.accel_mps2);
                 let f = &mut *self.im;
                 let pred = f.f * f.x;
                 f.pending = match input.accel {
                     Some(a) => {
-                        let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev);
+                        let d1 = a - pr.nominal_accel(input.x1, input.x2, self.v_prev) - road;
                         if f.severity.on {
                             f.k = f.severity.update(d1);
                         }
@@ -668,13 +685,18 @@ impl Controller for LdoSmc {
                     }
                     None => pred,
                 };
-                f.pending[0] + f.pending[2]
+                road + f.pending[0] + f.pending[2]
             }
         };
         let v_eq = pr.v_eq(input.x1, input.x2); // eq (28)
         let d1_used = match self.form {
             ObserverForm::MeasuredAccel2 => d1_hat + self.lead * self.pending_rate,
-            ObserverForm::InternalModel => self.im.out_lead.dot(&self.im.pending),
+            ObserverForm::InternalModel => {
+                let road = input
+                    .road
+                    .map_or(0.0, |r| r.accel_mps2 + self.lead * r.rate_mps3);
+                road + self.im.out_lead.dot(&self.im.pending)
+            }
             _ => d1_hat,
         };
         let v_n = pr.v_n(d1_used); // eq (29)
@@ -686,7 +708,7 @@ impl Controller for LdoSmc {
             v: v_eq + v_n,
         }; // eq (27)
         self.last = out;
-        self.last_in = *input;
+        self.last_x = [input.x1, input.x2];
         out
     }
 
@@ -694,8 +716,8 @@ impl Controller for LdoSmc {
         match self.form {
             ObserverForm::Paper => {
                 // eq (32), forward Euler, fed the applied command.
-                let i = &self.last_in;
-                self.p += self.dt * self.params.p_dot(i.x1, i.x2, self.last.d1_hat, v_applied);
+                let [x1, x2] = self.last_x;
+                self.p += self.dt * self.params.p_dot(x1, x2, self.last.d1_hat, v_applied);
             }
             ObserverForm::MeasuredAccel => self.d1_hat = self.last.d1_hat,
             ObserverForm::MeasuredAccel2 => {
@@ -721,11 +743,12 @@ impl Controller for LdoSmc {
         self.d1_hat = d1;
         self.d1_rate = 0.0;
         self.pending_rate = 0.0;
-        self.im.x = V4::new(d1, 0.0, 0.0, 0.0);
+        let residual = d1 - input.road.map_or(0.0, |r| r.accel_mps2);
+        self.im.x = V4::new(residual, 0.0, 0.0, 0.0);
         self.im.pending = self.im.x;
         // The band-pass restarts at this d1; the averaged severity is kept (same road).
         let sev = &mut self.im.severity;
-        sev.state = [d1, d1, 0.0, 0.0, sev.state[4]];
+        sev.state = [residual, residual, 0.0, 0.0, sev.state[4]];
         sev.pending = sev.state;
         self.p = d1 - pr.w * sigma;
         self.v_prev = 0.0;
@@ -734,7 +757,7 @@ impl Controller for LdoSmc {
             d1_hat: d1,
             ..ControlOutput::default()
         };
-        self.last_in = *input;
+        self.last_x = [input.x1, input.x2];
     }
 
     fn name(&self) -> &'static str {
@@ -873,6 +896,7 @@ mod tests {
                     x1: 0.01 * (9.0 * t).sin(),
                     x2: 0.09 * (9.0 * t).cos(),
                     accel: Some(-0.8 * (9.0 * t).sin()),
+                    road: None,
                 };
                 let (a, b) = (built.compute(&input), retuned.compute(&input));
                 assert_eq!(a, b, "{form:?} at step {k}");
@@ -949,6 +973,7 @@ mod tests {
                 x1,
                 x2,
                 accel: Some(a),
+                road: None,
             });
             c.commit(out.v);
             v_prev = out.v;
@@ -999,6 +1024,7 @@ mod tests {
             x1,
             x2,
             accel: None,
+            road: None,
         });
         assert!((out.d1_hat - 900.0 * sigma).abs() < 1e-12); // p = 0
         assert!((out.v - (out.v_eq + out.v_n)).abs() < 1e-12);
@@ -1019,6 +1045,7 @@ mod tests {
                 x1,
                 x2,
                 accel: Some(a),
+                road: None,
             });
             if t >= t_end - t_rms {
                 e2 += (d1(t) - out.d1_hat).powi(2);
@@ -1075,6 +1102,7 @@ mod tests {
                 x1: 0.0,
                 x2: 0.0,
                 accel: Some(d1(k as f64 * 1e-3) + sd * g),
+                road: None,
             });
             assert!(out.v.is_finite());
             c.commit(0.0);
@@ -1174,6 +1202,7 @@ mod tests {
             x1: 0.01,
             x2: 0.0,
             accel: Some(-13500.0 * 0.01 / 350.0),
+            road: None,
         };
         c.reinit(&input);
         let out = c.compute(&input);

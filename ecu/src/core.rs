@@ -8,7 +8,8 @@ use crate::controller::{
     Skyhook,
 };
 use crate::estimator::{
-    Differentiator, Estimator, Kalman, KalmanModel, KinematicKalman, Measurement,
+    Differentiator, Estimator, Kalman, KalmanModel, KinematicKalman, Measurement, WheelEstimator,
+    WheelMeasurement,
 };
 
 /// Any of the ECU's control laws.
@@ -164,6 +165,10 @@ pub struct EcuCore {
     /// Optional on-line correction of the compensation's bounds (None: fixed).
     pub adaptation: Option<JumpAdaptation>,
     nominal: Option<LdoSmcParams>,
+    /// Wheel sensors (the `sensors` study; the DBC carries none): their estimator and the
+    /// sample for the next step.
+    wheel: Option<WheelEstimator>,
+    wheel_sample: Option<WheelMeasurement>,
     v_eff: f64,
     v_sent: f64,
 }
@@ -184,9 +189,24 @@ impl EcuCore {
             compensation: None,
             adaptation: None,
             nominal: None,
+            wheel: None,
+            wheel_sample: None,
             v_eff: 0.0,
             v_sent: 0.0,
         }
+    }
+
+    /// The same core with wheel sensors: each [`EcuCore::step`] hands the controller the
+    /// road force ([`crate::controller::RoadForce`]) of the sample given by
+    /// [`EcuCore::set_wheel_sample`] before it.
+    pub fn with_wheel(mut self, w: Option<WheelEstimator>) -> Self {
+        self.wheel = w;
+        self
+    }
+
+    /// The wheel sensors' sample for the next step (ignored without a wheel estimator).
+    pub fn set_wheel_sample(&mut self, w: WheelMeasurement) {
+        self.wheel_sample = Some(w);
     }
 
     /// The same core with a dead-zone inverse applied after the limits (see
@@ -237,7 +257,13 @@ impl EcuCore {
     /// is bumpless. Returns `None` if anything computed is non-finite (nothing is committed).
     #[inline]
     pub fn step(&mut self, y: &Measurement, active: bool) -> Option<CoreOutput> {
-        let estimate = self.estimator.update(y, self.v_eff);
+        let mut estimate = self.estimator.update(y, self.v_eff);
+        if let Some(we) = self.wheel.as_mut() {
+            estimate.road = self
+                .wheel_sample
+                .take()
+                .and_then(|w| we.update(&w, y.position_m));
+        }
         let control = self.controller.compute(&estimate);
         let mut adapt = self.adaptation;
         let comp = match (
@@ -299,7 +325,10 @@ impl EcuCore {
 
     /// Bumpless re-initialisation on a fresh sample, command 0 applied.
     pub fn reinit(&mut self, y: &Measurement) {
-        let est = self.estimator.reinit(y);
+        let mut est = self.estimator.reinit(y);
+        if let (Some(we), Some(w)) = (self.wheel.as_mut(), self.wheel_sample) {
+            est.road = Some(we.reinit(&w, y.position_m));
+        }
         self.controller.reinit(&est);
         self.v_eff = 0.0;
         self.v_sent = 0.0;

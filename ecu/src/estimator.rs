@@ -12,7 +12,7 @@
 //! The encoder is taken to measure the absolute sprung displacement x1 (as on the paper's rig
 //! and in the DBC), not the suspension deflection x1 - x3.
 
-use crate::controller::{ControllerInput, LdoSmcParams};
+use crate::controller::{ControllerInput, LdoSmcParams, RoadForce};
 use nalgebra::{Matrix2, SMatrix, Vector2};
 
 /// One sensor sample in physical units.
@@ -86,6 +86,7 @@ impl Estimator for Differentiator {
             x1: y.position_m,
             x2: self.v,
             accel: None,
+            road: None,
         }
     }
     fn predict(&mut self, _v_applied: f64) {
@@ -99,6 +100,7 @@ impl Estimator for Differentiator {
             x1: y.position_m,
             x2: 0.0,
             accel: None,
+            road: None,
         }
     }
     fn name(&self) -> &'static str {
@@ -315,6 +317,7 @@ impl Kalman {
             x1,
             x2,
             accel: Some(accel),
+            road: None,
         }
     }
 }
@@ -431,6 +434,7 @@ impl Estimator for KinematicKalman {
             x1: self.x1,
             x2: self.x2,
             accel: Some(a),
+            road: None,
         }
     }
     fn predict(&mut self, _v_applied: f64) {
@@ -445,6 +449,7 @@ impl Estimator for KinematicKalman {
             x1: self.x1,
             x2: 0.0,
             accel: Some(y.accel_mps2),
+            road: None,
         }
     }
     fn name(&self) -> &'static str {
@@ -452,6 +457,138 @@ impl Estimator for KinematicKalman {
     }
     fn innovation(&self) -> Innovation {
         self.nis
+    }
+}
+
+/// One sample of the optional wheel sensors (`None`: not fitted, or not in this frame).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelMeasurement {
+    /// Wheel (unsprung) accelerometer x4' [m/s^2].
+    pub accel_mps2: Option<f64>,
+    /// Ride-height sensor: suspension deflection x1 - x3 [m].
+    pub deflection_m: Option<f64>,
+}
+
+/// The wheel sensors a [`WheelEstimator`] is built for, with their data-sheet noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WheelModel {
+    /// The wheel accelerometer: white-noise density [(m/s^2)/sqrt(Hz)], anti-alias band [Hz]
+    /// and resolution [m/s^2] (the body accelerometer's fields of [`KalmanModel`]).
+    pub accel: KalmanModel,
+    /// The ride-height sensor's resolution and noise [m], if fitted.
+    pub ride_height: Option<RideHeightModel>,
+    /// Without a ride-height sensor, the corner of the leaky double integration of the wheel
+    /// acceleration [Hz]: below it x3 and x4 are not known (the observer's drift follows).
+    pub highpass_hz: f64,
+}
+
+/// A ride-height sensor's resolution and noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RideHeightModel {
+    /// Resolution [m].
+    pub step_m: f64,
+    /// Noise standard deviation [m].
+    pub noise_m: f64,
+}
+
+/// The unsprung state `[x3, x4]` from the wheel sensors, turned into the [`RoadForce`] that
+/// eq (23)'s d1 gets from it under the nominal model.
+/// - Wheel accelerometer and ride-height sensor: a [`KinematicKalman`] of the wheel (its
+///   acceleration as the input), measuring `x3 = x1 - deflection` with the encoder.
+/// - Wheel accelerometer alone: the acceleration integrated twice with a leak at
+///   `highpass_hz` (x3 is not observable without an absolute reference).
+#[derive(Debug, Clone)]
+pub struct WheelEstimator {
+    p: LdoSmcParams,
+    form: WheelForm,
+}
+
+#[derive(Debug, Clone)]
+enum WheelForm {
+    Absolute(KinematicKalman),
+    Relative {
+        dt: f64,
+        keep: f64,
+        x3: f64,
+        x4: f64,
+    },
+}
+
+impl WheelEstimator {
+    /// The estimator for wheel sensors `m`, nominal parameters `p`, encoder resolution
+    /// `encoder_step_m` [m], at period `dt` [s].
+    pub fn new(p: &LdoSmcParams, m: &WheelModel, encoder_step_m: f64, dt: f64) -> Self {
+        let form = match m.ride_height {
+            Some(rh) => {
+                // x3 = encoder - deflection: both quantisations and the sensor's noise.
+                let var =
+                    encoder_step_m.powi(2) / 12.0 + rh.step_m.powi(2) / 12.0 + rh.noise_m.powi(2);
+                let model = KalmanModel {
+                    position_step_m: 0.0,
+                    position_noise_m: var.sqrt(),
+                    ..m.accel
+                };
+                WheelForm::Absolute(KinematicKalman::new(&model, dt))
+            }
+            None => WheelForm::Relative {
+                dt,
+                keep: (-2.0 * std::f64::consts::PI * m.highpass_hz * dt).exp(),
+                x3: 0.0,
+                x4: 0.0,
+            },
+        };
+        Self { p: *p, form }
+    }
+
+    /// Updates with this period's wheel sample and the encoder's `x1` [m]; `None` when the
+    /// sensors this estimator needs are missing from the sample (the state is kept).
+    pub fn update(&mut self, w: &WheelMeasurement, x1_m: f64) -> Option<RoadForce> {
+        let a = w.accel_mps2?;
+        let (x3, x4) = match &mut self.form {
+            WheelForm::Absolute(kf) => {
+                let y = Measurement {
+                    position_m: x1_m - w.deflection_m?,
+                    accel_mps2: a,
+                };
+                let s = kf.update(&y, 0.0);
+                (s.x1, s.x2)
+            }
+            WheelForm::Relative { dt, keep, x3, x4 } => {
+                *x3 = *keep * (*x3 + *dt * *x4 + 0.5 * *dt * *dt * a);
+                *x4 = *keep * (*x4 + *dt * a);
+                (*x3, *x4)
+            }
+        };
+        let p = &self.p;
+        Some(RoadForce {
+            accel_mps2: (p.k_s0 * x3 + p.b_s0 * x4) / p.m_s0,
+            rate_mps3: (p.k_s0 * x4 + p.b_s0 * a) / p.m_s0,
+        })
+    }
+
+    /// Restarts from rest at this sample (after SAFE or a gap); returns the road force of the
+    /// restarted state.
+    pub fn reinit(&mut self, w: &WheelMeasurement, x1_m: f64) -> RoadForce {
+        let x3 = match &mut self.form {
+            WheelForm::Absolute(kf) => match (w.accel_mps2, w.deflection_m) {
+                (Some(a), Some(d)) => {
+                    kf.reinit(&Measurement {
+                        position_m: x1_m - d,
+                        accel_mps2: a,
+                    })
+                    .x1
+                }
+                _ => 0.0,
+            },
+            WheelForm::Relative { x3, x4, .. } => {
+                (*x3, *x4) = (0.0, 0.0);
+                0.0
+            }
+        };
+        RoadForce {
+            accel_mps2: self.p.k_s0 * x3 / self.p.m_s0,
+            rate_mps3: 0.0,
+        }
     }
 }
 
@@ -501,5 +638,82 @@ mod tests {
         }
         assert!(err < 1e-4, "{err}");
         assert!(kf.gain().iter().all(|g| g.is_finite()));
+    }
+
+    fn wheel_model(ride_height: Option<RideHeightModel>) -> WheelModel {
+        WheelModel {
+            accel: KalmanModel {
+                accel_noise_density: 1e-3,
+                accel_band_hz: 0.0,
+                accel_step: 1e-3,
+                ..KalmanModel::default()
+            },
+            ride_height,
+            highpass_hz: 0.5,
+        }
+    }
+
+    /// A wheel-hop motion (x3 = A sin(w t) at 9 Hz, body still): the road force of eq (23)'s
+    /// d1 follows `(k_s0 x3 + b_s0 x4) / m_s0`. With the ride-height sensor (absolute x3) within
+    /// 1 % of its amplitude (measured 0.28 %); with the wheel accelerometer alone within 7 %
+    /// (measured 5.9 %: the leak's phase at 9 Hz, 0.5 Hz / 9 Hz = 5.6 %).
+    #[test]
+    fn wheel_estimator_recovers_the_road_force_of_a_wheel_hop() {
+        let p = LdoSmcParams::car();
+        let dt = 1e-3;
+        let w = 2.0 * std::f64::consts::PI * 9.0;
+        let amp = 0.002;
+        let rh = RideHeightModel {
+            step_m: 0.2 / 4096.0,
+            noise_m: 0.0,
+        };
+        for (model, bound) in [(wheel_model(Some(rh)), 0.01), (wheel_model(None), 0.07)] {
+            let mut we = WheelEstimator::new(&p, &model, 2e-6, dt);
+            let force_amp = amp * (p.k_s0.powi(2) + (p.b_s0 * w).powi(2)).sqrt() / p.m_s0;
+            let mut worst: f64 = 0.0;
+            for k in 0..6000 {
+                let t = k as f64 * dt;
+                // The accelerometer's anti-alias lag makes its sample the mid-interval value,
+                // which the kinematic filter expects (see [`KinematicKalman`]).
+                let (x3, x4, a) = (
+                    amp * (w * t).sin(),
+                    amp * w * (w * t).cos(),
+                    -amp * w * w * (w * (t - 0.5 * dt)).sin(),
+                );
+                // Deflection x1 - x3 with x1 = 0, quantised like the sensor.
+                let defl = (-x3 / rh.step_m).round() * rh.step_m;
+                let y = WheelMeasurement {
+                    accel_mps2: Some(a),
+                    deflection_m: Some(defl),
+                };
+                let road = we.update(&y, 0.0).expect("both sensors present");
+                if k > 4000 {
+                    let truth = (p.k_s0 * x3 + p.b_s0 * x4) / p.m_s0;
+                    worst = worst.max((road.accel_mps2 - truth).abs() / force_amp);
+                }
+            }
+            assert!(
+                worst < bound,
+                "{:?}: worst error {worst}",
+                model.ride_height
+            );
+        }
+    }
+
+    /// Without the sensors it was built for, the wheel estimator gives no road force.
+    #[test]
+    fn wheel_estimator_without_its_sensors_gives_nothing() {
+        let p = LdoSmcParams::car();
+        let rh = RideHeightModel {
+            step_m: 1e-4,
+            noise_m: 0.0,
+        };
+        let mut we = WheelEstimator::new(&p, &wheel_model(Some(rh)), 2e-6, 1e-3);
+        let only_accel = WheelMeasurement {
+            accel_mps2: Some(1.0),
+            deflection_m: None,
+        };
+        assert_eq!(we.update(&only_accel, 0.0), None);
+        assert_eq!(we.update(&WheelMeasurement::default(), 0.0), None);
     }
 }

@@ -65,6 +65,7 @@ fn step(proto: &LdoSmc, gamma: f64, plant: &([[f64; 2]; 2], [f64; 2]), z: &[f64]
         x1,
         x2,
         accel: Some(a),
+        road: None,
     });
     c.commit(out.v);
     let (phi, g) = plant;

@@ -43,6 +43,35 @@ pub struct SensorConfig {
     /// RNG seed for the sensor noise.
     #[serde(default)]
     pub seed: u64,
+    /// Optional wheel (unsprung) accelerometer on x4' (absent by default: the DBC carries none;
+    /// the `sensors` study only).
+    #[serde(default)]
+    pub wheel_accel: Option<WheelAccelConfig>,
+    /// Optional ride-height (suspension deflection) sensor on x1 - x3 (absent by default; the
+    /// `sensors` study only).
+    #[serde(default)]
+    pub ride_height: Option<RideHeightConfig>,
+}
+
+/// A wheel accelerometer: white noise of `noise_density`, the same anti-alias filter as the
+/// body accelerometer (`accel_antialias_hz`), then quantised to `quantum_mps2`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelAccelConfig {
+    /// White-noise density, one-sided \[(m/s^2)/sqrt(Hz)\].
+    pub noise_density: f64,
+    /// Quantum \[m/s^2\] (0: none).
+    pub quantum_mps2: f64,
+}
+
+/// A ride-height sensor: Gaussian noise, then quantised to `step_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RideHeightConfig {
+    /// Resolution \[m\] (0: none).
+    pub step_m: f64,
+    /// Noise standard deviation before quantisation \[m\].
+    pub noise_m: f64,
 }
 
 fn default_cpm() -> f64 {
@@ -67,6 +96,8 @@ impl Default for SensorConfig {
             accel_antialias_hz: default_aa(),
             accel_quantum_mps2: default_quantum(),
             seed: 0,
+            wheel_accel: None,
+            ride_height: None,
         }
     }
 }
@@ -81,6 +112,8 @@ impl SensorConfig {
             accel_antialias_hz: None,
             accel_quantum_mps2: 0.0,
             seed: 0,
+            wheel_accel: None,
+            ride_height: None,
         }
     }
 
@@ -101,6 +134,14 @@ impl SensorConfig {
         nn("encoder_noise_m", self.encoder_noise_m)?;
         nn("accel_noise_density", self.accel_noise_density)?;
         nn("accel_quantum_mps2", self.accel_quantum_mps2)?;
+        if let Some(w) = self.wheel_accel {
+            nn("wheel_accel.noise_density", w.noise_density)?;
+            nn("wheel_accel.quantum_mps2", w.quantum_mps2)?;
+        }
+        if let Some(r) = self.ride_height {
+            nn("ride_height.step_m", r.step_m)?;
+            nn("ride_height.noise_m", r.noise_m)?;
+        }
         if let Some(fc) = self.accel_antialias_hz {
             if !(fc.is_finite() && fc > 0.0) {
                 return Err(SensorError {
@@ -133,6 +174,17 @@ pub struct SensorReading {
     pub position_m: f64,
     /// Accelerometer: sprung acceleration \[m/s^2\].
     pub accel_mps2: f64,
+    /// The optional wheel sensors.
+    pub wheel: WheelReading,
+}
+
+/// What the optional wheel sensors read (`None`: the sensor is not fitted).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct WheelReading {
+    /// Wheel accelerometer: unsprung acceleration x4' \[m/s^2\].
+    pub accel_mps2: Option<f64>,
+    /// Ride-height sensor: suspension deflection x1 - x3 \[m\].
+    pub deflection_m: Option<f64>,
 }
 
 /// 2nd-order Butterworth low-pass, exact ZOH discretisation at step h.
@@ -172,6 +224,11 @@ pub struct SensorModel {
     cfg: SensorConfig,
     rng: ChaCha8Rng,
     aa: Option<Butterworth2>,
+    // The wheel sensors draw from streams of their own, so fitting them leaves the body
+    // sensors' noise sequence unchanged (a study compares like with like).
+    wheel_rng: ChaCha8Rng,
+    wheel_aa: Option<Butterworth2>,
+    ride_rng: ChaCha8Rng,
 }
 
 impl SensorModel {
@@ -182,6 +239,9 @@ impl SensorModel {
             cfg,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5E45_0125),
             aa: None,
+            wheel_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x3EE1_ACC0),
+            wheel_aa: None,
+            ride_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x41DE_4E16),
         })
     }
 
@@ -201,26 +261,43 @@ impl SensorModel {
         let Some(fc) = self.cfg.accel_antialias_hz else {
             return;
         };
-        let need_new = match &self.aa {
-            Some(f) => f.h_s != h_s || f.fc_hz != fc,
-            None => true,
+        let noise = white(&mut self.rng, self.cfg.accel_noise_density, h_s);
+        antialias(&mut self.aa, fc, h_s).step(a_true + noise);
+    }
+
+    /// Advance the wheel accelerometer's analog part (if fitted) by one sub-step with the true
+    /// unsprung acceleration `a_true` \[m/s^2\].
+    #[inline]
+    pub fn substep_wheel(&mut self, a_true: f64, h_s: f64) {
+        let (Some(w), Some(fc)) = (self.cfg.wheel_accel, self.cfg.accel_antialias_hz) else {
+            return;
         };
-        if need_new {
-            let state = self.aa.as_ref().map(|f| f.x);
-            let mut f = Butterworth2::new(fc, h_s);
-            if let Some(x) = state {
-                f.x = x;
-            }
-            self.aa = Some(f);
-        }
-        let g = self.cfg.accel_noise_density;
-        let noise = if g > 0.0 {
-            g * (1.0 / (2.0 * h_s)).sqrt() * self.gauss()
-        } else {
-            0.0
-        };
-        if let Some(f) = self.aa.as_mut() {
-            f.step(a_true + noise);
+        let noise = white(&mut self.wheel_rng, w.noise_density, h_s);
+        antialias(&mut self.wheel_aa, fc, h_s).step(a_true + noise);
+    }
+
+    /// Read the wheel sensors (those fitted) at the end of a cycle of `cycle_s`: true
+    /// deflection x1 - x3 \[m\] and true x4' \[m/s^2\].
+    pub fn read_wheel(
+        &mut self,
+        deflection_m: f64,
+        a_true_mps2: f64,
+        cycle_s: f64,
+    ) -> WheelReading {
+        let accel_mps2 = self.cfg.wheel_accel.map(|w| {
+            let a = match &self.wheel_aa {
+                Some(f) if self.cfg.accel_antialias_hz.is_some() => f.x[0],
+                _ => a_true_mps2 + white(&mut self.wheel_rng, w.noise_density, cycle_s),
+            };
+            quantise(a, w.quantum_mps2)
+        });
+        let deflection_m = self.cfg.ride_height.map(|r| {
+            let gauss: f64 = StandardNormal.sample(&mut self.ride_rng);
+            quantise(deflection_m + r.noise_m * gauss, r.step_m)
+        });
+        WheelReading {
+            accel_mps2,
+            deflection_m,
         }
     }
 
@@ -251,8 +328,42 @@ impl SensorModel {
         SensorReading {
             position_m: pos,
             accel_mps2: acc,
+            wheel: WheelReading::default(),
         }
     }
+}
+
+/// White noise of one-sided density `density` held over `h_s`: variance `density^2 / (2 h)`.
+fn white(rng: &mut ChaCha8Rng, density: f64, h_s: f64) -> f64 {
+    if density > 0.0 {
+        let g: f64 = StandardNormal.sample(rng);
+        density * (1.0 / (2.0 * h_s)).sqrt() * g
+    } else {
+        0.0
+    }
+}
+
+fn quantise(v: f64, step: f64) -> f64 {
+    if step > 0.0 {
+        (v / step).round() * step
+    } else {
+        v
+    }
+}
+
+/// The anti-alias filter for cut-off `fc` at sub-step `h_s`, rebuilt (state kept) when either
+/// changes.
+fn antialias(slot: &mut Option<Butterworth2>, fc: f64, h_s: f64) -> &mut Butterworth2 {
+    let stale = slot.as_ref().is_none_or(|f| f.h_s != h_s || f.fc_hz != fc);
+    if stale {
+        let state = slot.as_ref().map(|f| f.x);
+        let mut f = Butterworth2::new(fc, h_s);
+        if let Some(x) = state {
+            f.x = x;
+        }
+        *slot = Some(f);
+    }
+    slot.get_or_insert_with(|| Butterworth2::new(fc, h_s))
 }
 
 #[cfg(test)]
@@ -328,5 +439,59 @@ mod tests {
             ..SensorConfig::default()
         };
         assert!(SensorModel::new(cfg).is_err());
+    }
+
+    /// Fitting the wheel sensors leaves the body sensors' readings bit for bit unchanged (their
+    /// noise comes from streams of their own), and the wheel accelerometer's noise matches its
+    /// density like the body one's.
+    #[test]
+    fn wheel_sensors_leave_the_body_readings_unchanged() {
+        let plain = SensorConfig {
+            seed: 5,
+            ..SensorConfig::default()
+        };
+        let fitted = SensorConfig {
+            wheel_accel: Some(WheelAccelConfig {
+                noise_density: 1e-3,
+                quantum_mps2: 0.0,
+            }),
+            ride_height: Some(RideHeightConfig {
+                step_m: 1e-4,
+                noise_m: 1e-5,
+            }),
+            ..plain
+        };
+        let (mut a, mut b) = (
+            SensorModel::new(plain).unwrap(),
+            SensorModel::new(fitted).unwrap(),
+        );
+        let h = 1e-4;
+        let (mut sum, mut n) = (0.0, 0);
+        for k in 0..100_000 {
+            let t = k as f64 * h;
+            let acc = (30.0 * t).sin();
+            a.substep(acc, h);
+            b.substep(acc, h);
+            b.substep_wheel(0.0, h);
+            if k % 10 == 9 {
+                let x1 = 0.01 * (30.0 * t).sin();
+                assert_eq!(a.read(x1, acc, 1e-3), b.read(x1, acc, 1e-3));
+                assert_eq!(a.read_wheel(0.003, 0.0, 1e-3), WheelReading::default());
+                let w = b.read_wheel(0.003, 0.0, 1e-3);
+                let d = w.deflection_m.unwrap();
+                assert!((d - 0.003).abs() < 1e-4, "{d}");
+                if k > 1000 {
+                    let wa = w.accel_mps2.unwrap();
+                    sum += wa * wa;
+                    n += 1;
+                }
+            }
+        }
+        let rms = (sum / n as f64).sqrt();
+        let expect = 1e-3 * (1.1107f64 * 500.0).sqrt();
+        assert!(
+            (rms / expect - 1.0).abs() < 0.05,
+            "rms {rms} expect {expect}"
+        );
     }
 }

@@ -430,10 +430,15 @@ impl QuarterCarSim {
                 lifted: f.tyre_lifted,
             });
             self.sensors.substep(dx[1], h);
-            last = Some((road, v1, n_force, dx[1], f, rsd, rtf));
+            self.sensors.substep_wheel(dx[3], h);
+            last = Some((road, v1, n_force, dx[1], dx[3], f, rsd, rtf));
         }
-        let (road, v, n_force, accel, f, rsd, rtf) = last.expect("at least one sub-step per cycle");
-        let sensors = self.sensors.read(self.x[0], accel, n as f64 * h);
+        let (road, v, n_force, accel, accel_us, f, rsd, rtf) =
+            last.expect("at least one sub-step per cycle");
+        let mut sensors = self.sensors.read(self.x[0], accel, n as f64 * h);
+        sensors.wheel = self
+            .sensors
+            .read_wheel(self.x[0] - self.x[2], accel_us, n as f64 * h);
         StepOutput {
             t_s: self.t_s(),
             state: [self.x[0], self.x[1], self.x[2], self.x[3]],

@@ -121,6 +121,7 @@ impl SimBench {
             accel_antialias_hz: Some(s.accel_bandwidth_hz),
             accel_quantum_mps2: 0.0,
             seed: s.seed,
+            ..SensorConfig::default()
         })
         .map_err(|e| BenchError::Config(format!("accelerometer: {e}")))?;
         Ok(SimBench {
