@@ -116,6 +116,10 @@ enum Cmd {
         /// XCP slave would start it (exit 2 if not).
         #[arg(long, value_name = "FILE")]
         daq: Option<std::path::PathBuf>,
+        /// Print the control traffic's load and the worst-case frame lengths as JSON (for
+        /// tools that budget the rest of the bus, e.g. `diag_flood.py --bus-limited`).
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -542,7 +546,12 @@ fn main() -> ExitCode {
         } => echo(&iface, rx_id, tx_id, count, idle_ms),
         Cmd::Forge(a) => forge(a),
         Cmd::Mdf4 { input, output } => mdf4(&input, &output),
-        Cmd::Busload { bitrate, daq } => busload(bitrate, daq.as_deref()),
+        Cmd::Busload {
+            bitrate,
+            daq: _,
+            json: true,
+        } => busload_json(bitrate),
+        Cmd::Busload { bitrate, daq, .. } => busload(bitrate, daq.as_deref()),
     };
     match r {
         Ok(true) => ExitCode::SUCCESS,
@@ -552,6 +561,21 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// `canproto busload --json`: the control traffic's worst-case load and the worst-case length
+/// of a frame of 0-8 data bytes; `Ok(false)` beyond the 50 % budget.
+fn busload_json(bitrate: f64) -> Result<bool> {
+    let l = bus_load(bitrate);
+    let frame_bits: Vec<u32> = (0..=8).map(can_protocol::worst_case_frame_bits).collect();
+    let v = serde_json::json!({
+        "bitrate": l.bitrate,
+        "control_bits_per_s": l.bits_per_s,
+        "control_percent": l.percent,
+        "frame_bits_worst_case_by_dlc": frame_bits,
+    });
+    println!("{v}");
+    Ok(l.percent <= 50.0)
 }
 
 /// `canproto busload`: the control traffic's worst-case load, the XCP DAQ budget, and a DAQ

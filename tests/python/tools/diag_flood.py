@@ -18,6 +18,7 @@ import argparse
 import json
 import socket
 import statistics
+import subprocess
 import sys
 import threading
 import time
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from canlib.measure import realtime_closed_loop  # noqa: E402
 from canlib.paths import ARTIFACTS  # noqa: E402
 from suspension_inject.dbc import REPO_ROOT  # noqa: E402
+from suspension_inject.paths import binary  # noqa: E402
 from suspension_inject.rig import ECU_IF  # noqa: E402
 
 DESC = tomllib.loads((REPO_ROOT / "dbc" / "diagnostics.toml").read_text())
@@ -35,14 +37,40 @@ DIDS = [d["id"] for d in DESC["did"] if "default" in d["sessions"]][:7]
 REQUEST = bytes([0x22]) + b"".join(i.to_bytes(2, "big") for i in DIDS)
 
 
+def bus_budget() -> dict:
+    """`canproto busload --json`: the DBC's control traffic and the worst-case frame lengths."""
+    out = subprocess.run([str(binary("canproto")), "busload", "--json"], check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def isotp_dlcs(n: int) -> list[int]:
+    """The data lengths of the classic-CAN ISO-TP frames (no padding) of an n-byte message and
+    the flow control it needs from the receiver."""
+    if n <= 7:
+        return [n + 1]
+    rest = n - 6
+    cfs = [8] * (rest // 7) + ([rest % 7 + 1] if rest % 7 else [])
+    return [8, 3, *cfs]  # first frame, flow control, consecutive frames
+
+
+def bus_limited_rate(budget: dict, request: int, response: int) -> float:
+    """Requests per second that fill the bus beside the control traffic, worst case."""
+    bits = budget["frame_bits_worst_case_by_dlc"]
+    per_exchange = sum(bits[d] for d in isotp_dlcs(request) + isotp_dlcs(response))
+    return (budget["bitrate"] - budget["control_bits_per_s"]) / per_exchange
+
+
 class Tester(threading.Thread):
     """0x22 requests on the kernel ISO-TP socket until stopped: back to back (rate 0), or
     `rate` per second (vcan0 has no bit rate: unpaced, the tester sends more frames than a
-    500 kbit/s bus carries)."""
+    500 kbit/s bus carries), or, with `budget` (`bus_budget()`), at the rate that fills what
+    a real bus leaves beside the control traffic (set from the first answer's length)."""
 
-    def __init__(self, rate: float = 0.0):
+    def __init__(self, rate: float = 0.0, budget: dict | None = None):
         super().__init__(daemon=True)
         self.rate = rate
+        self.budget = budget
         self.stop_flag = threading.Event()
         self.answered = self.timeouts = 0
         self.seconds = 0.0
@@ -63,15 +91,18 @@ class Tester(threading.Thread):
                 s.send(REQUEST)
                 r = s.recv(4095)
                 self.answered += r[:1] == b"\x62"
+                if self.budget is not None and r[:1] == b"\x62" and self.rate <= 0:
+                    self.rate = bus_limited_rate(self.budget, len(REQUEST), len(r))
+                    t0, k, self.answered = time.monotonic(), 0, 0
             except (TimeoutError, OSError):
                 self.timeouts += 1
         self.seconds = time.monotonic() - t0
         s.close()
 
 
-def one_run(out: Path, duration: float, flood: bool, rate: float) -> dict:
+def one_run(out: Path, duration: float, flood: bool, rate: float, budget: dict | None) -> dict:
     rep = out / "ecu-latency-report.json"
-    tester = Tester(rate) if flood else None
+    tester = Tester(rate, budget) if flood else None
     if tester:
         tester.start()
     try:
@@ -87,6 +118,7 @@ def one_run(out: Path, duration: float, flood: bool, rate: float) -> dict:
         row["requests_answered"] = tester.answered
         row["requests_per_s"] = round(tester.answered / tester.seconds, 1) if tester.seconds else 0
         row["tester_timeouts"] = tester.timeouts
+        row["rate_set_per_s"] = round(tester.rate, 1)
     return row
 
 
@@ -97,17 +129,25 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=0.0,
                     help="requests per second (0: back to back); 80 is about 30 %% of 500 kbit/s "
                          "(14 frames per request and response)")
+    ap.add_argument("--bus-limited", action="store_true",
+                    help="pace the tester to fill what a real bus leaves beside the DBC's control "
+                         "traffic, worst case (`canproto busload --json`): the maximum rate on the bus")
     a = ap.parse_args()
-    base = ARTIFACTS / ("diag-flood" if a.rate <= 0 else f"diag-flood-{a.rate:g}")
+    budget = bus_budget() if a.bus_limited else None
+    if a.bus_limited:
+        base = ARTIFACTS / "diag-flood-bus-limited"
+    else:
+        base = ARTIFACTS / ("diag-flood" if a.rate <= 0 else f"diag-flood-{a.rate:g}")
     runs = []
     for k in range(a.pairs):
         for flood in (False, True):
             name = f"{k}-{'flood' if flood else 'quiet'}"
             print(f"diag_flood: run {name}", file=sys.stderr, flush=True)
-            runs.append({"run": name, **one_run(base / name, a.duration, flood, a.rate)})
+            runs.append({"run": name, **one_run(base / name, a.duration, flood, a.rate, budget)})
     quiet = [r["p99"] for r in runs if r["run"].endswith("quiet")]
     flood = [r["p99"] for r in runs if r["run"].endswith("flood")]
-    result = {"request": REQUEST.hex(), "duration_s": a.duration, "rate_per_s": a.rate or "back to back", "runs": runs,
+    pace = "bus-limited" if a.bus_limited else (a.rate or "back to back")
+    result = {"request": REQUEST.hex(), "duration_s": a.duration, "rate_per_s": pace, "bus": budget, "runs": runs,
               "p99_quiet_us": statistics.mean(quiet), "p99_flood_us": statistics.mean(flood),
               "p99_ratio_flood_over_quiet": round(statistics.mean(flood) / statistics.mean(quiet), 4)}
     (base / "result.json").write_text(json.dumps(result, indent=1))
