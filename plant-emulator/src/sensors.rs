@@ -377,6 +377,17 @@ mod tests {
         assert!((r.position_m - 0.012346).abs() < 1e-12);
     }
 
+    /// The RMS of `n` samples whose squares sum to `sum` is 1e-3 (m/s^2)/sqrt(Hz) through the
+    /// default 500 Hz Butterworth (noise bandwidth 1.1107 f_c), within 5 %.
+    fn assert_rms_of_default_band(sum: f64, n: usize) {
+        let rms = (sum / n as f64).sqrt();
+        let expect = 1e-3 * (1.1107f64 * 500.0).sqrt();
+        assert!(
+            (rms / expect - 1.0).abs() < 0.05,
+            "rms {rms} expect {expect}"
+        );
+    }
+
     #[test]
     fn accel_noise_rms_matches_density_and_band() {
         // zero true accel: output RMS = density sqrt(ENBW), ENBW = 1.1107 fc for Butterworth-2
@@ -395,12 +406,7 @@ mod tests {
                 n += 1;
             }
         }
-        let rms = (sum / n as f64).sqrt();
-        let expect = 1e-3 * (1.1107f64 * 500.0).sqrt();
-        assert!(
-            (rms / expect - 1.0).abs() < 0.05,
-            "rms {rms} expect {expect}"
-        );
+        assert_rms_of_default_band(sum, n);
     }
 
     #[test]
@@ -487,11 +493,6 @@ mod tests {
                 }
             }
         }
-        let rms = (sum / n as f64).sqrt();
-        let expect = 1e-3 * (1.1107f64 * 500.0).sqrt();
-        assert!(
-            (rms / expect - 1.0).abs() < 0.05,
-            "rms {rms} expect {expect}"
-        );
+        assert_rms_of_default_band(sum, n);
     }
 }
