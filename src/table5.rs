@@ -7,7 +7,7 @@
 //! and the motor mapping) and the bench integrates the cycle. The metrics are the simulated
 //! bench's ground truth (every sub-step), the v column is the input the bridge applied.
 
-use crate::harness::{self, Lockstep, PlantSide};
+use crate::harness::{self, EcuSide, Lockstep, PlantSide};
 use can_protocol::{CanFrame, RxFrame};
 use ecu::config::{CompensationKind, EcuConfig};
 use ecu::node::EcuNode;
@@ -222,6 +222,108 @@ pub fn run_with_actuator(
         peak_motor_current_a: rig.peak_motor_current_a,
         peak_road_error_m: rig.peak_road_error_m,
     })
+}
+
+/// What the actuator self-test read on the simulated bench ([`self_test_on_the_bench`]).
+#[derive(Debug, Clone, Copy)]
+pub struct BenchSelfTest {
+    /// The ECU's mode when the test was asked for.
+    pub mode_at_start: can_protocol::EcuMode,
+    /// The node accepted the start (SAFE, the force at zero).
+    pub started: bool,
+    /// The bridge reported the bench stationary (`PlantStatus.FlagStationary`) at the start.
+    pub stationary_at_start: bool,
+    /// The report at the end of the run.
+    pub report: ecu::self_test::SelfTestReport,
+}
+
+/// The ECU side of [`self_test_on_the_bench`]: sensor frames stamped inside `gap_us` never
+/// reach the node (so it times out to SAFE); at `start_us` the self-test is asked for.
+struct SelfTestDriver<'a> {
+    node: &'a mut EcuNode,
+    gap_us: std::ops::Range<u64>,
+    start_us: u64,
+    params: ecu::self_test::SelfTestParams,
+    stationary: &'a std::cell::Cell<bool>,
+    asked: Option<BenchSelfTest>,
+}
+
+impl EcuSide for SelfTestDriver<'_> {
+    fn on_frame(&mut self, rx: &RxFrame, out: &mut Vec<CanFrame>) {
+        if self.gap_us.contains(&rx.t_us) {
+            return;
+        }
+        if rx.t_us >= self.start_us && self.asked.is_none() {
+            let mode_at_start = self.node.supervisor().state();
+            let started = self.node.start_self_test(self.params);
+            self.asked = Some(BenchSelfTest {
+                mode_at_start,
+                started,
+                stationary_at_start: self.stationary.get(),
+                report: self.node.self_test_report(),
+            });
+        }
+        EcuSide::on_frame(self.node, rx, out);
+    }
+    fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>) {
+        EcuSide::on_tick(self.node, now_us, out);
+    }
+}
+
+/// The actuator self-test (UDS routine 0x0201, [`ecu::self_test`], with the shipped
+/// description's parameters) against the simulated bench, as a workshop would run it: the
+/// road servo held still, the ECU made SAFE by 50 ms without sensor frames (kept SAFE:
+/// `recover_good_frames` beyond the run), the test asked for 1.5 s later (the bench then
+/// stationary for 1 s), run to its end. `actuator` is the emulated actuator.
+pub fn self_test_on_the_bench(
+    actuator: ActuatorModel,
+    ecu_cfg: &EcuConfig,
+) -> Result<BenchSelfTest, Table5Error> {
+    let desc = diag::Description::shipped().map_err(|e| Table5Error::Ecu(e.to_string()))?;
+    let routine = desc
+        .routines
+        .iter()
+        .find(|r| r.name == "actuator_self_test")
+        .ok_or_else(|| Table5Error::Ecu("no actuator_self_test routine".into()))?;
+    let mut cfg = *ecu_cfg;
+    cfg.supervisor.recover_good_frames = 100_000;
+    cfg.validate()
+        .map_err(|e| Table5Error::Ecu(e.to_string()))?;
+    let params =
+        ecu::self_test::SelfTestParams::new(&routine.parameters, &cfg).map_err(Table5Error::Ecu)?;
+    let mut cal = Calibration::sim_default();
+    cal.actuator_model = actuator;
+    let flat = RoadSpec::BumpDip { scale: 0.0 }
+        .build(None)
+        .map_err(|e| Table5Error::Road(e.to_string()))?;
+    let cycle_us = harness::SENSOR_CYCLE_US;
+    let mut rig = SimRig {
+        bench: SimBench::new(QuarterCarParams::rig(), &cal, cycle_us as f64 * 1e-6)?,
+        node: BridgeNode::new(cal, cycle_us, RoadPlay::Profile(flat)),
+        seen_cmd: false,
+        motor_off_cycles: 0,
+        peak_motor_current_a: 0.0,
+        peak_road_error_m: 0.0,
+    };
+    let mut node = EcuNode::new(&cfg);
+    let stationary = std::cell::Cell::new(false);
+    let mut driver = SelfTestDriver {
+        node: &mut node,
+        gap_us: 1_000_000..1_050_000,
+        start_us: 2_550_000,
+        params,
+        stationary: &stationary,
+        asked: None,
+    };
+    let run = Lockstep::for_duration(3.0, cycle_us);
+    harness::run_lockstep(&mut rig, Some(&mut driver), run, |_, rig| {
+        stationary.set(rig.node.stationary());
+    })?;
+    let mut asked = driver
+        .asked
+        .ok_or_else(|| Table5Error::Ecu("the self-test was never asked for".into()))?;
+    asked.report = node.self_test_report();
+    Ok(asked)
 }
 
 /// RMS acceleration reduction of `row` against `passive` [-] (0.9 = 90 %).

@@ -152,3 +152,31 @@ fn ecu_rig_toml_position_step_is_one_bench_encoder_count() {
         );
     }
 }
+
+/// The actuator self-test (UDS routine 0x0201) on the simulated bench, with the shipped
+/// description's parameters (command 0.1 v_max = 5 on the rig): asked for in SAFE with the
+/// bench stationary, it is accepted, runs and passes, its gain ratio inside the configuration's
+/// stability band, for the dead-zone and the hysteresis actuator. (Printed: the measured ratio.)
+#[test]
+fn self_test_on_the_simulated_bench_passes_inside_the_stability_band() {
+    use rig_bridge::calibration::ActuatorModel;
+    use suspension::table5::self_test_on_the_bench;
+    let cfg = rig_ecu_config(&Options::default().calibration);
+    for actuator in [ActuatorModel::DeadZone, ActuatorModel::Hysteresis] {
+        let t = self_test_on_the_bench(actuator, &cfg).expect("bench self-test");
+        println!("{actuator:?}: {t:?}");
+        assert_eq!(t.mode_at_start, can_protocol::EcuMode::Safe, "{actuator:?}");
+        assert!(t.stationary_at_start, "{actuator:?}: {t:?}");
+        assert!(t.started, "{actuator:?}: {t:?}");
+        assert_eq!(
+            t.report.status,
+            ecu::self_test::SelfTestStatus::Passed,
+            "{actuator:?}: {t:?}"
+        );
+        let (lo, hi) = (cfg.controller.gain_ratio_min, cfg.controller.gain_ratio_max);
+        assert!(
+            (lo..=hi).contains(&t.report.gain_ratio),
+            "{actuator:?}: {t:?}"
+        );
+    }
+}

@@ -688,7 +688,7 @@ mod tests {
             e.contains(".key") && e.contains("required for a writable DID"),
             "{e}"
         );
-        let e = bad("command = 200.0", "command = nan");
-        assert!(e.contains("routine[0].parameters.command = NaN"), "{e}");
+        let e = bad("command_share = 0.1", "command_share = nan");
+        assert!(e.contains("routine[0].parameters.command_share = NaN"), "{e}");
     }
 }

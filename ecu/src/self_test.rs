@@ -33,7 +33,7 @@ pub struct SelfTestParams {
 }
 
 impl SelfTestParams {
-    /// From the routine's `parameters` (`command`, `baseline_ms`, `pulse_ms`,
+    /// From the routine's `parameters` (`command_share`, `baseline_ms`, `pulse_ms`,
     /// `window_start_ms`, `window_end_ms`, `max_accel_mps2`) and the running configuration; an
     /// error names the parameter and what is allowed.
     pub fn new(parameters: &BTreeMap<String, f64>, cfg: &EcuConfig) -> Result<Self, String> {
@@ -54,13 +54,16 @@ impl SelfTestParams {
                 ))
             }
         };
-        let command = get("command")?;
-        if command == 0.0 || command.is_nan() || command.abs() > cfg.limits.v_max {
+        // A share of the configuration's command limit, so one description fits the car and
+        // the rig.
+        let share = get("command_share")?;
+        if !(share > 0.0 && share <= 1.0) {
             return Err(format!(
-                "routine actuator_self_test: command = {command}: non-zero, |command| <= limits.v_max = {}",
+                "routine actuator_self_test: command_share = {share}: in (0, 1], a share of limits.v_max = {}",
                 cfg.limits.v_max
             ));
         }
+        let command = share * cfg.limits.v_max;
         let (baseline_frames, pulse_frames) = (frames("baseline_ms")?, frames("pulse_ms")?);
         let window = (frames("window_start_ms")?, frames("window_end_ms")?);
         if baseline_frames == 0 || window.0 >= window.1 || window.1 > pulse_frames {
@@ -234,18 +237,11 @@ mod tests {
         SelfTestParams::new(&d, &EcuConfig::car()).unwrap()
     }
 
+    /// The shipped description's parameters of the routine.
     fn diag_parameters() -> BTreeMap<String, f64> {
-        [
-            ("command", 200.0),
-            ("baseline_ms", 100.0),
-            ("pulse_ms", 40.0),
-            ("window_start_ms", 3.0),
-            ("window_end_ms", 15.0),
-            ("max_accel_mps2", 5.0),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect()
+        let d = diag::Description::shipped().unwrap();
+        let r = d.routines.iter().find(|r| r.name == "actuator_self_test");
+        r.unwrap().parameters.clone()
     }
 
     /// Runs a test against an actuator of gain `gain` times nominal (the step's acceleration
@@ -295,9 +291,12 @@ mod tests {
     #[test]
     fn bad_parameters_name_what_is_allowed() {
         let mut d = diag_parameters();
-        d.insert("command".into(), 5000.0);
+        d.insert("command_share".into(), 1.5);
         let e = SelfTestParams::new(&d, &EcuConfig::car()).unwrap_err();
-        assert!(e.contains("command = 5000") && e.contains("v_max"), "{e}");
+        assert!(
+            e.contains("command_share = 1.5") && e.contains("v_max"),
+            "{e}"
+        );
         let mut d = diag_parameters();
         d.insert("window_end_ms".into(), 80.0);
         let e = SelfTestParams::new(&d, &EcuConfig::car()).unwrap_err();

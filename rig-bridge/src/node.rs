@@ -302,6 +302,11 @@ impl BridgeNode {
         self.answered
     }
 
+    /// The road has been still long enough (what `PlantStatus.FlagStationary` reports).
+    pub fn stationary(&self) -> bool {
+        self.stationary
+    }
+
     /// Alive counter of the last `SprungSensors` frame sent (None before the first).
     pub fn last_sensor_counter(&self) -> Option<u8> {
         self.last_sensor_counter

@@ -72,14 +72,19 @@ class Tester(threading.Thread):
         self.rate = rate
         self.budget = budget
         self.stop_flag = threading.Event()
-        self.answered = self.timeouts = 0
-        self.seconds = 0.0
+        self.answered = 0
+        # The tester starts before the ECU and stops after it: requests unanswered before the
+        # first answer are the ECU starting up, those after the last one the ECU stopped;
+        # those between are the ECU's misses.
+        self.startup_timeouts = self.timeouts = self.shutdown_timeouts = 0
+        self.seconds = 0.0  # from the first answer to the last
 
     def run(self):
         s = socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_ISOTP)
         s.bind((ECU_IF, DESC["isotp"]["physical_response"], DESC["isotp"]["physical_request"]))
         s.settimeout(1.0)
         t0 = time.monotonic()
+        first = last = None
         k = 0
         while not self.stop_flag.is_set():
             if self.rate > 0:
@@ -90,13 +95,26 @@ class Tester(threading.Thread):
             try:
                 s.send(REQUEST)
                 r = s.recv(4095)
-                self.answered += r[:1] == b"\x62"
-                if self.budget is not None and r[:1] == b"\x62" and self.rate <= 0:
-                    self.rate = bus_limited_rate(self.budget, len(REQUEST), len(r))
-                    t0, k, self.answered = time.monotonic(), 0, 0
             except (TimeoutError, OSError):
-                self.timeouts += 1
-        self.seconds = time.monotonic() - t0
+                if first is None:
+                    self.startup_timeouts += 1
+                else:
+                    self.shutdown_timeouts += 1  # until an answer follows
+                continue
+            if r[:1] != b"\x62":
+                continue
+            last = time.monotonic()
+            self.timeouts += self.shutdown_timeouts
+            self.shutdown_timeouts = 0
+            if first is None:
+                first = last
+                if self.budget is not None and self.rate <= 0:
+                    self.rate = bus_limited_rate(self.budget, len(REQUEST), len(r))
+                t0, k = last, 0
+            else:
+                self.answered += 1
+        if first is not None and last is not None:
+            self.seconds = last - first
         s.close()
 
 
@@ -118,6 +136,8 @@ def one_run(out: Path, duration: float, flood: bool, rate: float, budget: dict |
         row["requests_answered"] = tester.answered
         row["requests_per_s"] = round(tester.answered / tester.seconds, 1) if tester.seconds else 0
         row["tester_timeouts"] = tester.timeouts
+        row["tester_startup_timeouts"] = tester.startup_timeouts
+        row["tester_shutdown_timeouts"] = tester.shutdown_timeouts
         row["rate_set_per_s"] = round(tester.rate, 1)
     return row
 
