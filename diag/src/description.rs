@@ -689,6 +689,9 @@ mod tests {
             "{e}"
         );
         let e = bad("command_share = 0.1", "command_share = nan");
-        assert!(e.contains("routine[0].parameters.command_share = NaN"), "{e}");
+        assert!(
+            e.contains("routine[0].parameters.command_share = NaN"),
+            "{e}"
+        );
     }
 }

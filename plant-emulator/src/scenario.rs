@@ -317,6 +317,21 @@ impl Scenario {
                 e.allowed,
             )
         })?;
+        // The wheel sensors have no frame in the DBC: a scenario that fits them would send
+        // nothing of them.
+        if sensors.wheel_accel.is_some() || sensors.ride_height.is_some() {
+            let key = if sensors.wheel_accel.is_some() {
+                "sensors.wheel_accel"
+            } else {
+                "sensors.ride_height"
+            };
+            return Err(invalid(
+                key,
+                "a table".to_string(),
+                "absent: the DBC has no frame for the wheel sensors (the `sensors` study only)",
+            )
+            .into());
+        }
         // timing
         let t = &raw.timing;
         let tc = c.section("timing");
@@ -528,5 +543,29 @@ model = "dead-zone"
             }
         }
         assert!(n >= 5, "only {n} scenarios in {}", dir.display());
+    }
+
+    #[test]
+    fn a_scenario_cannot_fit_the_wheel_sensors_the_dbc_cannot_carry() {
+        let text = r#"
+description = "x"
+duration_s = 1.0
+[params]
+preset = "car"
+[road]
+name = "bump-dip"
+[actuator]
+model = "ideal"
+[sensors.wheel_accel]
+noise_density = 1e-3
+quantum_mps2 = 1e-3
+"#;
+        let e = Scenario::parse(text, Path::new("wheel.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("sensors.wheel_accel") && e.contains("no frame"),
+            "{e}"
+        );
     }
 }
