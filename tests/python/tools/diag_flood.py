@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import platform
 import socket
 import statistics
 import subprocess
@@ -154,10 +155,10 @@ def main() -> int:
                          "traffic, worst case (`canproto busload --json`): the maximum rate on the bus")
     a = ap.parse_args()
     budget = bus_budget() if a.bus_limited else None
-    if a.bus_limited:
-        base = ARTIFACTS / "diag-flood-bus-limited"
-    else:
-        base = ARTIFACTS / ("diag-flood" if a.rate <= 0 else f"diag-flood-{a.rate:g}")
+    pace = "bus-limited" if a.bus_limited else ("back-to-back" if a.rate <= 0 else f"{a.rate:g}")
+    kernel = platform.release()
+    flavour = "rt" if "-rt" in kernel else "generic"
+    base = ARTIFACTS / f"diag-flood-{flavour}-{pace}"  # one directory per kernel and pace
     runs = []
     for k in range(a.pairs):
         for flood in (False, True):
@@ -166,8 +167,8 @@ def main() -> int:
             runs.append({"run": name, **one_run(base / name, a.duration, flood, a.rate, budget)})
     quiet = [r["p99"] for r in runs if r["run"].endswith("quiet")]
     flood = [r["p99"] for r in runs if r["run"].endswith("flood")]
-    pace = "bus-limited" if a.bus_limited else (a.rate or "back to back")
-    result = {"request": REQUEST.hex(), "duration_s": a.duration, "rate_per_s": pace, "bus": budget, "runs": runs,
+    result = {"request": REQUEST.hex(), "kernel": kernel, "duration_s": a.duration, "pace": pace, "bus": budget,
+              "runs": runs,
               "p99_quiet_us": statistics.mean(quiet), "p99_flood_us": statistics.mean(flood),
               "p99_ratio_flood_over_quiet": round(statistics.mean(flood) / statistics.mean(quiet), 4)}
     (base / "result.json").write_text(json.dumps(result, indent=1))
