@@ -150,6 +150,31 @@ struct SimRig {
     peak_road_error_m: f64,
 }
 
+impl SimRig {
+    /// The bench of calibration `cal` with the emulated `actuator`, its road servo playing
+    /// `road`, at the DBC's sensor period.
+    fn new(
+        cal: &Calibration,
+        actuator: ActuatorModel,
+        road: &RoadSpec,
+    ) -> Result<Self, Table5Error> {
+        let mut cal = cal.clone();
+        cal.actuator_model = actuator;
+        let road = road
+            .build(None)
+            .map_err(|e| Table5Error::Road(e.to_string()))?;
+        let cycle_us = harness::SENSOR_CYCLE_US;
+        Ok(SimRig {
+            bench: SimBench::new(QuarterCarParams::rig(), &cal, cycle_us as f64 * 1e-6)?,
+            node: BridgeNode::new(cal, cycle_us, RoadPlay::Profile(road)),
+            seen_cmd: false,
+            motor_off_cycles: 0,
+            peak_motor_current_a: 0.0,
+            peak_road_error_m: 0.0,
+        })
+    }
+}
+
 impl PlantSide for SimRig {
     type Error = BenchError;
     fn sense(&mut self, now_us: u64, out: &mut Vec<CanFrame>) -> Result<u64, BenchError> {
@@ -191,21 +216,8 @@ pub fn run_with_actuator(
     opts: &Options,
     ecu: Option<&mut EcuNode>,
 ) -> Result<Row, Table5Error> {
-    let mut cal = opts.calibration.clone();
-    cal.actuator_model = actuator;
-    let road = opts
-        .road
-        .build(None)
-        .map_err(|e| Table5Error::Road(e.to_string()))?;
     let cycle_us = harness::SENSOR_CYCLE_US;
-    let mut rig = SimRig {
-        bench: SimBench::new(QuarterCarParams::rig(), &cal, cycle_us as f64 * 1e-6)?,
-        node: BridgeNode::new(cal, cycle_us, RoadPlay::Profile(road)),
-        seen_cmd: false,
-        motor_off_cycles: 0,
-        peak_motor_current_a: 0.0,
-        peak_road_error_m: 0.0,
-    };
+    let mut rig = SimRig::new(&opts.calibration, actuator, &opts.road)?;
     let run = Lockstep::for_duration(opts.duration_s, cycle_us);
     harness::run_lockstep(&mut rig, ecu, run, |_, _| {})?;
     let mut ours = rig.bench.metrics().row();
@@ -291,20 +303,9 @@ pub fn self_test_on_the_bench(
         .map_err(|e| Table5Error::Ecu(e.to_string()))?;
     let params =
         ecu::self_test::SelfTestParams::new(&routine.parameters, &cfg).map_err(Table5Error::Ecu)?;
-    let mut cal = Calibration::sim_default();
-    cal.actuator_model = actuator;
-    let flat = RoadSpec::BumpDip { scale: 0.0 }
-        .build(None)
-        .map_err(|e| Table5Error::Road(e.to_string()))?;
     let cycle_us = harness::SENSOR_CYCLE_US;
-    let mut rig = SimRig {
-        bench: SimBench::new(QuarterCarParams::rig(), &cal, cycle_us as f64 * 1e-6)?,
-        node: BridgeNode::new(cal, cycle_us, RoadPlay::Profile(flat)),
-        seen_cmd: false,
-        motor_off_cycles: 0,
-        peak_motor_current_a: 0.0,
-        peak_road_error_m: 0.0,
-    };
+    let flat = RoadSpec::BumpDip { scale: 0.0 };
+    let mut rig = SimRig::new(&Calibration::sim_default(), actuator, &flat)?;
     let mut node = EcuNode::new(&cfg);
     let stationary = std::cell::Cell::new(false);
     let mut driver = SelfTestDriver {
