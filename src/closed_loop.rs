@@ -268,15 +268,18 @@ pub fn build_nodes(spec: &RunSpec) -> Result<(u64, EcuConfig, PlantNode, EcuNode
 pub const WHEEL_HIGHPASS_HZ: f64 = 0.5;
 
 /// The ECU's wheel estimator for the wheel sensors fitted to the plant (the ECU told their
-/// data sheets, as it is told the body accelerometer's), or `None` without a wheel
+/// data sheets, as it is told the body accelerometer's; their anti-alias band is the ECU's
+/// `[estimator] accel_band_hz`, as for the body part), or `None` without a wheel
 /// accelerometer.
-fn wheel_estimator(s: &SensorConfig, cfg: &EcuConfig) -> Option<WheelEstimator> {
-    let a = s.wheel_accel?;
+fn wheel_estimator(s: &SensorConfig, cfg: &EcuConfig) -> Result<Option<WheelEstimator>> {
+    let Some(a) = s.wheel_accel else {
+        return Ok(None);
+    };
     let e = &cfg.estimator;
     let model = WheelModel {
         accel: KalmanModel {
             accel_noise_density: a.noise_density,
-            accel_band_hz: s.accel_antialias_hz.unwrap_or(0.0),
+            accel_band_hz: e.accel_band_hz,
             accel_step: a.quantum_mps2,
             ..KalmanModel::default()
         },
@@ -286,12 +289,16 @@ fn wheel_estimator(s: &SensorConfig, cfg: &EcuConfig) -> Option<WheelEstimator> 
         }),
         highpass_hz: WHEEL_HIGHPASS_HZ,
     };
-    Some(WheelEstimator::new(
-        &cfg.ldo_params(),
-        &model,
-        e.position_step_m,
-        cfg.dt(),
-    ))
+    let w = WheelEstimator::new(&cfg.ldo_params(), &model, e.position_step_m, cfg.dt())?;
+    Ok(Some(w))
+}
+
+/// The paths that do not carry the wheel sensors refuse a spec that fits them.
+fn no_wheel_sensors(spec: &RunSpec, path: &str) -> Result<()> {
+    if spec.sensors.wheel_accel.is_some() || spec.sensors.ride_height.is_some() {
+        bail!("{path}: the wheel sensors are carried by the lockstep stack only (the `sensors` study)");
+    }
+    Ok(())
 }
 
 /// The plant side of a lockstep run, handing its wheel sensors' samples beside the bus when
@@ -321,7 +328,7 @@ impl PlantSide for WheelPlant<'_> {
     }
 }
 
-/// The ECU side of a lockstep run, given the wheel sample of the cycle before each frame.
+/// The ECU side of a lockstep run, given this cycle's wheel sample before each frame.
 struct WheelEcu<'a> {
     node: &'a mut EcuNode,
     sample: Option<&'a Cell<WheelMeasurement>>,
@@ -354,7 +361,7 @@ pub fn run_stack_lockstep(
     progress: Option<Progress<'_>>,
 ) -> Result<RunResult> {
     let (n, cfg, mut plant, mut ecu) = build_nodes(spec)?;
-    let wheel = wheel_estimator(&spec.sensors, &cfg);
+    let wheel = wheel_estimator(&spec.sensors, &cfg)?;
     let fitted = wheel.is_some();
     if let Some(w) = wheel {
         ecu.fit_wheel_sensors(w);
@@ -452,6 +459,7 @@ pub fn run_ideal(
     keep_trace: bool,
     progress: Option<Progress<'_>>,
 ) -> Result<RunResult> {
+    no_wheel_sensors(spec, "the ideal path")?;
     let n = cycles(spec)?;
     let mut sim = build_sim(spec, SensorConfig::ideal())?;
     let dt = spec.cycle_us as f64 * 1e-6;
@@ -534,6 +542,7 @@ pub fn run_stack_realtime(
 ) -> Result<RunResult> {
     use can_protocol::AppMessage;
     use can_protocol::{Command as CmdMsg, SensorSample};
+    no_wheel_sensors(spec, "the real-time stack")?;
     let (n, cfg, mut plant, mut ecu) = build_nodes(spec)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

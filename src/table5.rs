@@ -280,15 +280,20 @@ impl EcuSide for SelfTestDriver<'_> {
     fn on_tick(&mut self, now_us: u64, out: &mut Vec<CanFrame>) {
         EcuSide::on_tick(self.node, now_us, out);
     }
+    fn on_tx_dropped(&mut self) {
+        EcuSide::on_tx_dropped(self.node);
+    }
 }
 
 /// The actuator self-test (UDS routine 0x0201, [`ecu::self_test`], with the shipped
 /// description's parameters) against the simulated bench, as a workshop would run it: the
 /// road servo held still, the ECU made SAFE by 50 ms without sensor frames (kept SAFE:
 /// `recover_good_frames` beyond the run), the test asked for 1.5 s later (the bench then
-/// stationary for 1 s), run to its end. `actuator` is the emulated actuator.
+/// stationary for 1 s), run to its end. `actuator` is the emulated actuator, on the bench of
+/// `opts.calibration` (`opts.road` is replaced by the flat road).
 pub fn self_test_on_the_bench(
     actuator: ActuatorModel,
+    opts: &Options,
     ecu_cfg: &EcuConfig,
 ) -> Result<BenchSelfTest, Table5Error> {
     let desc = diag::Description::shipped().map_err(|e| Table5Error::Ecu(e.to_string()))?;
@@ -305,7 +310,7 @@ pub fn self_test_on_the_bench(
         ecu::self_test::SelfTestParams::new(&routine.parameters, &cfg).map_err(Table5Error::Ecu)?;
     let cycle_us = harness::SENSOR_CYCLE_US;
     let flat = RoadSpec::BumpDip { scale: 0.0 };
-    let mut rig = SimRig::new(&Calibration::sim_default(), actuator, &flat)?;
+    let mut rig = SimRig::new(&opts.calibration, actuator, &flat)?;
     let mut node = EcuNode::new(&cfg);
     let stationary = std::cell::Cell::new(false);
     let mut driver = SelfTestDriver {

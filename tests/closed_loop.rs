@@ -272,8 +272,8 @@ fn sensor_study() -> &'static [suspension::sensor_study::Row] {
 /// Issue 16's sensor-set study: with a 25 ug/sqrt(Hz) accelerometer (ADXL355 class) and the
 /// ECU told its noise, the cut goals of default sensors (road 1 >= 95 %, paper road 2 >= 85 %)
 /// are met with the DBC's sensor set; the default 100 ug/sqrt(Hz) part misses them (asserted
-/// in `tables`' tests). Measured: road 1 97.6 % (car) / 97.8 % (car-production), paper road 2
-/// 90.9 % / 90.2 % (dead-zone); floors 97 % and 90 %.
+/// in `tables`' tests). Measured (dead-zone): road 1 97.6 % (car), 97.8 % (car-production and
+/// with k0 identified); paper road 2 90.9 %, 90.6 %, 90.2 %; floors 97 % and 90 %.
 #[test]
 fn adxl355_class_accelerometer_meets_the_road_1_and_road_2_cut_goals() {
     let rows = sensor_study();
@@ -296,7 +296,7 @@ fn adxl355_class_accelerometer_meets_the_road_1_and_road_2_cut_goals() {
 /// accelerometer, with the actuator gain identified (k0 = 1.62) and the production observer,
 /// meets both cut goals (road 1 >= 95 %, paper road 2 >= 85 %); a ride-height sensor beside it
 /// adds a little. Measured (dead-zone / hysteresis): wheel accelerometer road 1 95.6 / 95.7 %,
-/// road 2 85.6 / 87.6 %; with the ride-height sensor 96.6 / 97.2 % and 86.1 / 89.4 %. Floors
+/// road 2 85.6 / 87.7 %; with the ride-height sensor 96.6 / 97.2 % and 86.1 / 89.5 %. Floors
 /// 95.4 / 85.4 % and 96.4 / 85.9 %. Every cell of that configuration beats passive (the worst:
 /// ISO A at 10 m/s, 15.3 % with the DBC's set; floor 14 %).
 #[test]

@@ -161,9 +161,10 @@ fn ecu_rig_toml_position_step_is_one_bench_encoder_count() {
 fn self_test_on_the_simulated_bench_passes_inside_the_stability_band() {
     use rig_bridge::calibration::ActuatorModel;
     use suspension::table5::self_test_on_the_bench;
-    let cfg = rig_ecu_config(&Options::default().calibration);
+    let opts = Options::default();
+    let cfg = rig_ecu_config(&opts.calibration);
     for actuator in [ActuatorModel::DeadZone, ActuatorModel::Hysteresis] {
-        let t = self_test_on_the_bench(actuator, &cfg).expect("bench self-test");
+        let t = self_test_on_the_bench(actuator, &opts, &cfg).expect("bench self-test");
         println!("{actuator:?}: {t:?}");
         assert_eq!(t.mode_at_start, can_protocol::EcuMode::Safe, "{actuator:?}");
         assert!(t.stationary_at_start, "{actuator:?}: {t:?}");

@@ -196,12 +196,13 @@ impl EcuCore {
         }
     }
 
-    /// The same core with wheel sensors: each [`EcuCore::step`] hands the controller the
-    /// road force ([`crate::controller::RoadForce`]) of the sample given by
-    /// [`EcuCore::set_wheel_sample`] before it.
-    pub fn with_wheel(mut self, w: Option<WheelEstimator>) -> Self {
+    /// Fits wheel sensors: each [`EcuCore::step`] hands the controller the road force
+    /// ([`crate::controller::RoadForce`]) of the sample given by [`EcuCore::set_wheel_sample`]
+    /// before it. Only the internal-model observer uses it
+    /// ([`crate::controller::ObserverForm::InternalModel`]); the other laws ignore it.
+    pub fn fit_wheel(&mut self, w: Option<WheelEstimator>) {
         self.wheel = w;
-        self
+        self.wheel_sample = None;
     }
 
     /// The wheel sensors' sample for the next step (ignored without a wheel estimator).
@@ -259,10 +260,8 @@ impl EcuCore {
     pub fn step(&mut self, y: &Measurement, active: bool) -> Option<CoreOutput> {
         let mut estimate = self.estimator.update(y, self.v_eff);
         if let Some(we) = self.wheel.as_mut() {
-            estimate.road = self
-                .wheel_sample
-                .take()
-                .and_then(|w| we.update(&w, y.position_m));
+            let w = self.wheel_sample.take().unwrap_or_default();
+            estimate.road = we.update(&w, y.position_m);
         }
         let control = self.controller.compute(&estimate);
         let mut adapt = self.adaptation;
@@ -286,6 +285,9 @@ impl EcuCore {
         let finite = estimate.x1.is_finite()
             && estimate.x2.is_finite()
             && estimate.accel.is_none_or(f64::is_finite)
+            && estimate
+                .road
+                .is_none_or(|r| r.accel_mps2.is_finite() && r.rate_mps3.is_finite())
             && control.v.is_finite()
             && control.d1_hat.is_finite()
             && control.sigma.is_finite()
@@ -310,6 +312,9 @@ impl EcuCore {
     /// the estimator extrapolates its state with it (time update only).
     pub fn hold(&mut self) -> f64 {
         self.estimator.predict(self.v_eff);
+        if let Some(we) = self.wheel.as_mut() {
+            we.predict();
+        }
         self.v_sent
     }
 
@@ -326,8 +331,8 @@ impl EcuCore {
     /// Bumpless re-initialisation on a fresh sample, command 0 applied.
     pub fn reinit(&mut self, y: &Measurement) {
         let mut est = self.estimator.reinit(y);
-        if let (Some(we), Some(w)) = (self.wheel.as_mut(), self.wheel_sample) {
-            est.road = Some(we.reinit(&w, y.position_m));
+        if let Some(we) = self.wheel.as_mut() {
+            est.road = we.reinit(self.wheel_sample.as_ref(), y.position_m);
         }
         self.controller.reinit(&est);
         self.v_eff = 0.0;

@@ -491,16 +491,37 @@ pub struct RideHeightModel {
     pub noise_m: f64,
 }
 
+/// A wheel-sensor model that cannot be built: the parameter, its value, what is allowed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("wheel sensors: `{name}` = {value} is invalid: {allowed}")]
+pub struct WheelModelError {
+    /// The parameter.
+    pub name: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// What is allowed.
+    pub allowed: &'static str,
+}
+
 /// The unsprung state `[x3, x4]` from the wheel sensors, turned into the [`RoadForce`] that
 /// eq (23)'s d1 gets from it under the nominal model.
 /// - Wheel accelerometer and ride-height sensor: a [`KinematicKalman`] of the wheel (its
 ///   acceleration as the input), measuring `x3 = x1 - deflection` with the encoder.
 /// - Wheel accelerometer alone: the acceleration integrated twice with a leak at
 ///   `highpass_hz` (x3 is not observable without an absolute reference).
+///
+/// A sample without the sensors it needs, or with a non-finite value, changes nothing: the
+/// last road force is held, so the observer's residual keeps its meaning.
 #[derive(Debug, Clone)]
 pub struct WheelEstimator {
     p: LdoSmcParams,
     form: WheelForm,
+    /// The last road force (None before the first good sample and after a restart).
+    last: Option<RoadForce>,
+    /// The last good wheel acceleration [m/s^2] (a missed period's prediction).
+    a_last: f64,
+    /// A restart was asked for without a sample: the next good sample restarts the state.
+    restart: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -516,10 +537,44 @@ enum WheelForm {
 
 impl WheelEstimator {
     /// The estimator for wheel sensors `m`, nominal parameters `p`, encoder resolution
-    /// `encoder_step_m` [m], at period `dt` [s].
-    pub fn new(p: &LdoSmcParams, m: &WheelModel, encoder_step_m: f64, dt: f64) -> Self {
+    /// `encoder_step_m` [m], at period `dt` [s]; an error names the parameter that is not a
+    /// finite, non-negative number (`dt` and, without a ride-height sensor, `highpass_hz`:
+    /// positive).
+    pub fn new(
+        p: &LdoSmcParams,
+        m: &WheelModel,
+        encoder_step_m: f64,
+        dt: f64,
+    ) -> Result<Self, WheelModelError> {
+        let check = |name, value: f64, positive: bool| {
+            let ok = value.is_finite() && (value > 0.0 || (!positive && value == 0.0));
+            if ok {
+                Ok(())
+            } else {
+                Err(WheelModelError {
+                    name,
+                    value,
+                    allowed: if positive {
+                        "a finite number > 0"
+                    } else {
+                        "a finite number >= 0"
+                    },
+                })
+            }
+        };
+        check("dt", dt, true)?;
+        check("encoder_step_m", encoder_step_m, false)?;
+        check(
+            "accel.accel_noise_density",
+            m.accel.accel_noise_density,
+            false,
+        )?;
+        check("accel.accel_band_hz", m.accel.accel_band_hz, false)?;
+        check("accel.accel_step", m.accel.accel_step, false)?;
         let form = match m.ride_height {
             Some(rh) => {
+                check("ride_height.step_m", rh.step_m, false)?;
+                check("ride_height.noise_m", rh.noise_m, false)?;
                 // x3 = encoder - deflection: both quantisations and the sensor's noise.
                 let var =
                     encoder_step_m.powi(2) / 12.0 + rh.step_m.powi(2) / 12.0 + rh.noise_m.powi(2);
@@ -530,28 +585,114 @@ impl WheelEstimator {
                 };
                 WheelForm::Absolute(KinematicKalman::new(&model, dt))
             }
-            None => WheelForm::Relative {
-                dt,
-                keep: (-2.0 * std::f64::consts::PI * m.highpass_hz * dt).exp(),
-                x3: 0.0,
-                x4: 0.0,
-            },
+            None => {
+                check("highpass_hz", m.highpass_hz, true)?;
+                WheelForm::Relative {
+                    dt,
+                    keep: (-2.0 * std::f64::consts::PI * m.highpass_hz * dt).exp(),
+                    x3: 0.0,
+                    x4: 0.0,
+                }
+            }
         };
-        Self { p: *p, form }
+        Ok(Self {
+            p: *p,
+            form,
+            last: None,
+            a_last: 0.0,
+            restart: false,
+        })
     }
 
-    /// Updates with this period's wheel sample and the encoder's `x1` [m]; `None` when the
-    /// sensors this estimator needs are missing from the sample (the state is kept).
+    /// The good part of a sample: its wheel acceleration and the measured x3 (`None` for the
+    /// relative form), or `None` when a needed value is missing or not finite.
+    fn usable(&self, w: &WheelMeasurement, x1_m: f64) -> Option<(f64, Option<f64>)> {
+        let a = w.accel_mps2.filter(|a| a.is_finite())?;
+        match self.form {
+            WheelForm::Absolute(_) => {
+                let x3 = x1_m - w.deflection_m?;
+                x3.is_finite().then_some((a, Some(x3)))
+            }
+            WheelForm::Relative { .. } => Some((a, None)),
+        }
+    }
+
+    fn road(&self, x3: f64, x4: f64, a: f64) -> RoadForce {
+        let p = &self.p;
+        RoadForce {
+            accel_mps2: (p.k_s0 * x3 + p.b_s0 * x4) / p.m_s0,
+            rate_mps3: (p.k_s0 * x4 + p.b_s0 * a) / p.m_s0,
+        }
+    }
+
+    /// Restarts the state from rest at a good sample.
+    fn restart_at(&mut self, a: f64, x3_measured: Option<f64>) -> RoadForce {
+        let x3 = match (&mut self.form, x3_measured) {
+            (WheelForm::Absolute(kf), Some(x3)) => {
+                kf.reinit(&Measurement {
+                    position_m: x3,
+                    accel_mps2: a,
+                })
+                .x1
+            }
+            (WheelForm::Relative { x3, x4, .. }, _) => {
+                (*x3, *x4) = (0.0, 0.0);
+                0.0
+            }
+            (WheelForm::Absolute(_), None) => 0.0, // not reached: usable() gives x3
+        };
+        self.restart = false;
+        self.a_last = a;
+        let r = self.road(x3, 0.0, a);
+        self.last = Some(r);
+        r
+    }
+
+    /// Updates with this period's wheel sample and the encoder's `x1` [m]. A sample without
+    /// the sensors this estimator needs, or with a non-finite value, holds the last road force
+    /// (`None` before the first good sample).
     pub fn update(&mut self, w: &WheelMeasurement, x1_m: f64) -> Option<RoadForce> {
-        let a = w.accel_mps2?;
+        let Some((a, x3_measured)) = self.usable(w, x1_m) else {
+            return self.last;
+        };
+        if self.restart || self.last.is_none() {
+            return Some(self.restart_at(a, x3_measured));
+        }
+        let (x3, x4) = match (&mut self.form, x3_measured) {
+            (WheelForm::Absolute(kf), Some(x3)) => {
+                let s = kf.update(
+                    &Measurement {
+                        position_m: x3,
+                        accel_mps2: a,
+                    },
+                    0.0,
+                );
+                (s.x1, s.x2)
+            }
+            (WheelForm::Relative { dt, keep, x3, x4 }, _) => {
+                *x3 = *keep * (*x3 + *dt * *x4 + 0.5 * *dt * *dt * a);
+                *x4 = *keep * (*x4 + *dt * a);
+                (*x3, *x4)
+            }
+            (WheelForm::Absolute(_), None) => return self.last, // not reached
+        };
+        self.a_last = a;
+        let r = self.road(x3, x4, a);
+        self.last = Some(r);
+        self.last
+    }
+
+    /// A period without a sensor frame (DEGRADED): the state is extrapolated with the last
+    /// wheel acceleration, as the body estimator extrapolates its own.
+    pub fn predict(&mut self) {
+        if self.last.is_none() || self.restart {
+            return;
+        }
+        let a = self.a_last;
         let (x3, x4) = match &mut self.form {
             WheelForm::Absolute(kf) => {
-                let y = Measurement {
-                    position_m: x1_m - w.deflection_m?,
-                    accel_mps2: a,
-                };
-                let s = kf.update(&y, 0.0);
-                (s.x1, s.x2)
+                kf.predict(0.0);
+                (kf.x1, kf.x2)
             }
             WheelForm::Relative { dt, keep, x3, x4 } => {
                 *x3 = *keep * (*x3 + *dt * *x4 + 0.5 * *dt * *dt * a);
@@ -559,35 +700,19 @@ impl WheelEstimator {
                 (*x3, *x4)
             }
         };
-        let p = &self.p;
-        Some(RoadForce {
-            accel_mps2: (p.k_s0 * x3 + p.b_s0 * x4) / p.m_s0,
-            rate_mps3: (p.k_s0 * x4 + p.b_s0 * a) / p.m_s0,
-        })
+        self.last = Some(self.road(x3, x4, a));
     }
 
-    /// Restarts from rest at this sample (after SAFE or a gap); returns the road force of the
-    /// restarted state.
-    pub fn reinit(&mut self, w: &WheelMeasurement, x1_m: f64) -> RoadForce {
-        let x3 = match &mut self.form {
-            WheelForm::Absolute(kf) => match (w.accel_mps2, w.deflection_m) {
-                (Some(a), Some(d)) => {
-                    kf.reinit(&Measurement {
-                        position_m: x1_m - d,
-                        accel_mps2: a,
-                    })
-                    .x1
-                }
-                _ => 0.0,
-            },
-            WheelForm::Relative { x3, x4, .. } => {
-                (*x3, *x4) = (0.0, 0.0);
-                0.0
+    /// Restarts from rest (after SAFE or a gap) at this sample when it is good, else at the
+    /// next good one; returns the road force of the restarted state (`None` until then).
+    pub fn reinit(&mut self, w: Option<&WheelMeasurement>, x1_m: f64) -> Option<RoadForce> {
+        match w.and_then(|w| self.usable(w, x1_m)) {
+            Some((a, x3)) => Some(self.restart_at(a, x3)),
+            None => {
+                self.restart = true;
+                self.last = None;
+                None
             }
-        };
-        RoadForce {
-            accel_mps2: self.p.k_s0 * x3 / self.p.m_s0,
-            rate_mps3: 0.0,
         }
     }
 }
@@ -668,7 +793,7 @@ mod tests {
             noise_m: 0.0,
         };
         for (model, bound) in [(wheel_model(Some(rh)), 0.01), (wheel_model(None), 0.07)] {
-            let mut we = WheelEstimator::new(&p, &model, 2e-6, dt);
+            let mut we = WheelEstimator::new(&p, &model, 2e-6, dt).unwrap();
             let force_amp = amp * (p.k_s0.powi(2) + (p.b_s0 * w).powi(2)).sqrt() / p.m_s0;
             let mut worst: f64 = 0.0;
             for k in 0..6000 {
@@ -700,20 +825,72 @@ mod tests {
         }
     }
 
-    /// Without the sensors it was built for, the wheel estimator gives no road force.
+    /// Before its first good sample the wheel estimator gives no road force; afterwards a
+    /// sample without its sensors, or with a NaN, holds the last one and changes no state.
     #[test]
-    fn wheel_estimator_without_its_sensors_gives_nothing() {
+    fn a_missing_or_non_finite_wheel_sample_holds_the_last_road_force() {
         let p = LdoSmcParams::car();
         let rh = RideHeightModel {
             step_m: 1e-4,
             noise_m: 0.0,
         };
-        let mut we = WheelEstimator::new(&p, &wheel_model(Some(rh)), 2e-6, 1e-3);
+        let mut we = WheelEstimator::new(&p, &wheel_model(Some(rh)), 2e-6, 1e-3).unwrap();
         let only_accel = WheelMeasurement {
             accel_mps2: Some(1.0),
             deflection_m: None,
         };
         assert_eq!(we.update(&only_accel, 0.0), None);
         assert_eq!(we.update(&WheelMeasurement::default(), 0.0), None);
+        let good = WheelMeasurement {
+            accel_mps2: Some(1.0),
+            deflection_m: Some(-0.002),
+        };
+        let mut last = None;
+        for _ in 0..10 {
+            last = we.update(&good, 0.0);
+        }
+        let last = last.expect("a road force after good samples");
+        for bad in [
+            only_accel,
+            WheelMeasurement {
+                accel_mps2: Some(f64::NAN),
+                deflection_m: Some(0.0),
+            },
+            WheelMeasurement {
+                accel_mps2: Some(1.0),
+                deflection_m: Some(f64::INFINITY),
+            },
+        ] {
+            assert_eq!(we.update(&bad, 0.0), Some(last), "{bad:?}");
+        }
+        assert_eq!(we.update(&good, f64::NAN), Some(last), "a NaN encoder");
+        // The state was untouched: the next good sample continues from it.
+        let next = we.update(&good, 0.0).unwrap();
+        assert!(next.accel_mps2.is_finite() && next.rate_mps3.is_finite());
+    }
+
+    /// A wheel model that cannot work is refused at construction, naming the parameter.
+    #[test]
+    fn bad_wheel_models_name_the_parameter() {
+        let p = LdoSmcParams::car();
+        let e = WheelEstimator::new(
+            &p,
+            &WheelModel {
+                highpass_hz: 0.0,
+                ..wheel_model(None)
+            },
+            2e-6,
+            1e-3,
+        )
+        .unwrap_err();
+        assert_eq!(e.name, "highpass_hz");
+        let rh = RideHeightModel {
+            step_m: f64::NAN,
+            noise_m: 0.0,
+        };
+        let e = WheelEstimator::new(&p, &wheel_model(Some(rh)), 2e-6, 1e-3).unwrap_err();
+        assert!(e.to_string().contains("ride_height.step_m"), "{e}");
+        let e = WheelEstimator::new(&p, &wheel_model(None), 2e-6, 0.0).unwrap_err();
+        assert_eq!(e.name, "dt");
     }
 }

@@ -256,10 +256,10 @@ impl EcuNode {
     pub fn core(&self) -> &EcuCore {
         &self.core
     }
-    /// Fits wheel sensors ([`EcuCore::with_wheel`]). For the `sensors` study: the DBC has no
+    /// Fits wheel sensors ([`EcuCore::fit_wheel`]). For the `sensors` study: the DBC has no
     /// frame for them, so their samples arrive beside the bus ([`EcuNode::set_wheel_sample`]).
     pub fn fit_wheel_sensors(&mut self, w: crate::estimator::WheelEstimator) {
-        self.core = self.core.clone().with_wheel(Some(w));
+        self.core.fit_wheel(Some(w));
     }
     /// The wheel sensors' sample for the next sensor frame.
     pub fn set_wheel_sample(&mut self, w: crate::estimator::WheelMeasurement) {

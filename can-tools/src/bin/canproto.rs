@@ -118,7 +118,7 @@ enum Cmd {
         daq: Option<std::path::PathBuf>,
         /// Print the control traffic's load and the worst-case frame lengths as JSON (for
         /// tools that budget the rest of the bus, e.g. `diag_flood.py --bus-limited`).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "daq")]
         json: bool,
     },
 }

@@ -40,9 +40,11 @@ REQUEST = bytes([0x22]) + b"".join(i.to_bytes(2, "big") for i in DIDS)
 
 def bus_budget() -> dict:
     """`canproto busload --json`: the DBC's control traffic and the worst-case frame lengths."""
-    out = subprocess.run([str(binary("canproto")), "busload", "--json"], check=True,
-                         capture_output=True, text=True).stdout
-    return json.loads(out)
+    # Exit status 2 means the control traffic is beyond its 50 % budget: still a budget to report.
+    r = subprocess.run([str(binary("canproto")), "busload", "--json"], capture_output=True, text=True)
+    if r.returncode not in (0, 2):
+        raise RuntimeError(f"canproto busload --json: exit {r.returncode}: {r.stderr.strip()}")
+    return json.loads(r.stdout)
 
 
 def isotp_dlcs(n: int) -> list[int]:
@@ -73,7 +75,7 @@ class Tester(threading.Thread):
         self.rate = rate
         self.budget = budget
         self.stop_flag = threading.Event()
-        self.answered = 0
+        self.answered = self.negative = 0  # positive answers; negative responses (0x7F)
         # The tester starts before the ECU and stops after it: requests unanswered before the
         # first answer are the ECU starting up, those after the last one the ECU stopped;
         # those between are the ECU's misses.
@@ -103,6 +105,7 @@ class Tester(threading.Thread):
                     self.shutdown_timeouts += 1  # until an answer follows
                 continue
             if r[:1] != b"\x62":
+                self.negative += r[:1] == b"\x7f"
                 continue
             last = time.monotonic()
             self.timeouts += self.shutdown_timeouts
@@ -135,6 +138,7 @@ def one_run(out: Path, duration: float, flood: bool, rate: float, budget: dict |
     row["ecu_exit"], row["plant_exit"] = cl["ecu_exit"], cl["plant_exit"]
     if tester:
         row["requests_answered"] = tester.answered
+        row["negative_responses"] = tester.negative
         row["requests_per_s"] = round(tester.answered / tester.seconds, 1) if tester.seconds else 0
         row["tester_timeouts"] = tester.timeouts
         row["tester_startup_timeouts"] = tester.startup_timeouts
@@ -147,17 +151,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=20.0, help="seconds of road per run")
     ap.add_argument("--pairs", type=int, default=2, help="quiet/flood pairs, alternated")
-    ap.add_argument("--rate", type=float, default=0.0,
+    pacing = ap.add_mutually_exclusive_group()
+    pacing.add_argument("--rate", type=float, default=0.0,
                     help="requests per second (0: back to back); 80 is about 30 %% of 500 kbit/s "
                          "(14 frames per request and response)")
-    ap.add_argument("--bus-limited", action="store_true",
+    pacing.add_argument("--bus-limited", action="store_true",
                     help="pace the tester to fill what a real bus leaves beside the DBC's control "
                          "traffic, worst case (`canproto busload --json`): the maximum rate on the bus")
     a = ap.parse_args()
     budget = bus_budget() if a.bus_limited else None
     pace = "bus-limited" if a.bus_limited else ("back-to-back" if a.rate <= 0 else f"{a.rate:g}")
     kernel = platform.release()
-    flavour = "rt" if "-rt" in kernel else "generic"
+    realtime = Path("/sys/kernel/realtime")  # 1 on a PREEMPT_RT kernel
+    rt = (realtime.exists() and realtime.read_text().strip() == "1") or "PREEMPT_RT" in platform.version()
+    flavour = "rt" if rt else "generic"
     base = ARTIFACTS / f"diag-flood-{flavour}-{pace}"  # one directory per kernel and pace
     runs = []
     for k in range(a.pairs):
