@@ -535,6 +535,13 @@ enum WheelForm {
     },
 }
 
+/// One period of the wheel accelerometer's double integration, each state leaking by `keep`.
+fn leaky_step(dt: f64, keep: f64, x3: &mut f64, x4: &mut f64, a: f64) -> (f64, f64) {
+    *x3 = keep * (*x3 + dt * *x4 + 0.5 * dt * dt * a);
+    *x4 = keep * (*x4 + dt * a);
+    (*x3, *x4)
+}
+
 impl WheelEstimator {
     /// The estimator for wheel sensors `m`, nominal parameters `p`, encoder resolution
     /// `encoder_step_m` [m], at period `dt` [s]; an error names the parameter that is not a
@@ -669,11 +676,7 @@ impl WheelEstimator {
                 );
                 (s.x1, s.x2)
             }
-            (WheelForm::Relative { dt, keep, x3, x4 }, _) => {
-                *x3 = *keep * (*x3 + *dt * *x4 + 0.5 * *dt * *dt * a);
-                *x4 = *keep * (*x4 + *dt * a);
-                (*x3, *x4)
-            }
+            (WheelForm::Relative { dt, keep, x3, x4 }, _) => leaky_step(*dt, *keep, x3, x4, a),
             (WheelForm::Absolute(_), None) => return self.last, // not reached
         };
         self.a_last = a;
@@ -694,11 +697,7 @@ impl WheelEstimator {
                 kf.predict(0.0);
                 (kf.x1, kf.x2)
             }
-            WheelForm::Relative { dt, keep, x3, x4 } => {
-                *x3 = *keep * (*x3 + *dt * *x4 + 0.5 * *dt * *dt * a);
-                *x4 = *keep * (*x4 + *dt * a);
-                (*x3, *x4)
-            }
+            WheelForm::Relative { dt, keep, x3, x4 } => leaky_step(*dt, *keep, x3, x4, a),
         };
         self.last = Some(self.road(x3, x4, a));
     }
