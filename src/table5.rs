@@ -287,7 +287,7 @@ impl EcuSide for SelfTestDriver<'_> {
 
 /// The actuator self-test (UDS routine 0x0201, [`ecu::self_test`], with the shipped
 /// description's parameters) against the simulated bench, as a workshop would run it: the
-/// road servo held still, the ECU made SAFE by 50 ms without sensor frames (kept SAFE:
+/// road servo held still, the ECU made SAFE by 10 T_safe without sensor frames (kept SAFE:
 /// `recover_good_frames` beyond the run), the test asked for 1.5 s later (the bench then
 /// stationary for 1 s), run to its end. `actuator` is the emulated actuator, on the bench of
 /// `opts.calibration` (`opts.road` is replaced by the flat road).
@@ -311,12 +311,16 @@ pub fn self_test_on_the_bench(
     let cycle_us = harness::SENSOR_CYCLE_US;
     let flat = RoadSpec::BumpDip { scale: 0.0 };
     let mut rig = SimRig::new(&opts.calibration, actuator, &flat)?;
+    // No frame for 10 T_safe (the DBC's E2ETimeoutMs): SAFE on the timeout. Then 1.5 s for the
+    // bench to report itself stationary (1 s still) and the SAFE ramp to end.
+    const GAP_FROM_US: u64 = 1_000_000;
+    let gap_end_us = GAP_FROM_US + 10 * cfg.supervisor.t_safe_us;
     let mut node = EcuNode::new(&cfg);
     let stationary = std::cell::Cell::new(false);
     let mut driver = SelfTestDriver {
         node: &mut node,
-        gap_us: 1_000_000..1_050_000,
-        start_us: 2_550_000,
+        gap_us: GAP_FROM_US..gap_end_us,
+        start_us: gap_end_us + 1_500_000,
         params,
         stationary: &stationary,
         asked: None,
