@@ -146,19 +146,24 @@ pub const VARIANTS: [EcuVariant; 3] = [
 /// Runs the study (all cores).
 pub fn run_study(seed: u64) -> Result<Vec<Row>> {
     let roads = roads();
+    // Each preset read and validated once, not per job.
+    let presets = VARIANTS
+        .iter()
+        .map(|v| ecu::config::EcuConfig::validated_preset(v.preset))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut jobs = Vec::new();
     for (ri, _) in roads.iter().enumerate() {
         for part in PARTS {
-            for variant in VARIANTS {
+            for vi in 0..VARIANTS.len() {
                 for set in SETS {
-                    jobs.push((ri, part, variant, set));
+                    jobs.push((ri, part, vi, set));
                 }
             }
         }
     }
-    parallel_map(&jobs, |&(ri, part, variant, set)| {
+    parallel_map(&jobs, |&(ri, part, vi, set)| {
         let (road_label, iso) = &roads[ri];
-        let ecu = ecu::config::EcuConfig::validated_preset(variant.preset)?;
+        let (variant, ecu) = (VARIANTS[vi], presets[vi]);
         let run = |controller, actuator| -> Result<f64> {
             let case = Case {
                 label: "",
