@@ -288,8 +288,8 @@ impl EcuSide for SelfTestDriver<'_> {
 /// The actuator self-test (UDS routine 0x0201, [`ecu::self_test`], with the shipped
 /// description's parameters) against the simulated bench, as a workshop would run it: the
 /// road servo held still, the ECU made SAFE by 10 T_safe without sensor frames (kept SAFE:
-/// `recover_good_frames` beyond the run), the test asked for 1.5 s later (the bench then
-/// stationary for 1 s), run to its end. `actuator` is the emulated actuator, on the bench of
+/// `recover_good_frames` beyond the run), the test asked for once the SAFE ramp is over and
+/// the bench stationary, run to its end. `actuator` is the emulated actuator, on the bench of
 /// `opts.calibration` (`opts.road` is replaced by the flat road).
 pub fn self_test_on_the_bench(
     actuator: ActuatorModel,
@@ -311,16 +311,19 @@ pub fn self_test_on_the_bench(
     let cycle_us = harness::SENSOR_CYCLE_US;
     let flat = RoadSpec::BumpDip { scale: 0.0 };
     let mut rig = SimRig::new(&opts.calibration, actuator, &flat)?;
-    // No frame for 10 T_safe (the DBC's E2ETimeoutMs): SAFE on the timeout. Then 1.5 s for the
-    // bench to report itself stationary (1 s still) and the SAFE ramp to end.
+    // No frame for 10 T_safe (the DBC's E2ETimeoutMs): SAFE on the timeout. The test is asked
+    // for once the SAFE ramp has ended and the bench reports itself stationary (the flat road
+    // from the start), with 100 ms to spare.
     const GAP_FROM_US: u64 = 1_000_000;
     let gap_end_us = GAP_FROM_US + 10 * cfg.supervisor.t_safe_us;
+    let ramp_us = (cfg.monitor.safe_ramp_ms * 1e3) as u64;
+    let start_us = (gap_end_us + ramp_us).max(plant_emulator::road::STILL_FOR_US) + 100_000;
     let mut node = EcuNode::new(&cfg);
     let stationary = std::cell::Cell::new(false);
     let mut driver = SelfTestDriver {
         node: &mut node,
         gap_us: GAP_FROM_US..gap_end_us,
-        start_us: gap_end_us + 1_500_000,
+        start_us,
         params,
         stationary: &stationary,
         asked: None,
