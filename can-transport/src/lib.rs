@@ -7,7 +7,8 @@
 //! - [`socketcan_transport`]: [`SocketCanTransport::open`]`(ifname, &[Id])` (kernel filters,
 //!   SO_TIMESTAMPNS receive timestamps, ENOBUFS -> `QueueFull`), [`OpenError`].
 //! - [`blocking`]: [`BlockingSocketCan`] for a dedicated real-time thread ([`BlockingRx`]:
-//!   `ppoll` to a deadline, one `recvmsg`, the receive's kernel, wake-up and read instants).
+//!   `ppoll` or a signal-interrupted blocking `recvmsg` to a deadline ([`DeadlineWait`]), the
+//!   receive's kernel, wake-up and read instants).
 //! - [`precise_timer`]: a timerfd deadline that tokio's millisecond timer wheel cannot keep.
 //!
 //! The codec (frames, E2E, typed views) is `can-protocol`, which knows nothing of this crate.
@@ -19,7 +20,7 @@ pub mod precise_timer;
 pub mod socketcan_transport;
 pub mod transport;
 
-pub use blocking::{BlockingRx, BlockingSocketCan, Received};
+pub use blocking::{BlockingRx, BlockingSocketCan, DeadlineWait, Received};
 pub use inproc::{
     BusClock, BusConfig, Endpoint, EndpointId, EndpointStats, FaultConfig, InprocBus,
 };

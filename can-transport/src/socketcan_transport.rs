@@ -98,6 +98,9 @@ pub struct SocketStats {
     pub timestamp_fallbacks: u64,
     /// Receive deadlines kept by tokio's 1 ms timer because no timerfd could be created.
     pub coarse_deadlines: u64,
+    /// Blocking reads (`DeadlineWait::SignalledRead`) ended by the `SO_RCVTIMEO` backstop:
+    /// the deadline's signal did not interrupt them (should stay 0).
+    pub read_backstops: u64,
 }
 
 /// A SocketCAN socket implementing [`CanTx`] and [`CanRx`].
@@ -406,7 +409,8 @@ mod tests {
         assert!(e.to_string().contains("tokio runtime"), "{e}");
     }
 
-    /// Needs a real (v)can interface: set `CAN_TEST_IFACE=vcan0` (the VM tier does).
+    /// Needs a real (v)can interface: set `CAN_TEST_IFACE=vcan0` (the vcan tier's
+    /// test_transport_on_vcan.py does).
     #[tokio::test]
     async fn vcan_round_trip_with_filters() {
         let Ok(ifname) = std::env::var("CAN_TEST_IFACE") else {

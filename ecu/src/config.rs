@@ -17,7 +17,7 @@ pub mod validate;
 pub use schema::{
     ActuatorCompensationConfig, CompensationKind, ControllerConfig, ControllerKind, EcuConfig,
     EstimatorConfig, EstimatorKind, LimitsConfig, MonitorToml, ObserverKind, RealtimeConfig,
-    SupervisorToml,
+    ReceiveWait, SupervisorToml,
 };
 
 use std::path::Path;

@@ -12,9 +12,9 @@
 use anyhow::{bail, Context, Result};
 use can_protocol::{AppMessage, SensorSample};
 use can_transport::socketcan_transport::SocketCanTransport;
-use can_transport::BlockingSocketCan;
+use can_transport::{BlockingSocketCan, DeadlineWait};
 use clap::Parser;
-use ecu::config::EcuConfig;
+use ecu::config::{EcuConfig, ReceiveWait};
 use ecu::node::EcuNode;
 use ecu::rt::{EcuRt, EcuRtStatus};
 use std::path::PathBuf;
@@ -286,7 +286,13 @@ fn run_realtime(
         info!(watchdog = n.watchdog_enabled(), "systemd notify socket");
     }
     let epoch = std::time::Instant::now();
-    let bus = BlockingSocketCan::open(iface, &[SensorSample::SPEC.can_id()], epoch)?; // OpenError names the interface and the fix
+    let wait = match cfg.realtime.receive {
+        ReceiveWait::SignalledRead => DeadlineWait::SignalledRead,
+        ReceiveWait::Ppoll => DeadlineWait::Ppoll,
+    };
+    // OpenError names the interface and the fix
+    let bus =
+        BlockingSocketCan::open_with_wait(iface, &[SensorSample::SPEC.can_id()], epoch, wait)?;
     if !bus.kernel_timestamps() {
         warn!("no kernel receive timestamps (SO_TIMESTAMPNS): reaction times start at the read");
     }
@@ -300,7 +306,7 @@ fn run_realtime(
         cpu: cfg.realtime.cpu.map(usize::from),
         prefault_stack_bytes: PREFAULT_STACK_BYTES,
     };
-    info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, "running (control thread, event-driven on SprungSensors)");
+    info!(period_us = cfg.period_us, priority = rt.priority, cpu = ?rt.cpu, receive = ?wait, "running (control thread, event-driven on SprungSensors)");
     let (live_tx, live_rx) = triple_buffer::triple_buffer(&ecu::rt::EcuLive::default());
     node = node.with_live(live_tx);
     let xcp_desc = xcp::Description::shipped();

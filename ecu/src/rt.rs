@@ -443,8 +443,8 @@ impl EcuRt {
         self.safe_entries
     }
 
-    fn track(&mut self, out: Outgoing, now_us: u64) -> Outgoing {
-        self.sample_xcp(&out, now_us);
+    fn track(&mut self, out: &Outgoing, now_us: u64) {
+        self.sample_xcp(out, now_us);
         if self.live_tx.is_some() && now_us >= self.next_live_us {
             self.next_live_us = now_us + LIVE_PERIOD_US;
             self.live_seq += 1;
@@ -474,7 +474,6 @@ impl EcuRt {
             self.safe_entries += 1;
         }
         self.last_mode = mode;
-        out
     }
 }
 
@@ -483,14 +482,18 @@ impl RtNode for EcuRt {
     type Status = EcuRtStatus;
 
     fn on_frame(&mut self, rx: &RxFrame, now_us: u64) -> Outgoing {
-        self.take_requests();
-        let out = self.node.on_frame_at(rx, now_us);
-        self.track(out, now_us)
+        // The reaction: the command goes out before the services' work (after_send).
+        self.node.on_frame_at(rx, now_us)
     }
 
     fn on_bus_error(&mut self, report: &BusErrorReport, t_us: u64) -> Outgoing {
-        let out = self.node.on_bus_error(report, t_us);
-        self.track(out, t_us)
+        self.node.on_bus_error(report, t_us)
+    }
+
+    fn after_send(&mut self, out: &Outgoing, now_us: u64) {
+        self.track(out, now_us);
+        // Requests that arrived meanwhile apply from the next call on.
+        self.take_requests();
     }
 
     fn next_due_us(&self) -> u64 {
@@ -505,7 +508,6 @@ impl RtNode for EcuRt {
                 std::thread::park();
             }
         }
-        self.take_requests();
         let out = self.node.on_tick(now_us);
         if now_us >= self.next_tick_us {
             self.next_tick_us += self.period_us;
@@ -513,7 +515,7 @@ impl RtNode for EcuRt {
                 self.next_tick_us = now_us + self.period_us; // fell behind: do not burst
             }
         }
-        self.track(out, now_us)
+        out
     }
 
     fn is_reaction(&self, frame: &CanFrame) -> bool {

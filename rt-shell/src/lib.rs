@@ -48,6 +48,9 @@ pub trait RtNode {
     fn on_tx_dropped(&mut self);
     /// A frame's handling took longer than a period.
     fn on_overrun(&mut self);
+    /// `out`, the frames of the last call, has been sent (`now_us` as that call's): the place
+    /// for the work that must not delay them (telemetry, services' hand-overs).
+    fn after_send(&mut self, _out: &Self::Out, _now_us: u64) {}
     /// The latest latency summary, before every due call.
     fn set_latency(&mut self, _summary: LatencySummary) {}
     /// The node's status for the log.
@@ -183,14 +186,17 @@ fn control_loop<N: RtNode, B: BlockingRx + CanTx>(
             bus_error = true;
             let out = node.on_bus_error(&report, t_us);
             send(bus, node, out.as_ref(), rep)?;
+            node.after_send(&out, t_us);
         }
         match got {
             Some(r) => {
                 rep.frames_in += 1;
-                let out = node.on_frame(&r.rx, r.read_ns / 1000);
+                let now_us = r.read_ns / 1000;
+                let out = node.on_frame(&r.rx, now_us);
                 let t_node = bus.now_ns();
                 let reaction = send(bus, node, out.as_ref(), rep)?;
                 let t_sent = bus.now_ns();
+                node.after_send(&out, now_us);
                 if reaction {
                     telemetry.push(Event::Reaction(Stages {
                         wake_ns: r.woke_ns.saturating_sub(r.kernel_ns),
@@ -218,6 +224,7 @@ fn control_loop<N: RtNode, B: BlockingRx + CanTx>(
             node.set_latency(telemetry.summary());
             let out = node.on_due(now_us);
             send(bus, node, out.as_ref(), rep)?;
+            node.after_send(&out, now_us);
         }
         let st = node.status();
         if st != status {

@@ -4,6 +4,7 @@
 use anyhow::{Context, Result};
 use can_tools::candump::{format_line, LogEntry, LogReader};
 use can_tools::tools::{bus_load, parse_encode_line, signal_json, LogDecoder};
+use can_transport::DeadlineWait;
 use clap::{Parser, Subcommand};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -82,6 +83,9 @@ enum Cmd {
         /// Give up after this long without a frame (ms).
         #[arg(long, default_value_t = 5000)]
         idle_ms: u64,
+        /// How to wait for a frame: what each receive path costs, measured against the bare one.
+        #[arg(long, value_enum, default_value_t = EchoWait::Blocking)]
+        wait: EchoWait,
     },
     /// A second sender on an E2E-protected message (default SprungSensors): answer each genuine
     /// frame at once with a forged one that passes E2E (counter + 1, CRC per the DBC, `--set`
@@ -179,19 +183,144 @@ fn flood(iface: &str, id: u16, dlc: u8, load: f64, bitrate: f64, duration_s: f64
 
 /// The shell of `canproto echo`: one blocking socket filtered to `rx_id`, a read deadline of
 /// `idle_ms`, every answer sent once (a full queue counted, never retried).
-fn echo(iface: &str, rx_id: u16, tx_id: u16, count: u64, idle_ms: u64) -> Result<bool> {
+/// The receive paths `canproto echo` can answer through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum EchoWait {
+    /// A blocking `read(2)` (the socket's receive timeout as the idle limit): the floor.
+    Blocking,
+    /// `ppoll(2)` with a timeout, then a non-blocking `read(2)`: the deadline wait alone.
+    Ppoll,
+    /// As `ppoll`, reading with `recvmsg(2)` and the `SO_TIMESTAMPNS` stamp: the stamp alone.
+    PpollStamp,
+    /// `epoll_pwait2(2)` (the socket registered once) with a timeout, then a non-blocking read.
+    Epoll,
+    /// can-transport's `BlockingSocketCan` waiting with `ppoll` (its deadline wait, the kernel
+    /// stamp and the stage clock reads) and `CanTx::try_send`.
+    Transport,
+    /// The same waiting with the signalled blocking read (the ECU's default).
+    TransportSignal,
+}
+
+/// Waits for `fd` to be readable for at most `idle_ms`; false on the timeout.
+fn ppoll_readable(fd: std::os::fd::RawFd, idle_ms: u64) -> std::io::Result<bool> {
+    let ts = libc::timespec {
+        tv_sec: (idle_ms / 1000) as libc::time_t,
+        tv_nsec: ((idle_ms % 1000) * 1_000_000) as libc::c_long,
+    };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    match unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) } {
+        0 => Ok(false),
+        n if n > 0 => Ok(true),
+        _ => Err(std::io::Error::last_os_error()),
+    }
+}
+
+/// An epoll instance with one descriptor registered for reading.
+struct EpollWait(std::os::fd::OwnedFd);
+
+impl EpollWait {
+    fn new(fd: std::os::fd::RawFd) -> std::io::Result<Self> {
+        use std::os::fd::FromRawFd;
+        // SAFETY: plain syscalls; the new descriptor is owned at once.
+        let ep = unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) };
+        if ep < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let ep = unsafe { std::os::fd::OwnedFd::from_raw_fd(ep) };
+        let mut ev = libc::epoll_event {
+            events: libc::EPOLLIN as u32,
+            u64: 0,
+        };
+        use std::os::fd::AsRawFd;
+        // SAFETY: valid descriptors and event.
+        if unsafe { libc::epoll_ctl(ep.as_raw_fd(), libc::EPOLL_CTL_ADD, fd, &mut ev) } < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(Self(ep))
+    }
+
+    fn readable(&self, idle_ms: u64) -> std::io::Result<bool> {
+        use std::os::fd::AsRawFd;
+        let ts = libc::timespec {
+            tv_sec: (idle_ms / 1000) as libc::time_t,
+            tv_nsec: ((idle_ms % 1000) * 1_000_000) as libc::c_long,
+        };
+        let mut ev = libc::epoll_event { events: 0, u64: 0 };
+        // SAFETY: epoll_pwait2(epfd, events, 1, timeout, no mask, 0).
+        let rc = unsafe {
+            libc::syscall(
+                libc::SYS_epoll_pwait2,
+                self.0.as_raw_fd(),
+                &mut ev as *mut libc::epoll_event,
+                1,
+                &ts as *const libc::timespec,
+                std::ptr::null::<libc::sigset_t>(),
+                0usize,
+            )
+        };
+        match rc {
+            0 => Ok(false),
+            n if n > 0 => Ok(true),
+            _ => Err(std::io::Error::last_os_error()),
+        }
+    }
+}
+
+fn echo(
+    iface: &str,
+    rx_id: u16,
+    tx_id: u16,
+    count: u64,
+    idle_ms: u64,
+    wait: EchoWait,
+) -> Result<bool> {
     use socketcan::{CanFilter, CanSocket, EmbeddedFrame, Socket, SocketOptions, StandardId};
+    use std::os::fd::AsRawFd;
     let sock = CanSocket::open(iface).with_context(|| format!("cannot open {iface}"))?;
     sock.set_filters(&[CanFilter::new(u32::from(rx_id), 0x7FF)])
         .context("set filter")?;
     sock.set_read_timeout(std::time::Duration::from_millis(idle_ms.max(1)))
         .context("set read timeout")?;
+    let polled = matches!(
+        wait,
+        EchoWait::Ppoll | EchoWait::PpollStamp | EchoWait::Epoll
+    );
+    let epoll = if wait == EchoWait::Epoll {
+        Some(EpollWait::new(sock.as_raw_fd()).context("epoll")?)
+    } else {
+        None
+    };
+    if polled {
+        sock.set_nonblocking(true).context("set O_NONBLOCK")?;
+    }
+    if wait == EchoWait::PpollStamp {
+        sock.set_recv_timestamp(true)
+            .context("set SO_TIMESTAMPNS")?;
+    }
     let tx = StandardId::new(tx_id).context("id beyond 11 bits")?;
     println!("echo: ready");
     std::io::stdout().flush()?;
     let (mut answered, mut dropped) = (0u64, 0u64);
     while answered + dropped < count {
-        let f = match sock.read_frame() {
+        let readable = match &epoll {
+            _ if !polled => true,
+            Some(e) => e.readable(idle_ms)?,
+            None => ppoll_readable(sock.as_raw_fd(), idle_ms)?,
+        };
+        if !readable {
+            break;
+        }
+        let read = if wait == EchoWait::PpollStamp {
+            sock.read_frame_with_timestamp().map(|(f, _)| f)
+        } else {
+            sock.read_frame()
+        };
+        let f = match read {
             Ok(f) => f,
             Err(e)
                 if matches!(
@@ -207,6 +336,43 @@ fn echo(iface: &str, rx_id: u16, tx_id: u16, count: u64, idle_ms: u64) -> Result
         match sock.write_frame(&out) {
             Ok(()) => answered += 1,
             Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => dropped += 1,
+            Err(e) => return Err(e).context("write"),
+        }
+    }
+    println!("echo: {answered} answered, {dropped} dropped on a full queue");
+    Ok(answered + dropped == count)
+}
+
+/// `canproto echo --wait transport`: the same answer through the ECU's receive and send path.
+fn echo_transport(
+    iface: &str,
+    rx_id: u16,
+    tx_id: u16,
+    count: u64,
+    idle_ms: u64,
+    wait: DeadlineWait,
+) -> Result<bool> {
+    use can_protocol::frame::CanFrame;
+    use can_transport::blocking::{BlockingRx, BlockingSocketCan};
+    use can_transport::transport::{CanTx, TxError};
+    use embedded_can::Frame as _;
+    let rx = embedded_can::StandardId::new(rx_id).context("id beyond 11 bits")?;
+    let epoch = std::time::Instant::now();
+    let mut bus = BlockingSocketCan::open_with_wait(iface, &[rx.into()], epoch, wait)
+        .with_context(|| format!("cannot open {iface}"))?;
+    println!("echo: ready");
+    std::io::stdout().flush()?;
+    let (mut answered, mut dropped) = (0u64, 0u64);
+    let idle = std::time::Duration::from_millis(idle_ms.max(1));
+    while answered + dropped < count {
+        let Some(r) = bus.recv_deadline(std::time::Instant::now() + idle)? else {
+            break;
+        };
+        let out =
+            CanFrame::new_standard(tx_id, r.rx.frame.data()).context("frame not representable")?;
+        match bus.try_send(&out) {
+            Ok(()) => answered += 1,
+            Err(TxError::QueueFull) => dropped += 1,
             Err(e) => return Err(e).context("write"),
         }
     }
@@ -543,7 +709,21 @@ fn main() -> ExitCode {
             tx_id,
             count,
             idle_ms,
-        } => echo(&iface, rx_id, tx_id, count, idle_ms),
+            wait,
+        } => match wait {
+            EchoWait::Transport => {
+                echo_transport(&iface, rx_id, tx_id, count, idle_ms, DeadlineWait::Ppoll)
+            }
+            EchoWait::TransportSignal => echo_transport(
+                &iface,
+                rx_id,
+                tx_id,
+                count,
+                idle_ms,
+                DeadlineWait::SignalledRead,
+            ),
+            _ => echo(&iface, rx_id, tx_id, count, idle_ms, wait),
+        },
         Cmd::Forge(a) => forge(a),
         Cmd::Mdf4 { input, output } => mdf4(&input, &output),
         Cmd::Busload {

@@ -206,6 +206,22 @@ pub struct RealtimeConfig {
     /// Pin the control thread to this CPU (absent: the scheduler chooses).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cpu: Option<u16>,
+    /// How the control thread waits for a sensor frame until its deadline.
+    #[serde(default)]
+    pub receive: ReceiveWait,
+}
+
+/// `[realtime] receive`: the control thread's wait (can-transport's `DeadlineWait`; what each
+/// costs: `tests/python/tools/echo_paths.py`, docs/LATENCY.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReceiveWait {
+    /// A blocking read that a per-thread timer signal interrupts at the deadline: one system
+    /// call and one wake-up per frame.
+    #[default]
+    SignalledRead,
+    /// `ppoll` to the deadline, then a read.
+    Ppoll,
 }
 
 /// Which actuator pre-compensation runs after the law (`[actuator_compensation] kind`).

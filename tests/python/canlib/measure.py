@@ -126,9 +126,13 @@ def kernel_one_way(n: int = 2000, iface: str = "vcan0") -> tuple[list[float], li
     return one_way, echo
 
 
-def native_echo(exe: Path, prefix: list[str], n: int = 2000, iface: str = "vcan0") -> list[float]:
-    """`canproto echo` (Rust, one blocking socket, no processing; run under `prefix`, e.g.
-    rig.fifo_prefix) answers each frame, one every ~1 ms as the ECU's sensor frames come. The
+# `canproto echo --wait` values, the order tools/echo_paths.py measures them in
+ECHO_WAITS = ("blocking", "ppoll", "epoll", "ppoll-stamp", "transport", "transport-signal")
+
+
+def native_echo(exe: Path, prefix: list[str], n: int = 2000, iface: str = "vcan0", wait: str = "blocking") -> list[float]:
+    """`canproto echo` (Rust, one socket, no processing; run under `prefix`, e.g.
+    rig.fifo_prefix; `wait`: its `--wait`, the receive path) answers each frame, one every ~1 ms as the ECU's sensor frames come. The
     latency is taken as the ECU's is: an observing socket's kernel timestamps of frame and answer
     (candump's, for the ECU). Returns the times in seconds; raises AssertionError if the echo
     misses a frame or fails."""
@@ -138,7 +142,7 @@ def native_echo(exe: Path, prefix: list[str], n: int = 2000, iface: str = "vcan0
     a.settimeout(2.0)
     obs.settimeout(2.0)
     p = subprocess.Popen(prefix + [str(exe), "echo", "--iface", iface, "--rx-id", f"{rx_id:X}", "--tx-id", f"{tx_id:X}",
-                                   "--count", str(n)], stdout=subprocess.PIPE, text=True)
+                                   "--count", str(n), "--wait", wait], stdout=subprocess.PIPE, text=True)
     lat = []
     try:
         assert p.stdout.readline().strip() == "echo: ready"

@@ -43,7 +43,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from suspension_inject.capture import read_log  # noqa: E402
 from suspension_inject.dbc import REPO_ROOT  # noqa: E402
-from canlib.measure import Captured, kernel_one_way, native_echo, realtime_closed_loop, sched_fifo  # noqa: E402
+from canlib.measure import ECHO_WAITS, Captured, kernel_one_way, native_echo, realtime_closed_loop, sched_fifo  # noqa: E402
 from suspension_inject.rig import (COMMAND, ECU_MODE, ECU_STATUS, RT_PRIO, SENSOR, STEADY_CLOCK, Analysis,  # noqa: E402
                         fifo_prefix)
 from suspension_inject.stats import percentile  # noqa: E402
@@ -298,13 +298,19 @@ def judge_closed_loop(d: Path) -> tuple[list[float], dict]:
     if t0 is None or t1 is None:
         return [], {**out, "error": "the ECU was never ACTIVE in the capture"}
     react = an.reaction_times(t0, t1)
-    entries, was_safe = 0, False
+    entries, was_safe, not_active = 0, False, 0
     for f, s in an.commands:
         if t0 <= f.t <= t1:
             is_safe = s["EcuMode"] == safe
             entries += is_safe and not was_safe
             was_safe = is_safe
+            not_active += s["EcuMode"] != active
     win = [f for f, _r in an.judged if t0 <= f.t <= t1]
+    # A missed deadline shows on the bus as a held (DEGRADED) or zeroed command, or as a sensor
+    # frame left unanswered; the ECU's own missed_cycles also counts the cycles after the plant's
+    # last frame, before the ECU is stopped.
+    out.update({"commands_not_active_in_window": not_active,
+                "unanswered_in_window": len(win) - len(an.reaction_times(t0, t1 + 0.05))})  # t1's answer comes after t1
     out.update({"window_s": round(t1 - t0, 3), "safe_entries_capture": entries,
                 "sensor_frames_in_window": len(win), "answered_in_window": len(react),
                 "answered_fraction": round(len(react) / max(1, len(win)), 4)})
@@ -438,7 +444,9 @@ def print_table(res: dict):
             print(f"    {k.strip():57}{fmt(v, 2):>9}")
     print("\nclosed loop" + " " * 50 + f"{'idle':>9}{'loaded':>9}")
     for k, label in (("plant_deadline_misses", "plant deadline misses"), ("plant_max_lateness_us", "plant max lateness (us)"),
-                     ("ecu_deadline_misses", "ECU deadline misses (own)"), ("safe_entries_capture", "SAFE entries (capture, after first ACTIVE)"),
+                     ("commands_not_active_in_window", "ECU commands not ACTIVE (capture, in window)"),
+                     ("unanswered_in_window", "sensor frames unanswered (capture, in window)"),
+                     ("ecu_deadline_misses", "ECU missed sensor deadlines (own, whole process)"), ("safe_entries_capture", "SAFE entries (capture, after first ACTIVE)"),
                      ("ecu_safe_entries", "SAFE entries (own, whole process)"), ("ecu_overruns", "ECU overruns (own)"),
                      ("answered_fraction", "sensor frames answered"),
                      ("window_s", "window judged (s)")):
@@ -558,8 +566,9 @@ def compare(args) -> int:
             "95 % unknown-id flood on vcan0.", "",
             "| run | phase | ECU p99 / kernel one-way p99 | ECU p99 / native echo p99 | ECU (own) p99 / one-way p99 | "
             "ECU loaded p99.9 / idle p99 | cyclictest loaded p99.9 / idle p99 | plant deadline misses | "
-            "ECU deadline misses (own) | SAFE entries | flood |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "ECU commands not ACTIVE, in window | sensor frames unanswered, in window | "
+            "ECU missed sensor deadlines (own, whole process) | SAFE entries | flood |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in runs:
         rt = r["ratios"]
         for ph in PHASES:
@@ -571,6 +580,7 @@ def compare(args) -> int:
                        f"{fmt(rt.get(f'{ROW_ECU} p99 / {ROW_ECHO} p99', {}).get(ph), 2)} | "
                        f"{fmt(rt.get(f'{ROW_ECU_OWN} p99 / {ROW_ONE_WAY} p99', {}).get(ph), 2)} | "
                        f"{fmt(spread_ecu, 2)} | {fmt(spread_ct, 2)} | {fmt(cl.get('plant_deadline_misses'))} | "
+                       f"{fmt(cl.get('commands_not_active_in_window'))} | {fmt(cl.get('unanswered_in_window'))} | "
                        f"{fmt(cl.get('ecu_deadline_misses'))} | {fmt(cl.get('safe_entries_capture'))} | "
                        f"{(fmt(ld.get('flood_load_percent')) + ' %') if ld else '-'} |")
     out += ["", "## The figures (emulated us: p50 / p99 / p99.9 / max)", ""]
@@ -587,6 +597,33 @@ def compare(args) -> int:
                 cells.append(" / ".join(fmt(v.get(k), 0 if (v.get(k) or 0) >= 100 else 1)
                                         for k in ("p50_us", "p99_us", "p999_us", "max_us")) if v else "-")
             out.append(f"| {r['label']} | {ph} | " + " | ".join(cells) + " |")
+    echo_runs = []
+    for f in sorted(Path(args.dir).glob("echo-paths-*.json")):
+        try:
+            echo_runs.append(json.loads(f.read_text()))
+        except ValueError:
+            continue
+    if echo_runs:
+        waits = [w for w in ECHO_WAITS if any(w in e["paths"] for e in echo_runs)]
+        out += ["", "## What each receive path costs",
+                "",
+                "`canproto echo --wait W` answers each frame as the native echo does, through each way of",
+                "receiving (`tests/vm/run.sh [--rt] --steady-clock -- .venv/bin/python tests/python/tools/echo_paths.py`):",
+                "`blocking` a bare blocking `read(2)`; `ppoll` and `epoll` a wait on the non-blocking socket, then",
+                "`read(2)`; `ppoll-stamp` the same reading with `recvmsg(2)` and the kernel stamp; `transport` and",
+                "`transport-signal` can-transport's `BlockingSocketCan` (the stamp, the stage clock reads) waiting",
+                "with `ppoll` or with the blocking read a timer signal interrupts (the ECU's `[realtime] receive`).",
+                "p99 in emulated us, and against the blocking read's, same run.", "",
+                "| run | " + " | ".join(waits) + " |",
+                "| --- | " + " | ".join("---" for _ in waits) + " |"]
+        for e in echo_runs:
+            base = e["paths"].get("blocking", {}).get("p99")
+            cells = []
+            for w in waits:
+                q = e["paths"].get(w)
+                cells.append(f"{q['p99']:.1f} (x{q['p99'] / base:.2f})" if q and base else "-")
+            out.append(f"| {e['name'].removeprefix('echo-paths-')}, {e.get('frames_per_path')} frames, "
+                       f"{(e.get('date') or '-')[:10]} | " + " | ".join(cells) + " |")
     out += ["", "Per run: `tests/artifacts/latency/<run>.json` (all figures), `<run>.png` (the reaction-time and",
             "cyclictest distributions, idle vs loaded, log scale), `<run>/` (captures, node logs, cyclictest output).",
             "Each `scripts/latency.sh` run replaces its configuration's files; a run's files copied aside under",
