@@ -313,7 +313,6 @@ fn generate(dbc: &Dbc) -> String {
             );
             let f = s.name.to_snake_case();
             let k = s.name.to_shouty_snake_case();
-            let rt = raw_type(s);
             let (rmin, rmax) = raw_range(s);
             let unit = &s.unit;
             assert!(
@@ -359,6 +358,9 @@ fn generate(dbc: &Dbc) -> String {
                 lit_f64(s.offset)
             )
             .unwrap();
+            writeln!(o, "    /// Set the raw value of `{}` by shift and mask of the little-endian payload (equals dbc-codegen's `set_{f}_raw_val()` for raw values in range; its bitvec store is several times slower, and this is the ECU's reaction path).", s.name).unwrap();
+            writeln!(o, "    #[inline(always)]").unwrap();
+            writeln!(o, "    pub fn set_{f}_raw_i64(&mut self, raw: i64) {{ let v = self.payload_u64() & !({mask:#x}u64 << {st}) | (((raw as u64) & {mask:#x}) << {st}); self.raw.copy_from_slice(&v.to_le_bytes()[..{n}]); }}", st = s.start_bit, n = m.size).unwrap();
             writeln!(o, "    /// Set `{}` (unit `{unit}`), rounded to the nearest step; errors if non-finite or outside the DBC range.", s.name).unwrap();
             writeln!(o, "    #[inline]").unwrap();
             writeln!(
@@ -367,14 +369,14 @@ fn generate(dbc: &Dbc) -> String {
             )
             .unwrap();
             writeln!(o, "        let raw = crate::spec::phys_to_raw(\"{}\", value, {}, {}, {rmin}, {rmax})?;", s.name, lit_f64(s.factor), lit_f64(s.offset)).unwrap();
-            writeln!(o, "        self.set_{f}_raw_val(raw as {rt});").unwrap();
+            writeln!(o, "        self.set_{f}_raw_i64(raw);").unwrap();
             writeln!(o, "        Ok(())").unwrap();
             writeln!(o, "    }}").unwrap();
             writeln!(o, "    /// Set `{}` (unit `{unit}`), rounded to the nearest step and clamped to the DBC range; returns whether it was clamped. Errors only if non-finite.", s.name).unwrap();
             writeln!(o, "    #[inline]").unwrap();
             writeln!(o, "    pub fn set_{f}_phys_saturating(&mut self, value: f64) -> Result<bool, SignalError> {{").unwrap();
             writeln!(o, "        let (raw, clamped) = crate::spec::phys_to_raw_saturating(\"{}\", value, {}, {}, {rmin}, {rmax})?;", s.name, lit_f64(s.factor), lit_f64(s.offset)).unwrap();
-            writeln!(o, "        self.set_{f}_raw_val(raw as {rt});").unwrap();
+            writeln!(o, "        self.set_{f}_raw_i64(raw);").unwrap();
             writeln!(o, "        Ok(clamped)").unwrap();
             writeln!(o, "    }}").unwrap();
         }
@@ -387,11 +389,7 @@ fn generate(dbc: &Dbc) -> String {
             writeln!(o, "fn get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_i64()) }}", m.name.to_snake_case()).unwrap();
             writeln!(o, "fn codegen_get_{}_{f}(data: &[u8]) -> Option<i64> {{ {ty}::try_from(data).ok().map(|m| m.{f}_raw_val() as i64) }}", m.name.to_snake_case()).unwrap();
             writeln!(o, "fn codegen_set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ match {ty}::try_from(&*data) {{ Ok(mut m) => {{ m.set_{f}_raw_val(raw as {rt}); data.copy_from_slice(m.raw()); true }} Err(_) => false }} }}", m.name.to_snake_case()).unwrap();
-            {
-                let n = m.size;
-                let mask = (1u64 << s.size) - 1;
-                writeln!(o, "fn set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ if data.len() != {n} {{ return false; }} let mut b = [0u8; 8]; b[..{n}].copy_from_slice(data); let v = u64::from_le_bytes(b) & !({mask:#x}u64 << {st}) | (((raw as u64) & {mask:#x}) << {st}); data.copy_from_slice(&v.to_le_bytes()[..{n}]); true }}", m.name.to_snake_case(), st = s.start_bit).unwrap();
-            }
+            writeln!(o, "fn set_{}_{f}(data: &mut [u8], raw: i64) -> bool {{ match {ty}::try_from(&*data) {{ Ok(mut m) => {{ m.set_{f}_raw_i64(raw); data.copy_from_slice(m.raw()); true }} Err(_) => false }} }}", m.name.to_snake_case()).unwrap();
         }
 
         // Spec table.

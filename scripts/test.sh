@@ -96,7 +96,15 @@ if [[ $NO_VM -eq 0 ]]; then
     VCAN_TESTS=(tests/python/vcan/test_vcan_basics.py tests/python/vcan/test_splice.py tests/python/vcan/test_nodes.py
                 tests/python/vcan/test_closed_loop.py tests/python/vcan/test_rig.py
                 tests/python/vcan/test_unit_syscalls.py tests/python/vcan/test_diagnostics.py
-                tests/python/vcan/test_fault_memory.py)
+                tests/python/vcan/test_fault_memory.py tests/python/vcan/test_transport_on_vcan.py)
+    # can-transport's vcan tests run from its library test binary (test_transport_on_vcan.py)
+    CANTEST_TRANSPORT_TESTS="$(cargo test -p can-transport --lib --no-run --message-format=json 2>/dev/null |
+        "$PY" -c 'import json, sys
+for l in sys.stdin:
+    m = json.loads(l)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "can_transport":
+        print(m["executable"])')"
+    export CANTEST_TRANSPORT_TESTS
     if [[ "$WHERE" == vm ]]; then
         # the steady tier runs these (and their artifact directories are per test name)
         DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop

@@ -152,8 +152,11 @@ impl AppMessage for Command {
     const SPEC: &'static MessageSpec = m::ActuatorCommand::SPEC;
     fn write_payload(&self, payload: &mut [u8]) -> Result<(), SignalError> {
         let mut msg = m::ActuatorCommand::zeroed();
-        msg.set_ecu_mode_phys_saturating(f64::from(u8::from(self.mode)))?;
-        msg.set_sensor_counter_echo_phys_saturating(f64::from(self.sensor_counter_echo & 0x0F))?;
+        // Raw, no float round trip (the ECU's reaction path): both are integers in range by
+        // construction (an enum of the VAL_ table; a 4-bit echo), which command_round_trips
+        // checks for every value.
+        msg.set_ecu_mode_raw_i64(i64::from(u8::from(self.mode)));
+        msg.set_sensor_counter_echo_raw_i64(i64::from(self.sensor_counter_echo & 0x0F));
         msg.set_control_input_phys_saturating(self.v)?;
         copy(payload, msg.raw());
         Ok(())

@@ -264,16 +264,21 @@ impl EcuCore {
             estimate.road = we.update(&w, y.position_m);
         }
         let control = self.controller.compute(&estimate);
-        let mut adapt = self.adaptation;
+        // The adaptation steps on a copy, committed with the rest (copied only when it runs:
+        // it carries two sample windows).
+        let mut adapted = None;
         let comp = match (
             self.compensation,
-            adapt.as_mut(),
+            self.adaptation.as_ref(),
             self.nominal,
             estimate.accel,
         ) {
             (Some(c), Some(a), Some(p), Some(acc)) if active => {
+                let mut a = *a;
                 let d1 = acc - p.nominal_accel(estimate.x1, estimate.x2, self.v_eff);
-                Some(a.push(&c, self.v_eff, d1))
+                let comp = a.push(&c, self.v_eff, d1);
+                adapted = Some(a);
+                Some(comp)
             }
             (c, ..) => c,
         };
@@ -298,7 +303,9 @@ impl EcuCore {
         }
         self.controller.commit(applied.v_effective);
         self.compensation = comp;
-        self.adaptation = adapt;
+        if adapted.is_some() {
+            self.adaptation = adapted;
+        }
         self.v_eff = applied.v_effective;
         self.v_sent = applied.v;
         Some(CoreOutput {

@@ -420,6 +420,7 @@ fn run_realtime(
         transitions = node.supervisor().transitions(),
         safe_entries = fin.node.safe_entries(),
         sched_fifo = fin.thread.sched_fifo,
+        read_backstops = fin.bus.stats().read_backstops,
         "stopped: SAFE command and final status sent"
     );
     info!(
@@ -445,7 +446,8 @@ fn run_realtime(
                        "pinned": fin.thread.pinned, "warnings": fin.thread.warnings},
             "kernel_timestamps": fin.bus.kernel_timestamps(),
             "socket": {"sent": fin.bus.stats().sent, "queue_full": fin.bus.stats().queue_full,
-                       "received": fin.bus.stats().received, "timestamp_fallbacks": fin.bus.stats().timestamp_fallbacks},
+                       "received": fin.bus.stats().received, "timestamp_fallbacks": fin.bus.stats().timestamp_fallbacks,
+                       "read_backstops": fin.bus.stats().read_backstops},
         });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("cannot write the latency report {}", path.display()))?;

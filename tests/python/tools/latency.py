@@ -524,9 +524,12 @@ def compare(args) -> int:
             continue
         if isinstance(r, dict) and "config" in r and "rows" in r:
             runs.append(r)
-    runs.sort(key=lambda r: (ORDER.index(r["config"]) if r["config"] in ORDER else len(ORDER), r["meta"]["duration_s"]))
+    runs.sort(key=lambda r: (ORDER.index(r["config"]) if r["config"] in ORDER else len(ORDER), r["meta"]["duration_s"],
+                             r["meta"].get("loaded_duration_s", 0)))
     for r in runs:  # a run's label: its configuration and, in the tables, its duration
-        r["label"] = f"{r['config']}, {r['meta']['duration_s']:g} s"
+        m = r["meta"]
+        loaded = m.get("loaded_duration_s", m["duration_s"])
+        r["label"] = f"{r['config']}, {m['duration_s']:g} s" + (f" (loaded {loaded:g} s)" if loaded != m["duration_s"] else "")
     if not runs:
         print(f"latency: no run's JSON in {args.dir} (scripts/latency.sh [--rt] [--steady-clock] first)", file=sys.stderr)
         return 1
@@ -557,7 +560,8 @@ def compare(args) -> int:
     for r in runs:
         m = r["meta"]
         out.append(f"| {r['label']} | {m['kernel']}{' (PREEMPT_RT)' if m.get('preempt_rt') else ''} | {m['cpus']} | "
-                   f"{m['duration_s']:g} s | {'yes' if m.get('ecu_latency_report') else 'not available'} | "
+                   f"{m['duration_s']:g} s idle, {m.get('loaded_duration_s', m['duration_s']):g} s loaded | "
+                   f"{'yes' if m.get('ecu_latency_report') else 'not available'} | "
                    f"{r.get('commit') or '-'} | {m.get('started', '-')[:16]} | "
                    f"{fmt(r.get('wall_s'), 0) + ' s' if r.get('wall_s') else '-'} |")
     out += ["", "## Ratios within each run (the comparable figures)", "",
