@@ -322,6 +322,13 @@ fn run_rt<B: Bench + Send>(
     on_cycle: &mut (dyn FnMut(&mut B, &rig_bridge::node::Actuation) + Send),
 ) -> Result<(RunSummary, u32)> {
     let priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
+    // Started real-time: memory locked, as the plant emulator's (no first-touch page fault in
+    // a cycle); a warning if refused.
+    if priority > 0 {
+        if let Some(w) = rt_shell::thread::lock_memory() {
+            eprintln!("rig-bridge: warning: {w}");
+        }
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let reset = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

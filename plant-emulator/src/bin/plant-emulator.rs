@@ -280,6 +280,13 @@ fn run_node_realtime(
         None => None,
     };
     let priority = rt_shell::thread::take_inherited_priority().unwrap_or(0);
+    // Started real-time (`chrt -f`): memory locked, present and future, so that no page fault
+    // (the road cycle's first run, its code paged in) delays a cycle; a warning if refused.
+    if priority > 0 {
+        if let Some(w) = rt_shell::thread::lock_memory() {
+            eprintln!("plant-emulator: warning: {w}");
+        }
+    }
     let node: PlantNode = sc.build_node()?;
     let cycle_us = node.config().cycle_us;
     let stop = Arc::new(AtomicBool::new(false));
