@@ -83,7 +83,8 @@ pub struct LoopReport {
     pub tx_dropped: u64,
     /// Frames whose handling (node and sends) took longer than a period.
     pub overruns: u64,
-    /// Timed wake-ups later than a quarter period after their deadline.
+    /// Timed wake-ups (for a deadline still ahead when the wait began) later than a quarter
+    /// period after their deadline.
     pub late_wakes: u64,
     /// Telemetry events dropped on a full ring.
     pub events_dropped: u64,
@@ -176,6 +177,9 @@ fn control_loop<N: RtNode, B: BlockingRx + CanTx>(
     if let Some(n) = notifier.as_deref_mut() {
         n.ready();
     }
+    // When the last iteration ended [us]: a deadline already past then was not waited for,
+    // and its lateness is the loop's, not a wake-up's (the first tick, due at the epoch).
+    let mut ended_us = 0;
     while !stop.load(Ordering::Relaxed) && !node.finished() {
         let due_us = node.next_due_us();
         let deadline = epoch + Duration::from_micros(due_us);
@@ -210,7 +214,7 @@ fn control_loop<N: RtNode, B: BlockingRx + CanTx>(
                     node.on_overrun();
                 }
             }
-            None if !bus_error => {
+            None if !bus_error && due_us > ended_us => {
                 let late = bus.now_ns().saturating_sub(due_us * 1000);
                 telemetry.push(Event::WakeLate(late));
                 if late > period_ns / 4 {
@@ -234,6 +238,7 @@ fn control_loop<N: RtNode, B: BlockingRx + CanTx>(
         if let Some(n) = notifier.as_deref_mut() {
             n.progress(now_us);
         }
+        ended_us = now_us;
     }
     Ok(())
 }
