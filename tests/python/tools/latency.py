@@ -587,7 +587,12 @@ def compare(args) -> int:
                        f"{fmt(cl.get('commands_not_active_in_window'))} | {fmt(cl.get('unanswered_in_window'))} | "
                        f"{fmt(cl.get('ecu_deadline_misses'))} | {fmt(cl.get('safe_entries_capture'))} | "
                        f"{(fmt(ld.get('flood_load_percent')) + ' %') if ld else '-'} |")
-    out += ["", "## The figures (emulated us: p50 / p99 / p99.9 / max)", ""]
+    out += ["", "## The figures (emulated us: p50 / p99 / p99.9 / max)", "",
+            "The ECU's own stages: `wake` from the kernel's receive stamp to the wake-up, `recv` the read, `node`,",
+            "`send`. With the signalled read (`[realtime] receive = \"signalled-read\"`, the default since",
+            "2026-12-21) the wake-up and the read are one call: `wake` holds both and `recv` is 0. Its timed",
+            "wake-ups (a deadline with no frame) come through a signal, which costs more than `ppoll`'s",
+            "timeout: see the lateness column.", ""]
     row_names = [n for n in (ROW_ONE_WAY, ROW_ECHO, ROW_ECU, ROW_ECU_OWN) if any(n in r["rows"] for r in runs)]
     stage_names = sorted({n for r in runs for n in r["rows"] if n.strip().startswith("stage ")})
     row_names += stage_names + [n for n in ("ECU timed wake-up lateness (own)", ROW_CYCLIC) if any(n in r["rows"] for r in runs)]
