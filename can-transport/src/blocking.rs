@@ -300,6 +300,17 @@ impl BlockingSocketCan {
         }
     }
 
+    /// One `recvmsg`: a frame and, if enabled, its kernel (wall-clock) stamp.
+    fn read_one(&self) -> std::io::Result<(socketcan::CanFrame, Option<SystemTime>)> {
+        if self.kernel_timestamps {
+            self.sock
+                .read_frame_with_timestamp()
+                .map(|(f, t)| (f, Some(t)))
+        } else {
+            self.sock.read_frame().map(|f| (f, None))
+        }
+    }
+
     /// One frame and its wall-clock stamp, or `Ok(None)` at `deadline`: a blocking read that
     /// the deadline timer interrupts.
     fn signalled_read(
@@ -316,13 +327,7 @@ impl BlockingSocketCan {
                 None => self.timer.insert(DeadlineTimer::for_this_thread()?),
             };
             timer.arm(deadline, left)?;
-            let read = if self.kernel_timestamps {
-                self.sock
-                    .read_frame_with_timestamp()
-                    .map(|(f, t)| (f, Some(t)))
-            } else {
-                self.sock.read_frame().map(|f| (f, None))
-            };
+            let read = self.read_one();
             match read {
                 Ok(r) => return Ok(Some(r)),
                 // The deadline's signal (or another): look at the time again.
@@ -356,13 +361,7 @@ impl BlockingSocketCan {
                 return Ok(None);
             }
             let woke = Instant::now();
-            let read = if self.kernel_timestamps {
-                self.sock
-                    .read_frame_with_timestamp()
-                    .map(|(f, t)| (f, Some(t)))
-            } else {
-                self.sock.read_frame().map(|f| (f, None))
-            };
+            let read = self.read_one();
             match read {
                 Ok((f, t)) => return Ok(Some((f, t, Some(woke)))),
                 // Readable but gone (another reader cannot exist; a spurious wake-up): wait on.
