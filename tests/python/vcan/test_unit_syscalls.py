@@ -93,8 +93,15 @@ def test_the_ecu_runs_inside_the_units_system_call_filter():
                                      f"NOTIFY_SOCKET={tmp / 'notify'}", f"WATCHDOG_USEC={usec}",
                                      ecu, "--can", ECU_IF, "--config", cfg], stdout=log, stderr=subprocess.STDOUT)
             messages, ecu_pid, t_end = [], None, time.monotonic() + START_S
+            t_pings = t_end  # how long pings are awaited after READY=1
             notify.settimeout(0.2)
-            while time.monotonic() < t_end and proc.poll() is None:
+            while proc.poll() is None:
+                now = time.monotonic()
+                # Under strace every deadline signal of the control thread's wait is a ptrace
+                # stop, and the traced loop runs slowly: two pings are awaited up to START_S.
+                awaiting = ecu_pid is not None and messages.count("WATCHDOG=1") < 2 and now < t_pings
+                if now >= t_end and not awaiting:
+                    break
                 try:
                     data, anc, _f, _a = notify.recvmsg(256, socket.CMSG_SPACE(_UCRED.size))
                 except socket.timeout:
@@ -103,6 +110,7 @@ def test_the_ecu_runs_inside_the_units_system_call_filter():
                 if ecu_pid is None and "READY=1" in messages:
                     ecu_pid = _UCRED.unpack(anc[0][2][:_UCRED.size])[0]
                     t_end = time.monotonic() + RUN_S
+                    t_pings = time.monotonic() + START_S
             assert ecu_pid is not None, f"no READY=1 (strace exit {proc.poll()}); see {d / 'ecu.log'}"
             os.kill(ecu_pid, signal.SIGTERM)
             rc = proc.wait(30)
