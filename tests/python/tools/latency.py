@@ -310,7 +310,8 @@ def judge_closed_loop(d: Path) -> tuple[list[float], dict]:
     # frame left unanswered; the ECU's own missed_cycles also counts the cycles after the plant's
     # last frame, before the ECU is stopped.
     out.update({"commands_not_active_in_window": not_active,
-                "unanswered_in_window": len(win) - len(an.reaction_times(t0, t1 + 0.05))})  # t1's answer comes after t1
+                # open-ended: t1's answer comes after t1 (no sensor frame does: t1 is the last)
+                "unanswered_in_window": len(win) - len(an.reaction_times(t0))})
     out.update({"window_s": round(t1 - t0, 3), "safe_entries_capture": entries,
                 "sensor_frames_in_window": len(win), "answered_in_window": len(react),
                 "answered_fraction": round(len(react) / max(1, len(win)), 4)})
