@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from suspension_inject import splice
 from suspension_inject.capture import Candump, Frame
 from suspension_inject.dbc import e2e_spec
 
@@ -21,8 +22,7 @@ def splice_one_fault(out_dir: Path, cmd: dict, rate_hz: int = 500, seconds: int 
     out_dir.mkdir(parents=True, exist_ok=True)
     subprocess.run(["cangw", "-F"], capture_output=True)
     cap = Candump(out_dir / "candump.log", ["vcan0", "vcan1"])
-    sp = subprocess.Popen([sys.executable, "-m", "suspension_inject.splice", "--src", "vcan1", "--dst", "vcan0",
-                           "--id", str(e2e_spec("SprungSensors").frame_id)],
+    sp = subprocess.Popen(splice.command("vcan1", "vcan0", e2e_spec("SprungSensors").frame_id),
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert sp.stdout.readline().strip() == "ready"
     gen = subprocess.Popen([sys.executable, str(TOOLS / "sensor_gen.py"), "vcan1", str(rate_hz), str(seconds)],

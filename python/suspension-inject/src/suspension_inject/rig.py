@@ -26,13 +26,12 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from . import rawcan
+from . import rawcan, splice
 from .capture import Candump, Frame
 from .dbc import e2e_spec, message
 from .e2echeck import Checker
@@ -246,8 +245,7 @@ class Rig:
                                (ecu_if, plant_if, COMMAND), (ecu_if, plant_if, ECU_STATUS),
                                (ecu_if, plant_if, "EcuStats")):
             self.route(src, dst, message(name).frame_id, True)
-        self.splice = subprocess.Popen([sys.executable, "-m", "suspension_inject.splice", "--src", plant_if,
-                                        "--dst", ecu_if, "--id", str(message(SENSOR).frame_id)],
+        self.splice = subprocess.Popen(splice.command(plant_if, ecu_if, message(SENSOR).frame_id),
                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         ready = self.splice.stdout.readline().strip()
         assert ready == "ready", f"splice did not start: {ready!r}"

@@ -25,6 +25,7 @@ receive times on SRC of the affected frames) or "error <json>".
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import subprocess
@@ -32,30 +33,107 @@ import sys
 import time
 
 from . import cgw, rawcan
-from .dbc import CRC8, e2e_spec, message
+
+# This process imports neither cantools nor the DBC module when it is given its layout
+# (--layout): in the emulated VM, importing cantools and parsing the DBC took 20-190 s of guest
+# time per start, most of each fault-matrix row. The parent, which has the DBC loaded, derives
+# the layout (Layout.from_dbc) and passes it as JSON.
 
 
-def crc_prefix_state(data_id: int) -> int:
-    """CRC register after the two data-id bytes: the init value can-gw continues from."""
-    if CRC8.refin or CRC8.refout:
-        raise ValueError("can-gw's CRC8 is not reflected; the DBC's E2ECrcRefIn/RefOut are")
-    crc = CRC8.init
-    for b in (data_id & 0xFF, data_id >> 8):
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ CRC8.poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """What the splice needs of its message, all derived from the DBC through cantools
+    (from_dbc): E2E parameters, the CRC algorithm, and for every signal the payload bit that
+    each raw bit lands on (so encoding and decoding here need no layout rule of their own)."""
+
+    name: str
+    dlc: int
+    data_id: int
+    crc_byte: int | None
+    counter_signal: str | None
+    counter_bits: int
+    max_delta_counter: int
+    crc_init: int
+    crc_poly: int
+    crc_xorout: int
+    crc_reflected: bool
+    signals: dict  # name -> {"bits": [payload bit of raw bit k], "signed", "scale", "offset"}
+
+    @property
+    def protected(self) -> bool:
+        return self.data_id > 0
+
+    @classmethod
+    def from_dbc(cls, frame_id: int) -> "Layout":
+        from .dbc import CRC8, e2e_spec, message
+
+        spec, msg = e2e_spec(frame_id), message(frame_id)
+        zeros = {s.name: 0 for s in msg.signals}
+        base = int.from_bytes(msg.encode(zeros, scaling=False, strict=False), "little")
+        signals = {}
+        for sig in msg.signals:
+            bits = []
+            for k in range(sig.length):
+                raw = -(1 << k) if sig.is_signed and k == sig.length - 1 else 1 << k
+                word = int.from_bytes(msg.encode({**zeros, sig.name: raw}, scaling=False, strict=False), "little")
+                diff = word ^ base
+                if diff == 0 or diff & (diff - 1):
+                    raise ValueError(f"{msg.name}.{sig.name}: raw bit {k} does not map to one payload bit")
+                bits.append(diff.bit_length() - 1)
+            signals[sig.name] = {"bits": bits, "signed": sig.is_signed, "scale": sig.scale, "offset": sig.offset}
+        return cls(name=msg.name, dlc=spec.dlc, data_id=spec.data_id, crc_byte=spec.crc_byte,
+                   counter_signal=spec.counter_signal, counter_bits=spec.counter_bits,
+                   max_delta_counter=spec.max_delta_counter, crc_init=CRC8.init, crc_poly=CRC8.poly,
+                   crc_xorout=CRC8.xorout, crc_reflected=CRC8.refin or CRC8.refout, signals=signals)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> "Layout":
+        return cls(**json.loads(text))
+
+    def signal(self, name: str) -> dict:
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise ValueError(f"{self.name} has no signal {name!r}") from None
+
+    def mask(self, name: str) -> bytes:
+        """The payload with every bit of one signal set."""
+        word = sum(1 << b for b in self.signal(name)["bits"])
+        return word.to_bytes(self.dlc, "little")
+
+    def encode_raw(self, name: str, raw: int) -> bytes:
+        """The payload holding `raw` in one signal and zero elsewhere (two's complement)."""
+        bits = self.signal(name)["bits"]
+        raw &= (1 << len(bits)) - 1
+        word = sum(1 << b for k, b in enumerate(bits) if raw >> k & 1)
+        return word.to_bytes(self.dlc, "little")
+
+    def decode_raw(self, name: str, data: bytes) -> int:
+        sig = self.signal(name)
+        word = int.from_bytes(bytes(data[: self.dlc]).ljust(self.dlc, b"\0"), "little")
+        raw = sum(1 << k for k, b in enumerate(sig["bits"]) if word >> b & 1)
+        n = len(sig["bits"])
+        return raw - (1 << n) if sig["signed"] and raw >> (n - 1) & 1 else raw
+
+    def crc_prefix_state(self) -> int:
+        """CRC register after the two data-id bytes: the init value can-gw continues from."""
+        if self.crc_reflected:
+            raise ValueError("can-gw's CRC8 is not reflected; the DBC's E2ECrcRefIn/RefOut are")
+        crc = self.crc_init
+        for b in (self.data_id & 0xFF, self.data_id >> 8):
+            crc ^= b
+            for _ in range(8):
+                crc = ((crc << 1) ^ self.crc_poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        return crc
 
 
-def signal_mask(msg, name: str) -> bytes:
-    """Bytes with the bits of one signal set, found by encoding through cantools (no layout
-    written here): all-ones raw value vs zero."""
-    sig = msg.get_signal_by_name(name)
-    zeros = {s.name: 0 for s in msg.signals}
-    raw_ones = {**zeros, name: -1 if sig.is_signed else (1 << sig.length) - 1}
-    a = msg.encode(zeros, scaling=False, strict=False)
-    b = msg.encode(raw_ones, scaling=False, strict=False)
-    return bytes(x ^ y for x, y in zip(a, b))
+def command(src: str, dst: str, frame_id: int) -> list[str]:
+    """The splice's command line, its layout derived here (the caller has the DBC loaded)."""
+    return [sys.executable, "-m", "suspension_inject.splice", "--src", src, "--dst", dst, "--id", str(frame_id),
+            "--layout", Layout.from_dbc(frame_id).to_json()]
 
 
 DIVERT_ID = 0x7FD
@@ -63,10 +141,9 @@ UID = 0x5EED
 
 
 class Splice:
-    def __init__(self, src, dst, frame_id):
+    def __init__(self, src, dst, frame_id, layout: Layout):
         self.src, self.dst, self.id = src, dst, frame_id
-        self.spec = e2e_spec(frame_id)
-        self.msg = message(frame_id)
+        self.spec = layout
         self.nl = cgw.Netlink()
         self.rx = rawcan.open_raw(src, filters=[(frame_id, 0x7FF)], timestamps=True)
         # A no-op modification: the kernel (6.1) keeps a rule's uid only when it has one.
@@ -79,8 +156,8 @@ class Splice:
         # register state after the data id: the same CRC as the DBC's E2E profile.
         if self.spec.protected and self.spec.crc_byte != 0:
             raise ValueError("can-gw recomputes a CRC over one byte range: the CRC must be byte 0")
-        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, crc_prefix_state(self.spec.data_id), CRC8.xorout,
-                                  CRC8.poly) if self.spec.protected else None
+        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, self.spec.crc_prefix_state(), self.spec.crc_xorout,
+                                  self.spec.crc_poly) if self.spec.protected else None
 
     def set_rule(self, rule):
         """Replace the modifications of the one rule (None = drop, i.e. divert)."""
@@ -171,20 +248,18 @@ class Splice:
                                       cmd.get("count", 1))
         elif op == "counter_stuck":
             data, _t = self.fresh_arrival()
-            counter = self.spec.counter(data)
-            cmask = signal_mask(self.msg, self.spec.counter_signal)
-            value = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, self.spec.counter_signal: counter},
-                                    scaling=False, strict=False)
+            counter = self.spec.decode_raw(self.spec.counter_signal, data)
+            cmask = self.spec.mask(self.spec.counter_signal)
+            value = self.spec.encode_raw(self.spec.counter_signal, counter)
             rule = self.modded([(cgw.CGW_MOD_AND, cgw.frame_mod(data=bytes(0xFF ^ m for m in cmask))),
                                 (cgw.CGW_MOD_OR, cgw.frame_mod(data=value))])
             info["stuck_at"] = counter
             affected = self.for_time(rule, cmd["ms"])
         elif op == "set_signal":
-            sig = self.msg.get_signal_by_name(cmd["signal"])
-            smask = signal_mask(self.msg, sig.name)
-            raw = round((cmd["value"] - sig.offset) / sig.scale)
-            value = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, sig.name: raw},
-                                    scaling=False, strict=False)
+            sig = self.spec.signal(cmd["signal"])
+            smask = self.spec.mask(cmd["signal"])
+            raw = round((cmd["value"] - sig["offset"]) / sig["scale"])
+            value = self.spec.encode_raw(cmd["signal"], raw)
             rule = self.modded([(cgw.CGW_MOD_AND, cgw.frame_mod(data=bytes(0xFF ^ m for m in smask))),
                                 (cgw.CGW_MOD_OR, cgw.frame_mod(data=value))])
             info["raw"] = raw
@@ -204,8 +279,7 @@ class Splice:
                 raise ValueError(f"counter_jump: 'by' must be {half} (half the {cbits}-bit counter range)")
             if half <= self.spec.max_delta_counter:
                 raise ValueError(f"counter_jump: +{half} is within E2EMaxDeltaCounter ({self.spec.max_delta_counter})")
-            flip = self.msg.encode({**{s.name: 0 for s in self.msg.signals}, self.spec.counter_signal: half},
-                                   scaling=False, strict=False)
+            flip = self.spec.encode_raw(self.spec.counter_signal, half)
             rule = self.modded([(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(flip)))])
             affected = self.for_count(rule, cmd.get("count", 1))
             info["by"] = half
@@ -259,8 +333,10 @@ def main():
     ap.add_argument("--src", required=True)
     ap.add_argument("--dst", required=True)
     ap.add_argument("--id", required=True, type=lambda s: int(s, 0))
+    ap.add_argument("--layout", help="the message's Layout as JSON (default: derived from the DBC here)")
     args = ap.parse_args()
-    sp = Splice(args.src, args.dst, args.id)
+    layout = Layout.from_json(args.layout) if args.layout else Layout.from_dbc(args.id)
+    sp = Splice(args.src, args.dst, args.id, layout)
     print("ready", flush=True)
     try:
         for line in sys.stdin:
