@@ -82,9 +82,9 @@ fn deadline_signal() -> libc::c_int {
     libc::SIGRTMIN() + 4
 }
 
-/// After its expiry the timer fires again every this long until re-armed, so a signal that
-/// lands between the arming and the read (the thread preempted there) delays the deadline by
-/// at most this, never leaves the read blocked.
+/// After its expiry the timer fires again every this long until re-armed or disarmed (when the
+/// wait returns at its deadline), so a signal that lands between the arming and the read (the
+/// thread preempted there) delays the deadline by at most this, never leaves the read blocked.
 const RETRY: Duration = Duration::from_micros(250);
 
 /// A blocking read that a signal failed to interrupt still ends after this (`SO_RCVTIMEO`).
@@ -160,6 +160,20 @@ impl DeadlineTimer {
             return Err(std::io::Error::last_os_error());
         }
         self.armed_for = Some(deadline);
+        Ok(())
+    }
+
+    /// Disarmed, if armed: its deadline has come, and a thread that is slow to wait again (a
+    /// traced one: each signal a ptrace stop) is not signalled every [`RETRY`] meanwhile.
+    fn disarm(&mut self) -> std::io::Result<()> {
+        if self.armed_for.take().is_none() {
+            return Ok(());
+        }
+        // SAFETY: a live timer id and a zeroed itimerspec (which disarms it).
+        let spec: libc::itimerspec = unsafe { std::mem::zeroed() };
+        if unsafe { libc::timer_settime(self.id, 0, &spec, std::ptr::null_mut()) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
         Ok(())
     }
 }
@@ -320,6 +334,9 @@ impl BlockingSocketCan {
         loop {
             let left = self.refresh(deadline);
             if left.is_zero() {
+                if let Some(t) = self.timer.as_mut() {
+                    t.disarm()?;
+                }
                 return Ok(None);
             }
             let timer = match self.timer.as_mut() {

@@ -28,11 +28,16 @@ import sys
 import tomllib
 from pathlib import Path
 
-import isotp
-import udsoncan
-from udsoncan.client import Client
-from udsoncan.connections import IsoTPSocketConnection
-from udsoncan.exceptions import NegativeResponseException
+# python-can (which can-isotp imports) imports asammdf, pandas and numpy for its MF4 logger
+# whenever they are installed: 1.1 s on the host, tens of seconds in the emulated VM. This tool
+# writes no MF4 file; marking asammdf absent makes python-can skip it.
+sys.modules.setdefault("asammdf", None)
+
+import isotp  # noqa: E402
+import udsoncan  # noqa: E402
+from udsoncan.client import Client  # noqa: E402
+from udsoncan.connections import IsoTPSocketConnection  # noqa: E402
+from udsoncan.exceptions import NegativeResponseException  # noqa: E402
 
 DESC = tomllib.loads((Path(__file__).resolve().parents[3] / "dbc" / "diagnostics.toml").read_text())
 BY_NAME = {d["name"]: d for d in DESC["did"]}
