@@ -2,9 +2,10 @@
 # Coverage-guided fuzzing of every parser and node (fuzz/, cargo-fuzz 0.13 on stable Rust with
 # `-s none`: libFuzzer's coverage guidance, no sanitizer, which needs nightly).
 #
-#   scripts/fuzz.sh [--time S] [--runs N] [TARGET...]
+#   scripts/fuzz.sh [--time S] [--runs N] [--jobs J] [TARGET...]
 #       --time S   seconds per target (default 60); the run stops at the first crash
 #       --runs N   stop a target after N executions instead (e.g. 10000000); --time still caps it
+#       --jobs J   run J targets at a time (default 1; each libFuzzer process takes one core)
 #       TARGET     some of the targets (default: all, see `cargo fuzz list --fuzz-dir fuzz`)
 #   scripts/fuzz.sh --doc
 #       docs/FUZZING.md from the last run of every target (tests/artifacts/fuzz/<target>.row),
@@ -18,13 +19,14 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
-TIME=60; RUNS=""; DOC=0; TARGETS=()
+TIME=60; RUNS=""; JOBS=1; DOC=0; TARGETS=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --time) TIME="$2"; shift 2 ;;
         --runs) RUNS="$2"; shift 2 ;;
+        --jobs) JOBS="$2"; shift 2 ;;
         --doc) DOC=1; shift ;;
-        -h|--help) sed -n '2,17p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,18p' "${BASH_SOURCE[0]}"; exit 0 ;;
         -*) echo "fuzz: unknown option $1 (--help)" >&2; exit 2 ;;
         *) TARGETS+=("$1"); shift ;;
     esac
@@ -76,44 +78,73 @@ fi
 FUZZ=(cargo fuzz)
 mkdir -p "$OUT"
 [[ ${#TARGETS[@]} -gt 0 ]] || mapfile -t TARGETS < <("${FUZZ[@]}" list --fuzz-dir fuzz)
-cargo run --quiet --release --manifest-path fuzz/Cargo.toml --example write_seeds
+# The seed writer in the dev profile: it runs in a moment, and a dev build of the fuzz
+# workspace costs about half a release one (the instrumented build below is another).
+cargo run --quiet --manifest-path fuzz/Cargo.toml --example write_seeds
 t0=$SECONDS
 "${FUZZ[@]}" build --fuzz-dir fuzz -s none
 BUILD_S=$((SECONDS - t0))
 # the commit the targets were built from (a long run outlives later commits)
 REV="$(git rev-parse --short HEAD)$(git diff --quiet -- fuzz ':!fuzz/corpus' || echo '+changes')"
 
-rows=(); crashed=0; total_s=0
-for t in "${TARGETS[@]}"; do
+# One target: its log, its row ($OUT/<target>.row) and its status line ($OUT/<target>.status).
+fuzz_one() {
+    local t="$1"
     mkdir -p "fuzz/corpus/$t" "fuzz/regressions/$t"
-    log="$OUT/$t.log"
-    args=(-max_total_time="$TIME" -print_final_stats=1)
+    local log="$OUT/$t.log"
+    local args=(-max_total_time="$TIME" -print_final_stats=1)
     [[ -n "$RUNS" ]] && args+=(-runs="$RUNS")
-    t1=$SECONDS
+    local t1=$SECONDS rc
     set +e
     "${FUZZ[@]}" run --fuzz-dir fuzz -s none "$t" "fuzz/corpus/$t" "fuzz/regressions/$t" -- "${args[@]}" >"$log" 2>&1
     rc=$?
     set -e
-    dt=$((SECONDS - t1)); total_s=$((total_s + dt))
+    local dt=$((SECONDS - t1))
+    local execs cov corpus eps status=ok
     execs=$(awk '/stat::number_of_executed_units/ { s += $NF } END { print s + 0 }' "$log")
     cov=$(grep -oE 'cov: [0-9]+' "$log" | awk '{ if ($2 > m) m = $2 } END { print m + 0 }')
     corpus=$(find "fuzz/corpus/$t" -type f | wc -l)
     eps=$(awk -v e="$execs" -v d="$dt" 'BEGIN { printf "%d", (d > 0 ? e / d : 0) }')
-    status=ok
     if grep -q "failed to build fuzz script" "$log"; then
-        status="BUILD FAILED"; crashed=1
+        status="BUILD FAILED"
         tail -20 "$log" >&2
     elif [[ $rc -ne 0 ]] || grep -q "SUMMARY: libFuzzer" "$log"; then
-        status=CRASH; crashed=1
+        status=CRASH
         grep -m1 -A3 "panicked at" "$log" >&2 || tail -20 "$log" >&2
         { ls -t "fuzz/artifacts/$t"/* 2>/dev/null || true; } | head -1 | sed 's/^/fuzz: crash input: /' >&2
     fi
-    row="$(printf '| %s | %s | %s | %s | %s | %s s | %s | %s | %s |' "$t" "$execs" "$eps" "$cov" "$corpus" \
-        "$dt" "$status" "$REV" "$(date -u +%Y-%m-%d)")"
-    echo "$row" >"$OUT/$t.row"
-    rows+=("$row")
+    printf '| %s | %s | %s | %s | %s | %s s | %s | %s | %s |\n' "$t" "$execs" "$eps" "$cov" "$corpus" \
+        "$dt" "$status" "$REV" "$(date -u +%Y-%m-%d)" >"$OUT/$t.row"
+    echo "$dt $status" >"$OUT/$t.status"
     echo "fuzz: $t: $execs executions in ${dt} s ($eps/s), coverage $cov edges, corpus $corpus, $status"
+}
+
+t_runs=$SECONDS
+running=0
+for t in "${TARGETS[@]}"; do
+    rm -f "$OUT/$t.status"
+    if [[ $JOBS -le 1 ]]; then
+        fuzz_one "$t"
+    else
+        if [[ $running -ge $JOBS ]]; then
+            wait -n || true
+            running=$((running - 1))
+        fi
+        fuzz_one "$t" &
+        running=$((running + 1))
+    fi
+done
+wait || true
+rows=(); crashed=0; total_s=0
+for t in "${TARGETS[@]}"; do
+    if [[ ! -f "$OUT/$t.status" ]]; then
+        echo "fuzz: $t: no result" >&2; crashed=1; continue
+    fi
+    read -r dt status <"$OUT/$t.status"
+    total_s=$((total_s + dt))
+    [[ "$status" == ok ]] || crashed=1
+    rows+=("$(cat "$OUT/$t.row")")
 done
 
-printf '%s\n' "" "${HEADER[@]}" "${rows[@]}" "" "fuzz: build ${BUILD_S} s, runs ${total_s} s"
+printf '%s\n' "" "${HEADER[@]}" "${rows[@]}" "" "fuzz: build ${BUILD_S} s, runs ${total_s} s ($((SECONDS - t_runs)) s of wall time, $JOBS at a time)"
 exit $crashed

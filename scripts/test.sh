@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # THE test command: ./scripts/test.sh [--no-vm] [--vm-only] [--fast]
 #   (in the VM, the steady-clock tier runs in the background from the release build on)
-#   setup (Debian packages, pinned .venv, cached VM kernel), cargo fmt --check, clippy -D warnings,
-#   cargo test --workspace, release build, host python tests (cantools cross-check), the systemd
-#   unit check (scripts/check-unit.sh), every fuzz target for FUZZ_TIME s (default 10,
-#   scripts/fuzz.sh), the vcan tier (natively with vcan, else in a qemu VM).
+#   setup (Debian packages, pinned .venv, cached VM kernel), release build (with the tests),
+#   cargo fmt --check, clippy -D warnings, cargo test --release, host python tests (cantools
+#   cross-check), the systemd unit check (scripts/check-unit.sh), every fuzz target for
+#   FUZZ_TIME s (default 10, scripts/fuzz.sh), the vcan tier (natively with vcan, else in a
+#   qemu VM).
 #   --no-vm    skip the vcan tier (quick developer loop)
 #   --vm-only  only setup, the release build and the vcan tier
 #   --fast     cross-check with 1,000 instead of 10,000 signal sets per message
@@ -48,8 +49,13 @@ setup_args=()
 if ! run "setup" scripts/setup.sh "${setup_args[@]}"; then summary; exit 1; fi
 PY="$ROOT/.venv/bin/python"
 
-# Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...).
-run "cargo build --release --workspace --bins" cargo build --release --workspace --bins
+# Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...), with
+# the test targets: the dependencies are then compiled once, with the features the
+# dev-dependencies add, and `cargo test --release` below builds nothing the VM tiers run (after
+# a bins-only build it compiled many crates a second time, and relinked binaries a running VM
+# uses). Tests run in release: debug assertions and overflow checks are off there,
+# on in the fuzz targets (cargo-fuzz's default).
+run "cargo build --release --workspace --bins --tests" cargo build --release --workspace --bins --tests
 
 if [[ $NO_VM -eq 0 ]]; then
     WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
@@ -80,7 +86,7 @@ fi
 if [[ $VM_ONLY -eq 0 ]]; then
     run "cargo fmt --all --check" cargo fmt --all --check
     run "cargo clippy --workspace --all-targets -- -D warnings" cargo clippy --workspace --all-targets -- -D warnings
-    run "cargo test --workspace" cargo test --workspace
+    run "cargo test --release --workspace" cargo test --release --workspace
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
     run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
 fi
@@ -88,7 +94,7 @@ fi
 # the VM it runs while the steady-clock tier finishes (that tier keeps one core busy; this takes
 # the other), else here.
 FUZZ_NAME="fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)"
-fuzz_section() { run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}"; }
+fuzz_section() { run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2; }
 [[ $VM_ONLY -eq 0 && ( $NO_VM -eq 1 || "${WHERE:-}" != vm ) ]] && fuzz_section
 
 if [[ $NO_VM -eq 0 ]]; then
@@ -98,7 +104,7 @@ if [[ $NO_VM -eq 0 ]]; then
                 tests/python/vcan/test_unit_syscalls.py tests/python/vcan/test_diagnostics.py
                 tests/python/vcan/test_fault_memory.py tests/python/vcan/test_transport_on_vcan.py)
     # can-transport's vcan tests run from its library test binary (test_transport_on_vcan.py)
-    CANTEST_TRANSPORT_TESTS="$(cargo test -p can-transport --lib --no-run --message-format=json 2>/dev/null |
+    CANTEST_TRANSPORT_TESTS="$(cargo test --release -p can-transport --lib --no-run --message-format=json 2>/dev/null |
         "$PY" -c 'import json, sys
 for l in sys.stdin:
     m = json.loads(l)

@@ -3,7 +3,7 @@
 //! as records for the frame-sequence targets), the shipped configuration, calibration and
 //! scenario files, and `fuzz/seeds/<target>/` where a target has hand-written seeds.
 //!
-//!     cargo run --release --manifest-path fuzz/Cargo.toml --example write_seeds
+//!     cargo run --manifest-path fuzz/Cargo.toml --example write_seeds
 use std::fs;
 use std::path::{Path, PathBuf};
 

@@ -29,7 +29,7 @@ import tomllib
 from pathlib import Path
 
 # python-can (which can-isotp imports) imports asammdf, pandas and numpy for its MF4 logger
-# whenever they are installed: 1.1 s on the host, tens of seconds in the emulated VM. This tool
+# whenever they are installed, which makes each start of this tool slow in the emulated VM. It
 # writes no MF4 file; marking asammdf absent makes python-can skip it.
 sys.modules.setdefault("asammdf", None)
 

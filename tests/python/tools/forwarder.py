@@ -151,6 +151,9 @@ def _send(sock, fid, data, st):
 
 
 def run_python_can(args, faults: Faults, stats: dict):
+    # python-can imports asammdf, pandas and numpy for its MF4 logger when they are installed
+    # (slow to start in the emulated VM); this forwarder writes no MF4 file.
+    sys.modules.setdefault("asammdf", None)
     import can
 
     a = can.Bus(interface="socketcan", channel=args.a)

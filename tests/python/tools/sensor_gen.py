@@ -12,7 +12,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # cantools imports python-can, which imports asammdf, pandas and numpy for its MF4 logger when
-# they are installed (tens of seconds in the emulated VM); this tool writes no MF4 file.
+# they are installed (slow to start in the emulated VM); this tool writes no MF4 file.
 sys.modules.setdefault("asammdf", None)
 from suspension_inject import rawcan  # noqa: E402
 from suspension_inject.dbc import e2e_spec  # noqa: E402

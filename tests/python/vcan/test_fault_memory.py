@@ -131,7 +131,7 @@ def test_sensor_loss_confirms_its_dtc_with_snapshot_and_it_survives_a_restart(ou
             first, recent = snapshot(c, "sensor_timeout", 1), snapshot(c, "sensor_timeout", 2)
             # the most recent record is the final loss's: it holds every frame the ECU accepted
             # (no frame came after it), so it equals the live count, whatever a stalled VM
-            # rejected (ci35's default VM: 548 of the plant's 3,000 accepted)
+            # made the ECU reject
             good_now = c.read_data_by_identifier(0x0105).service_data.values[0x0105]
             assert first[0x0105] == 0 and recent[0x0105] == good_now > 0, (first, recent, good_now)
             assert recent[0x0100] == 3  # SAFE at the failure

@@ -35,9 +35,9 @@ import time
 from . import cgw, rawcan
 
 # This process imports neither cantools nor the DBC module when it is given its layout
-# (--layout): in the emulated VM, importing cantools and parsing the DBC took 20-190 s of guest
-# time per start, most of each fault-matrix row. The parent, which has the DBC loaded, derives
-# the layout (Layout.from_dbc) and passes it as JSON.
+# (--layout): in the emulated VM, importing cantools and parsing the DBC made each start take
+# longer than the fault-matrix row it serves. The parent, which has the DBC loaded, derives the
+# layout (Layout.from_dbc) and passes it as JSON.
 
 
 @dataclasses.dataclass(frozen=True)
