@@ -2,10 +2,11 @@
 # Coverage-guided fuzzing of every parser and node (fuzz/, cargo-fuzz 0.13 on stable Rust with
 # `-s none`: libFuzzer's coverage guidance, no sanitizer, which needs nightly).
 #
-#   scripts/fuzz.sh [--time S] [--runs N] [--jobs J] [TARGET...]
+#   scripts/fuzz.sh [--time S] [--runs N] [--jobs J] [--build-only] [TARGET...]
 #       --time S   seconds per target (default 60); the run stops at the first crash
 #       --runs N   stop a target after N executions instead (e.g. 10000000); --time still caps it
 #       --jobs J   run J targets at a time (default 1; each libFuzzer process takes one core)
+#       --build-only  write the seed corpora and build the targets, run none
 #       TARGET     some of the targets (default: all, see `cargo fuzz list --fuzz-dir fuzz`)
 #   scripts/fuzz.sh --doc
 #       docs/FUZZING.md from the last run of every target (tests/artifacts/fuzz/<target>.row),
@@ -19,14 +20,15 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
-TIME=60; RUNS=""; JOBS=1; DOC=0; TARGETS=()
+TIME=60; RUNS=""; JOBS=1; BUILD_ONLY=0; DOC=0; TARGETS=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --time) TIME="$2"; shift 2 ;;
         --runs) RUNS="$2"; shift 2 ;;
         --jobs) JOBS="$2"; shift 2 ;;
+        --build-only) BUILD_ONLY=1; shift ;;
         --doc) DOC=1; shift ;;
-        -h|--help) sed -n '2,18p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}"; exit 0 ;;
         -*) echo "fuzz: unknown option $1 (--help)" >&2; exit 2 ;;
         *) TARGETS+=("$1"); shift ;;
     esac
@@ -84,6 +86,10 @@ cargo run --quiet --manifest-path fuzz/Cargo.toml --example write_seeds
 t0=$SECONDS
 "${FUZZ[@]}" build --fuzz-dir fuzz -s none
 BUILD_S=$((SECONDS - t0))
+if [[ $BUILD_ONLY -eq 1 ]]; then
+    echo "fuzz: seeds written, ${#TARGETS[@]} targets built in ${BUILD_S} s"
+    exit 0
+fi
 # the commit the targets were built from (a long run outlives later commits)
 REV="$(git rev-parse --short HEAD)$(git diff --quiet -- fuzz ':!fuzz/corpus' || echo '+changes')"
 

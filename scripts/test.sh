@@ -111,6 +111,16 @@ for l in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "can_transport":
         print(m["executable"])')"
     export CANTEST_TRANSPORT_TESTS
+    if [[ "$WHERE" == vm && $VM_ONLY -eq 0 ]]; then
+        # The fuzz targets build meanwhile at the lowest priority, on the cycles the VMs leave
+        # idle (the fuzz section then only runs them; a failed build fails it there).
+        nice -n 19 scripts/fuzz.sh --build-only >"$ROOT/tests/artifacts/fuzz-build.log" 2>&1 &
+        FUZZ_BUILD_PID=$!
+        fuzz_section() {
+            wait "$FUZZ_BUILD_PID"
+            run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2
+        }
+    fi
     if [[ "$WHERE" == vm ]]; then
         # the steady tier runs these (and their artifact directories are per test name)
         DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop

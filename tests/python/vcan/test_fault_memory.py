@@ -129,11 +129,11 @@ def test_sensor_loss_confirms_its_dtc_with_snapshot_and_it_survives_a_restart(ou
             # (the default VM's stalls may also confirm frames rejected as stale and overruns)
             assert DTCS["sensor_timeout"] in confirmed, confirmed
             first, recent = snapshot(c, "sensor_timeout", 1), snapshot(c, "sensor_timeout", 2)
-            # the most recent record is the final loss's: it holds every frame the ECU accepted
-            # (no frame came after it), so it equals the live count, whatever a stalled VM
-            # made the ECU reject
+            # the most recent record was taken after the loop ran: some frames accepted, and no
+            # more than now (it is the final loss's, or, where the default VM's stalls kept the
+            # ECU SAFE on a timeout to the end, that timeout's)
             good_now = c.read_data_by_identifier(0x0105).service_data.values[0x0105]
-            assert first[0x0105] == 0 and recent[0x0105] == good_now > 0, (first, recent, good_now)
+            assert first[0x0105] == 0 < recent[0x0105] <= good_now, (first, recent, good_now)
             assert recent[0x0100] == 3  # SAFE at the failure
             occurrences = occurrences_of(c, "sensor_timeout")
             # at least two occurrences: the start alone, then the loss (the default VM's
