@@ -442,7 +442,9 @@ fn forge(a: ForgeArgs) -> Result<bool> {
         let cycle = Duration::from_micros(spec.cycle_time_us().max(1));
         let (mut seen, mut sent, mut full) = (0u64, 0u64, 0u64);
         let (mut first_genuine, mut first_forged, mut last_forged) = (None, None, None);
+        // the latest genuine payload, and the one before it
         let mut template: Option<Vec<u8>> = None;
+        let mut previous: Option<Vec<u8>> = None;
         let mut end: Option<Instant> = None;
         // own-sequence: (first genuine frame's time, next frame's cycle number, next counter)
         let mut own: Option<(Instant, u64, Option<u8>)> = None;
@@ -470,7 +472,7 @@ fn forge(a: ForgeArgs) -> Result<bool> {
                         first_genuine = Some(unix_s());
                         end = Some(last_rx + run);
                     }
-                    template = Some(rx.frame.data().to_vec());
+                    previous = template.replace(rx.frame.data().to_vec());
                     match a.mode {
                         ForgeMode::Answer => out = Some(plan.answer(rx.frame.data())?),
                         // one cycle later: the socket's backlog is read by then
@@ -495,6 +497,13 @@ fn forge(a: ForgeArgs) -> Result<bool> {
                         .get_or_insert_with(|| plan.counter_of(t).unwrap_or(0).wrapping_add(1));
                     *next = Some(c.wrapping_add(1));
                     *k += 1;
+                    // The sends fall on the genuine frames' own phase (tokio's timer has 1 ms
+                    // steps), so as the two swap order, the latest genuine frame can already carry
+                    // `c`: its copy would be no second sender at all. The one before it is used.
+                    let t = match previous.as_deref() {
+                        Some(p) if plan.counter_of(t) == Some(c) => p,
+                        _ => t,
+                    };
                     out = Some(plan.with_counter(t, c)?);
                 }
             }
