@@ -81,7 +81,7 @@ FUZZ=(cargo fuzz)
 mkdir -p "$OUT"
 [[ ${#TARGETS[@]} -gt 0 ]] || mapfile -t TARGETS < <("${FUZZ[@]}" list --fuzz-dir fuzz)
 # The seed writer in the dev profile: it runs in a moment, and a dev build of the fuzz
-# workspace costs about half a release one (the instrumented build below is another).
+# workspace costs less than a release one (the instrumented build below is another).
 cargo run --quiet --manifest-path fuzz/Cargo.toml --example write_seeds
 t0=$SECONDS
 "${FUZZ[@]}" build --fuzz-dir fuzz -s none

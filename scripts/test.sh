@@ -94,7 +94,11 @@ fi
 # the VM it runs while the steady-clock tier finishes (that tier keeps one core busy; this takes
 # the other), else here.
 FUZZ_NAME="fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)"
-fuzz_section() { run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2; }
+FUZZ_BUILD_PID=""  # set when the targets build in the background (VM tiers, below)
+fuzz_section() {
+    [[ -n "$FUZZ_BUILD_PID" ]] && wait "$FUZZ_BUILD_PID"
+    run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2
+}
 [[ $VM_ONLY -eq 0 && ( $NO_VM -eq 1 || "${WHERE:-}" != vm ) ]] && fuzz_section
 
 if [[ $NO_VM -eq 0 ]]; then
@@ -116,10 +120,6 @@ for l in sys.stdin:
         # idle (the fuzz section then only runs them; a failed build fails it there).
         nice -n 19 scripts/fuzz.sh --build-only >"$ROOT/tests/artifacts/fuzz-build.log" 2>&1 &
         FUZZ_BUILD_PID=$!
-        fuzz_section() {
-            wait "$FUZZ_BUILD_PID"
-            run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2
-        }
     fi
     if [[ "$WHERE" == vm ]]; then
         # the steady tier runs these (and their artifact directories are per test name)

@@ -37,11 +37,11 @@
 //!   at once a forged one (the genuine signals, the `--set` ones replaced, counter + 1, CRC per
 //!   the DBC); `own-sequence` sends its own counter sequence at the message's cycle time,
 //!   starting one cycle after the first genuine frame with the latest genuine counter + 1
-//!   (or `--start-counter`), with
-//!   the latest genuine frame's other signals (the one before it when the latest already carries
-//!   the counter to send: no forged frame is a copy of a genuine one). Prints one JSON object: `{"mode", "message",
-//!   "id", "iface", "genuine_seen", "forged_sent", "queue_full", "first_genuine_unix_s",
-//!   "first_forged_unix_s", "last_forged_unix_s", "elapsed_s"}` (times: wall clock, as candump's).
+//!   (or `--start-counter`), with the latest genuine frame's other signals (the one before it
+//!   when the latest already carries the counter to send: no forged frame is a copy of a genuine
+//!   one). Prints one JSON object: `{"mode", "message", "id", "iface", "genuine_seen",
+//!   "forged_sent", "queue_full", "first_genuine_unix_s", "first_forged_unix_s",
+//!   "last_forged_unix_s", "elapsed_s"}` (times: wall clock, as candump's).
 //! - `mdf4 INPUT|- OUTPUT.mf4`: converts a `candump -L` log to an ASAM MDF 4.1 bus-logging
 //!   file ([`mdf4`]: a `CAN_DataFrame` channel group with the `.BusChannel`, `.ID`, `.IDE`,
 //!   `.DLC`, `.DataLength` and `.DataBytes` components, remote frames in `CAN_RemoteFrame`),

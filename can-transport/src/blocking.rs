@@ -155,11 +155,17 @@ impl DeadlineTimer {
             it_interval: ts(RETRY),
             it_value: ts(left.max(Duration::from_nanos(1))),
         };
+        self.set(&spec)?;
+        self.armed_for = Some(deadline);
+        Ok(())
+    }
+
+    /// `timer_settime` with `spec` (relative).
+    fn set(&self, spec: &libc::itimerspec) -> std::io::Result<()> {
         // SAFETY: a live timer id and a valid itimerspec.
-        if unsafe { libc::timer_settime(self.id, 0, &spec, std::ptr::null_mut()) } != 0 {
+        if unsafe { libc::timer_settime(self.id, 0, spec, std::ptr::null_mut()) } != 0 {
             return Err(std::io::Error::last_os_error());
         }
-        self.armed_for = Some(deadline);
         Ok(())
     }
 
@@ -169,12 +175,8 @@ impl DeadlineTimer {
         if self.armed_for.take().is_none() {
             return Ok(());
         }
-        // SAFETY: a live timer id and a zeroed itimerspec (which disarms it).
-        let spec: libc::itimerspec = unsafe { std::mem::zeroed() };
-        if unsafe { libc::timer_settime(self.id, 0, &spec, std::ptr::null_mut()) } != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        Ok(())
+        // SAFETY: an all-zero itimerspec is valid (and disarms the timer).
+        self.set(&unsafe { std::mem::zeroed() })
     }
 }
 

@@ -39,7 +39,7 @@ def test_layout_carries_the_e2e_parameters_of_the_dbc():
                                           spec.counter_bits, spec.max_delta_counter)
 
 
-def test_crc_prefix_state_continues_to_the_dbc_crc():
+def test_crc_prefix_continues_to_the_dbc_crc():
     """can-gw starts from the register after the data id and runs over the other bytes: the
     result must be the DBC's E2E CRC of the frame."""
     spec = e2e_spec("SprungSensors")
@@ -47,7 +47,7 @@ def test_crc_prefix_state_continues_to_the_dbc_crc():
     rng = random.Random(1)
     for _ in range(50):
         data = bytearray(rng.randbytes(spec.dlc))
-        crc = layout.crc_prefix_state()
+        crc = layout.crc_prefix
         for b in data[1:]:
             crc ^= b
             for _ in range(8):

@@ -53,10 +53,9 @@ class Layout:
     counter_signal: str | None
     counter_bits: int
     max_delta_counter: int
-    crc_init: int
+    crc_prefix: int  # the CRC register after the two data-id bytes: where can-gw continues from
     crc_poly: int
     crc_xorout: int
-    crc_reflected: bool
     signals: dict  # name -> {"bits": [payload bit of raw bit k], "signed", "scale", "offset"}
 
     @property
@@ -81,10 +80,15 @@ class Layout:
                     raise ValueError(f"{msg.name}.{sig.name}: raw bit {k} does not map to one payload bit")
                 bits.append(diff.bit_length() - 1)
             signals[sig.name] = {"bits": bits, "signed": sig.is_signed, "scale": sig.scale, "offset": sig.offset}
+        crc_prefix = CRC8.init
+        if spec.protected:
+            if CRC8.refin or CRC8.refout:
+                raise ValueError("can-gw's CRC8 is not reflected; the DBC's E2ECrcRefIn/RefOut are")
+            crc_prefix = CRC8(bytes([spec.data_id & 0xFF, spec.data_id >> 8])) ^ CRC8.xorout
         return cls(name=msg.name, dlc=spec.dlc, data_id=spec.data_id, crc_byte=spec.crc_byte,
                    counter_signal=spec.counter_signal, counter_bits=spec.counter_bits,
-                   max_delta_counter=spec.max_delta_counter, crc_init=CRC8.init, crc_poly=CRC8.poly,
-                   crc_xorout=CRC8.xorout, crc_reflected=CRC8.refin or CRC8.refout, signals=signals)
+                   max_delta_counter=spec.max_delta_counter, crc_prefix=crc_prefix, crc_poly=CRC8.poly,
+                   crc_xorout=CRC8.xorout, signals=signals)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self))
@@ -118,17 +122,6 @@ class Layout:
         n = len(sig["bits"])
         return raw - (1 << n) if sig["signed"] and raw >> (n - 1) & 1 else raw
 
-    def crc_prefix_state(self) -> int:
-        """CRC register after the two data-id bytes: the init value can-gw continues from."""
-        if self.crc_reflected:
-            raise ValueError("can-gw's CRC8 is not reflected; the DBC's E2ECrcRefIn/RefOut are")
-        crc = self.crc_init
-        for b in (self.data_id & 0xFF, self.data_id >> 8):
-            crc ^= b
-            for _ in range(8):
-                crc = ((crc << 1) ^ self.crc_poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        return crc
-
 
 def command(src: str, dst: str, frame_id: int) -> list[str]:
     """The splice's command line, its layout derived here (the caller has the DBC loaded)."""
@@ -156,7 +149,7 @@ class Splice:
         # register state after the data id: the same CRC as the DBC's E2E profile.
         if self.spec.protected and self.spec.crc_byte != 0:
             raise ValueError("can-gw recomputes a CRC over one byte range: the CRC must be byte 0")
-        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, self.spec.crc_prefix_state(), self.spec.crc_xorout,
+        self.crc8 = cgw.csum_crc8(1, self.spec.dlc - 1, 0, self.spec.crc_prefix, self.spec.crc_xorout,
                                   self.spec.crc_poly) if self.spec.protected else None
 
     def set_rule(self, rule):
