@@ -33,17 +33,24 @@ def codecs() -> dict:
             for d in description()["did"]}
 
 
+# A probe's timeouts while waiting: a request sent before the ECU's ISO-TP socket is bound is
+# never answered, and with the clients' own P2 (1-2 s) every such probe costs that long.
+PROBE_TIMEOUT_S = 0.2
+PROBE_INTERVAL_S = 0.05
+
+
 def wait_until_serving(node, make_client, timeout_s: float = 30.0):
     """Waits until the ECU of `node` answers a TesterPresent on a client from `make_client()`
-    (its diagnostic thread is up); re-raises the last error if the node died or the time ran
-    out."""
+    (its diagnostic thread is up), probing with short timeouts; re-raises the last error if the
+    node died or the time ran out."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
             with make_client() as c:
+                c.set_configs({"request_timeout": PROBE_TIMEOUT_S, "p2_timeout": PROBE_TIMEOUT_S})
                 c.tester_present()
             return
         except Exception:
             if not node.alive() or time.monotonic() > deadline:
                 raise
-            time.sleep(0.2)
+            time.sleep(PROBE_INTERVAL_S)

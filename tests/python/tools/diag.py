@@ -135,7 +135,8 @@ def act(a, cfg: dict) -> int:
     return 0
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    """The command line `argv` (default sys.argv[1:]); the exit status."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--can", default="vcan0")
     ap.add_argument("--extended", action="store_true", help="switch to the extended session first")
@@ -152,7 +153,7 @@ def main() -> int:
     sub.add_parser("reset")
     sub.add_parser("self-test")
     ap.add_argument("--key-file", help="the ECU's security key file (0x27)")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     if a.cmd == "dtc":
         return dtc(a)
     if a.cmd in ("write", "reset", "self-test"):

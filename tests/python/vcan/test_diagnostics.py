@@ -10,6 +10,9 @@ response it defines for its misuse (`test_negative_responses`: one case per row)
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
+import io
 import subprocess
 import sys
 import time
@@ -212,18 +215,33 @@ def test_functional_requests_are_answered_but_not_refused(ecu):
         conn.close()
 
 
+def _diag_tool(*argv: str) -> subprocess.CompletedProcess:
+    """tests/python/tools/diag.py's main(argv) in this process, its output captured: a Python
+    start in the emulated VM costs seconds, and the script's own start is the subprocess run
+    of the test below."""
+    spec = importlib.util.spec_from_file_location("diag_tool", REPO_ROOT / "tests" / "python" / "tools" / "diag.py")
+    tool = importlib.util.module_from_spec(spec)
+    had_asammdf = "asammdf" in sys.modules
+    spec.loader.exec_module(tool)
+    if not had_asammdf and sys.modules.get("asammdf", 0) is None:
+        del sys.modules["asammdf"]  # the tool marks it absent for its own start only
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = tool.main(list(argv))
+    return subprocess.CompletedProcess(argv, rc, out.getvalue(), err.getvalue())
+
+
 def test_diag_tool_reads_identification_and_live_data(ecu):
+    """The tool as a user runs it (a script), then its other commands in-process."""
     tool = REPO_ROOT / "tests" / "python" / "tools" / "diag.py"
     r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "ident"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     assert "software_version" in r.stdout and "dbc_crc32" in r.stdout, r.stdout
-    r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "read", "reaction_p99"],
-                       capture_output=True, text=True, timeout=30)
+    r = _diag_tool("--can", ECU_IF, "read", "reaction_p99")
     assert r.returncode == 1 and "0x31" in r.stderr, (r.stdout, r.stderr)
-    r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "--extended", "live"],
-                       capture_output=True, text=True, timeout=30)
+    r = _diag_tool("--can", ECU_IF, "--extended", "live")
     assert r.returncode == 0 and "reaction_p99" in r.stdout, r.stderr
-    r = subprocess.run([sys.executable, str(tool), "--can", ECU_IF, "dtc"], capture_output=True, text=True, timeout=30)
+    r = _diag_tool("--can", ECU_IF, "dtc")
     assert r.returncode == 0 and f"{TIMEOUT_DTC.upper()} sensor_timeout" in r.stdout and "confirmed" in r.stdout, (r.stdout, r.stderr)
 
 

@@ -62,6 +62,14 @@ def read_log(path: Path) -> list[Frame]:
     return frames
 
 
+def move_out(src: Path, dst: Path):
+    """Moves a local file (tmpfs in the VM) to `dst` (the artifact share) in 1 MiB writes:
+    shutil.move's sendfile writes a 9p file a page per round trip through qemu."""
+    with open(src, "rb") as i, open(dst, "wb") as o:
+        shutil.copyfileobj(i, o, 1 << 20)
+    Path(src).unlink()
+
+
 class Candump:
     """`candump -L <ifaces>` for the life of a test, kept at `path` (an artifact).
 
@@ -91,5 +99,6 @@ class Candump:
                 self.proc.kill()
                 self.proc.wait()
         self._out.close()
-        shutil.move(str(self._tmp), str(self.path))
-        return read_log(self.path)
+        frames = read_log(self._tmp)  # from the local file: a read over the VM's 9p share is slow
+        move_out(self._tmp, self.path)
+        return frames

@@ -8,6 +8,7 @@ and counter signals (E2ECrcSignal, E2ECounterSignal) and the receiver tolerances
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import cantools
 
@@ -95,6 +96,7 @@ def bit_range(sig) -> tuple[int, int]:
     return 0, (1 << sig.length) - 1
 
 
+@functools.cache  # the DBC is loaded once; its signals are the keys
 def raw_range(sig) -> tuple[int, int]:
     """Raw range allowed by the DBC's physical [min|max], clipped to the bits: the rule of
     can-protocol's build.rs (`raw_range`), so both receivers reject the same raw values."""
@@ -138,6 +140,7 @@ class E2E:
     counter_signal: str | None
     crc_byte: int | None
     counter_bits: int
+    counter_start: int  # the counter's first bit (unsigned Intel, checked); 0 without one
 
     @property
     def protected(self) -> bool:
@@ -159,10 +162,11 @@ class E2E:
         return CRC8(bytes([self.data_id & 0xFF, self.data_id >> 8]) + rest)
 
     def counter(self, data: bytes):
-        """The alive counter of a frame (decoded through the DBC), None if it has none."""
+        """The alive counter of a frame, None if it has none: its bits read directly (an
+        unsigned Intel signal, checked by e2e_spec), as cantools would decode them."""
         if not self.has_counter:
             return None
-        return message(self.name).decode(data, decode_choices=False, scaling=False)[self.counter_signal]
+        return int.from_bytes(bytes(data[: self.dlc]), "little") >> self.counter_start & self.counter_mask
 
     def encode(self, signals: dict, counter: int) -> bytes:
         """Encode physical signals with cantools, set the alive counter, then the CRC."""
@@ -181,7 +185,9 @@ class E2E:
         return not self.protected or (len(data) == self.dlc and data[self.crc_byte] == self.crc(data))
 
 
+@functools.cache  # the captures' judges ask per frame; the DBC does not change
 def e2e_spec(name_or_id) -> E2E:
+    """The E2E parameters of a message (by name or frame id), checked as build.rs checks them."""
     msg = message(name_or_id)
     data_id = int(_attr(msg, "E2EDataId"))
     crc = _e2e_signal(msg, "E2ECrcSignal")
@@ -208,4 +214,5 @@ def e2e_spec(name_or_id) -> E2E:
         counter_signal=counter.name if counter else None,
         crc_byte=crc.start // 8 if crc else None,
         counter_bits=counter.length if counter else 0,
+        counter_start=counter.start if counter else 0,
     )

@@ -1,8 +1,9 @@
 """Start the real nodes on vcan, switch faults, and judge what the capture shows.
 
 Topology (every fault test): the plant on vcan1, the ECU on vcan0, can-gw forwarding between
-them (the sensor route owned by suspension_inject.splice, which applies per-frame faults), a candump -L
-capture of both interfaces kept as the test's artifact. Extra frames (spoofs, floods) are
+them (the sensor route is the rule of suspension_inject.splice, which applies per-frame faults
+and starts with the first of them, or Rig.start_splice()), a candump -L capture of both
+interfaces kept as the test's artifact. Extra frames (spoofs, floods) are
 injected with raw sockets. The ECU gets a --state-dir of the run's own (its fault memory,
 kept across the run's ECU restarts; fault-memory.bin copied to the artifact at the end).
 
@@ -31,8 +32,8 @@ import threading
 import time
 from pathlib import Path
 
-from . import rawcan, splice
-from .capture import Candump, Frame
+from . import cgw, rawcan, splice
+from .capture import Candump, Frame, move_out
 from .dbc import e2e_spec, message
 from .e2echeck import Checker
 from .paths import REPO_ROOT, binary
@@ -245,10 +246,12 @@ class Rig:
                                (ecu_if, plant_if, COMMAND), (ecu_if, plant_if, ECU_STATUS),
                                (ecu_if, plant_if, "EcuStats")):
             self.route(src, dst, message(name).frame_id, True)
-        self.splice = subprocess.Popen(splice.command(plant_if, ecu_if, message(SENSOR).frame_id),
-                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        ready = self.splice.stdout.readline().strip()
-        assert ready == "ready", f"splice did not start: {ready!r}"
+        # The sensor route is the splice's rule with nothing changed; the splice process (a
+        # Python start, seconds in the emulated VM) starts when a fault first needs it.
+        self.splice = None
+        self._nl = cgw.Netlink()
+        self._nl.add(splice.plain_rule(plant_if, ecu_if, message(SENSOR).frame_id))
+        self.event(f"route {plant_if}->{ecu_if} {message(SENSOR).frame_id:03X} on (the splice's)")
         self.monitor = Monitor(ecu_if)
         self.monitor.start()
         return self
@@ -264,8 +267,10 @@ class Rig:
             if node is not None:
                 self.exits[name].append(node.stop())
         self.monitor.stop()
-        self.splice.stdin.close()
-        self.splice.wait(20)
+        if self.splice is not None:
+            self.splice.stdin.close()
+            self.splice.wait(20)
+        self._nl.sock.close()
         subprocess.run(["cangw", "-F"], capture_output=True)
         self.frames = self.capture.stop()
         (self.dir / "events.json").write_text(json.dumps(self.events, indent=0))
@@ -278,7 +283,7 @@ class Rig:
         for i, tmp in enumerate(self._trace_tmp):
             if tmp.exists():
                 name = "plant-trace.csv" if i == len(self._trace_tmp) - 1 else f"plant-trace-{i}.csv"
-                shutil.move(str(tmp), str(self.dir / name))
+                move_out(tmp, self.dir / name)
 
     def event(self, what: str):
         self.events.append((time.time(), what))
@@ -351,8 +356,21 @@ class Rig:
         raise AssertionError(f"timeout waiting for {msg}.{sig} == {value}; last {last}")
 
     # -- faults -------------------------------------------------------------------------------
+    def start_splice(self):
+        """Starts the splice process (suspension_inject.splice) unless it runs; it takes over the
+        sensor route."""
+        if self.splice is not None:
+            return
+        self.splice = subprocess.Popen(splice.command(self.plant_if, self.ecu_if, message(SENSOR).frame_id),
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        ready = self.splice.stdout.readline().strip()
+        assert ready == "ready", f"splice did not start: {ready!r}"
+        self.event("splice started")
+
     def fault(self, cmd: dict) -> dict:
-        """A sensor-path fault (see suspension_inject.splice); returns when can-gw forwards again."""
+        """A sensor-path fault (see suspension_inject.splice); returns when can-gw forwards again.
+        The first starts the splice (call start_splice() ahead when the fault's time matters)."""
+        self.start_splice()
         self.event(f"fault {json.dumps(cmd)}")
         self.splice.stdin.write(json.dumps(cmd) + "\n")
         self.splice.stdin.flush()

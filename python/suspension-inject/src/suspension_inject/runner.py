@@ -427,6 +427,8 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
                 rig.start_ecu()
             if "plant" in sc.start:
                 rig.start_plant()
+            if any(f.kind in SPLICE_OPS for f in sc.faults):
+                rig.start_splice()  # before the timeline: its start takes seconds in the VM
             rig.wait_plant("RUNNING", sc.start_timeout_s)
             rig.wait_ecu("ACTIVE", sc.start_timeout_s)
             log(f"{sc.name}: plant RUNNING, ECU ACTIVE")

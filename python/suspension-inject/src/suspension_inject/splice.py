@@ -133,14 +133,20 @@ DIVERT_ID = 0x7FD
 UID = 0x5EED
 
 
+def plain_rule(src: str, dst: str, frame_id: int) -> cgw.Rule:
+    """The splice's forwarding rule with nothing changed: a no-op modification, since the
+    kernel (6.1) keeps a rule's uid only when it has one, and the splice later replaces the
+    rule of that uid (can-gw updates a job of the same uid in place)."""
+    return cgw.Rule(src, dst, frame_id, uid=UID, mods=[(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(8)))])
+
+
 class Splice:
     def __init__(self, src, dst, frame_id, layout: Layout):
         self.src, self.dst, self.id = src, dst, frame_id
         self.spec = layout
         self.nl = cgw.Netlink()
         self.rx = rawcan.open_raw(src, filters=[(frame_id, 0x7FF)], timestamps=True)
-        # A no-op modification: the kernel (6.1) keeps a rule's uid only when it has one.
-        self.plain = cgw.Rule(src, dst, frame_id, uid=UID, mods=[(cgw.CGW_MOD_XOR, cgw.frame_mod(data=bytes(8)))])
+        self.plain = plain_rule(src, dst, frame_id)
         self.drop_rule = cgw.Rule(src, dst, frame_id, uid=UID, mods=[
             (cgw.CGW_MOD_SET, cgw.frame_mod(frame_id=DIVERT_ID, what=cgw.CGW_MOD_ID))])
         self.active = None
