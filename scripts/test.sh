@@ -44,18 +44,25 @@ summary() {
     if [[ $FAILED -eq 0 ]]; then echo "test.sh: all sections passed"; else echo "test.sh: FAILED"; fi
 }
 
-setup_args=()
-[[ $NO_VM -eq 1 ]] && setup_args+=(--no-vm)
-if ! run "setup" scripts/setup.sh "${setup_args[@]}"; then summary; exit 1; fi
-PY="$ROOT/.venv/bin/python"
-
 # Release binaries for the python tiers (canproto, ecu, plant-emulator, rig-bridge, ...), with
 # the test targets: the dependencies are then compiled once, with the features the
 # dev-dependencies add, and `cargo test --release` below builds nothing the VM tiers run (after
 # a bins-only build it compiled many crates a second time, and relinked binaries a running VM
 # uses). Tests run in release: debug assertions and overflow checks are off there,
-# on in the fuzz targets (cargo-fuzz's default).
-run "cargo build --release --workspace --bins --tests" cargo build --release --workspace --bins --tests
+# on in the fuzz targets (cargo-fuzz's default). It needs nothing setup installs, so it starts
+# at once, beside setup's downloads; its section waits for it and shows its output.
+mkdir -p "$ROOT/tests/artifacts"
+BUILD_LOG="$ROOT/tests/artifacts/cargo-build.log"
+cargo build --release --workspace --bins --tests >"$BUILD_LOG" 2>&1 &
+BUILD_PID=$!
+build_wait() { wait "$BUILD_PID"; local rc=$?; cat "$BUILD_LOG"; return $rc; }
+
+setup_args=()
+[[ $NO_VM -eq 1 ]] && setup_args+=(--no-vm)
+if ! run "setup" scripts/setup.sh "${setup_args[@]}"; then kill "$BUILD_PID" 2>/dev/null; summary; exit 1; fi
+PY="$ROOT/.venv/bin/python"
+
+run "cargo build --release --workspace --bins --tests (started beside setup)" build_wait
 
 if [[ $NO_VM -eq 0 ]]; then
     WHERE="$(tests/vm/run.sh --which 2>/dev/null || echo vm)"
