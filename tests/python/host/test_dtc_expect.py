@@ -56,7 +56,7 @@ def _read(status: int, first: dict | None = None, after: int = CLEARED, others: 
 def test_dtc_names_resolve_to_the_codes_and_labels_to_the_dbc_values(tmp_path):
     sc = _load(tmp_path, TIMEOUT_EXPECT)
     e, n = sc.expects
-    assert dtc.dtcs()[e.params["dtc"]] == CODE["sensor_timeout"]
+    assert [dtc.dtcs()[n] for n in e.params["dtc"]] == [CODE["sensor_timeout"]]
     assert e.params["snapshots"] == {"first": {"ecu_mode": ECU_STATE["SAFE"], "good_frames": {"min": 1, "max": None}}}
     assert n.params == {"status": ["confirmedDTC"], "except": ["sensor_timeout"]}
     # every status bit of ISO 14229-1, bit 0 up, and the snapshot DIDs of the description
@@ -94,6 +94,21 @@ def test_a_confirmed_timeout_with_its_snapshot_passes_and_the_clear_is_checked(t
     assert ok, problem
     assert "sensor_timeout 500100 status 0x2e (" in measured and "ecu_mode 3" in measured and "after 0x14 status 0x50" in measured
     assert dtc.judge(n.kind, n.params, read)[0]
+
+
+def test_a_list_of_dtcs_passes_when_one_of_them_holds_and_fails_naming_each_when_none_does(tmp_path):
+    e, _n = _load(tmp_path, TIMEOUT_EXPECT.replace('dtc = "sensor_timeout"', 'dtc = ["second_sender", "sensor_timeout"]', 1)).expects
+    assert e.params["dtc"] == ["second_sender", "sensor_timeout"]
+    ok, measured, problem = dtc.judge(e.kind, e.params, _read(FAILED_THEN_PASSED, {"ecu_mode": ECU_STATE["SAFE"], "good_frames": 812}))
+    assert ok, problem
+    assert measured.startswith("sensor_timeout 500100"), measured
+    ok, measured, problem = dtc.judge(e.kind, e.params, _read(CLEARED))
+    assert not ok
+    assert problem.startswith("none of second_sender, sensor_timeout: second_sender: confirmedDTC not set"), problem
+    assert "| sensor_timeout: confirmedDTC not set" in problem, problem
+    for bad in ('["sensor_timeout"]', '["sensor_timeout", "sensor_timeout"]', '["sensor_timeout", "sensor_lost"]'):
+        with pytest.raises(ScenarioError, match=r"expect\[1\]\.dtc = "):
+            _load(tmp_path, TIMEOUT_EXPECT.replace('dtc = "sensor_timeout"', f"dtc = {bad}", 1))
 
 
 def test_a_missing_bit_a_set_bit_and_a_wrong_snapshot_each_fail_naming_it(tmp_path):

@@ -216,32 +216,47 @@ def judge(kind: str, p: dict, read: MemoryRead) -> tuple[bool, str, str]:
     if not read.done:
         return False, "no read", "the fault memory was not read (the run broke off before its end)"
     if kind == "dtc":
-        code = dtcs()[p["dtc"]]
-        st = read.statuses.get(code, 0)
-        measured = [f"{p['dtc']} {code:06X} status {bits(st)}"]
-        problems = [f"{b} not set" for b in p["status_set"] if not st & BIT[b]]
-        problems += [f"{b} set" for b in p["status_clear"] if st & BIT[b]]
-        for rec_name, checks in p["snapshots"].items():
-            rec = read.snapshots.get(code, {}).get(SNAPSHOT_RECORDS[rec_name])
-            if rec is None:
-                problems.append(f"no {rec_name} snapshot (record {SNAPSHOT_RECORDS[rec_name]:#04x})")
-                continue
-            measured.append(f"{rec_name} snapshot " + ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}"
-                                                                for k, v in rec.items()))
-            for did, want in checks.items():
-                if did not in rec:
-                    problems.append(f"{rec_name} snapshot without {did}")
-                elif not _value_ok(want, rec[did]):
-                    problems.append(f"{rec_name} snapshot {did} = {rec[did]:g}, must be {_want(want)}")
-        after = read.after_clear.get(code, 0)
-        left = read.snapshots_after_clear.get(code, {})
-        measured.append(f"after 0x14 status {bits(after)}" + (f", snapshots {sorted(left)}" if left else ""))
-        if after & TEST_RESULT_BITS:
-            problems.append(f"after 0x14 FFFFFF status {bits(after)}: not cleared")
-        if left:
-            problems.append(f"after 0x14 FFFFFF snapshot records {sorted(left)} still stored")
-        return not problems, "; ".join(measured), "; ".join(problems)
-    # no_dtc
+        judged = [_judge_one(name, p, read) for name in p["dtc"]]
+        if len(judged) == 1:
+            return judged[0]
+        passed = [j for j in judged if j[0]]
+        if passed:
+            return True, "; ".join(m for _, m, _ in passed), ""
+        return (False, " | ".join(m for _, m, _ in judged),
+                "none of " + ", ".join(p["dtc"]) + ": " + " | ".join(f"{n}: {pr}" for n, (_, _, pr) in zip(p["dtc"], judged)))
+    return _judge_no_dtc(p, read)
+
+
+def _judge_one(name: str, p: dict, read: MemoryRead) -> tuple[bool, str, str]:
+    """A `dtc` expectation's checks on the DTC `name`."""
+    code = dtcs()[name]
+    st = read.statuses.get(code, 0)
+    measured = [f"{name} {code:06X} status {bits(st)}"]
+    problems = [f"{b} not set" for b in p["status_set"] if not st & BIT[b]]
+    problems += [f"{b} set" for b in p["status_clear"] if st & BIT[b]]
+    for rec_name, checks in p["snapshots"].items():
+        rec = read.snapshots.get(code, {}).get(SNAPSHOT_RECORDS[rec_name])
+        if rec is None:
+            problems.append(f"no {rec_name} snapshot (record {SNAPSHOT_RECORDS[rec_name]:#04x})")
+            continue
+        measured.append(f"{rec_name} snapshot " + ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}"
+                                                            for k, v in rec.items()))
+        for did, want in checks.items():
+            if did not in rec:
+                problems.append(f"{rec_name} snapshot without {did}")
+            elif not _value_ok(want, rec[did]):
+                problems.append(f"{rec_name} snapshot {did} = {rec[did]:g}, must be {_want(want)}")
+    after = read.after_clear.get(code, 0)
+    left = read.snapshots_after_clear.get(code, {})
+    measured.append(f"after 0x14 status {bits(after)}" + (f", snapshots {sorted(left)}" if left else ""))
+    if after & TEST_RESULT_BITS:
+        problems.append(f"after 0x14 FFFFFF status {bits(after)}: not cleared")
+    if left:
+        problems.append(f"after 0x14 FFFFFF snapshot records {sorted(left)} still stored")
+    return not problems, "; ".join(measured), "; ".join(problems)
+
+
+def _judge_no_dtc(p: dict, read: MemoryRead) -> tuple[bool, str, str]:
     mask = sum(BIT[b] for b in p["status"])
     skip = {dtcs()[n] for n in p["except"]}
     hits = {c: s for c, s in read.statuses.items() if c not in skip and s & mask}

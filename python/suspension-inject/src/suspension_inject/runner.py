@@ -420,7 +420,7 @@ def run(sc: Scenario, out_dir: Path, ecu_can: str | None = None, plant_can: str 
     reads_memory = any(e.kind in DTC_KINDS for e in sc.expects)
     memory = dtc.MemoryRead() if reads_memory else None
     # the snapshots of the DTCs an expectation checks
-    codes = sorted({dtc.dtcs()[e.params["dtc"]] for e in sc.expects if e.kind == "dtc"})
+    codes = sorted({dtc.dtcs()[n] for e in sc.expects if e.kind == "dtc" for n in e.params["dtc"]})
     try:
         with rig:
             if "ecu" in sc.start:

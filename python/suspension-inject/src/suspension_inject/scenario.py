@@ -415,7 +415,14 @@ def _dtc_expect(t: _Table, kind: str, fault, p: dict):
             t.fail("status", p["status"], "a non-empty list of status bits")
         p["except"] = t.list_of_str("except", (), choices=names)
         return
-    p["dtc"] = t.str("dtc", required=True, choices=names)
+    # One name, or several when the fault's SAFE may come from either of two monitors (a
+    # reordering path: the second-sender detector, or a gap over T_safe first): one must hold.
+    if isinstance(t.data.get("dtc"), list):
+        p["dtc"] = t.list_of_str("dtc", choices=names)
+        if len(p["dtc"]) < 2 or len(set(p["dtc"])) != len(p["dtc"]):
+            t.fail("dtc", p["dtc"], "a name or a list of two or more different names")
+    else:
+        p["dtc"] = [t.str("dtc", required=True, choices=names)]
     p["status_set"] = t.list_of_str("status_set", (), choices=dtc.STATUS_BITS)
     p["status_clear"] = t.list_of_str("status_clear", (), choices=dtc.STATUS_BITS)
     both = set(p["status_set"]) & set(p["status_clear"])
