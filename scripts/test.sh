@@ -87,6 +87,16 @@ if [[ $NO_VM -eq 0 ]]; then
         tests/vm/run.sh --steady-clock --timeout 3600 -- "$PY" -m pytest "${RT_TESTS[@]}" >"$STEADY_LOG" 2>&1 &
         STEADY_PID=$!
         echo "test.sh: $STEADY_NAME started (pid $STEADY_PID, log $STEADY_LOG)"
+        if [[ $VM_ONLY -eq 0 ]]; then
+            # The fuzz targets build meanwhile at nice 10, on the cycles the sections and VMs
+            # leave, then run (bounded in time: under load they make fewer executions, never a
+            # longer run); the fuzz section waits for them. A failed build fails it.
+            FUZZ_BUILD_LOG="$ROOT/tests/artifacts/fuzz-build.log"
+            FUZZ_LOG="$ROOT/tests/artifacts/fuzz.log"
+            (nice -n 10 scripts/fuzz.sh --build-only >"$FUZZ_BUILD_LOG" 2>&1 &&
+                scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2 >"$FUZZ_LOG" 2>&1) &
+            FUZZ_PID=$!
+        fi
     fi
 fi
 
@@ -97,14 +107,24 @@ if [[ $VM_ONLY -eq 0 ]]; then
     run "python host tests (cantools cross-check)" "$PY" -m pytest tests/python/host
     run "systemd unit (verify, security <= 2.0)" scripts/check-unit.sh
 fi
-# Every fuzz target for a bounded time over its seeds and crash regressions; a crash fails. In
-# the VM it runs while the steady-clock tier finishes (that tier keeps one core busy; this takes
-# the other), else here.
+# Every fuzz target for a bounded time over its seeds and crash regressions; a crash fails. With
+# the VM tiers it builds and runs in the background (above) and its section, after the default
+# VM tier, waits for it; else it runs here.
 FUZZ_NAME="fuzz (every target ${FUZZ_TIME:-10} s, scripts/fuzz.sh)"
-FUZZ_BUILD_PID=""  # set when the targets build in the background (VM tiers, below)
+FUZZ_PID="${FUZZ_PID:-}"  # set when the targets build and run in the background (VM tiers, above)
+fuzz_wait() {
+    wait "$FUZZ_PID"
+    local rc=$?
+    tail -n 20 "$FUZZ_BUILD_LOG"
+    [[ -f "$FUZZ_LOG" ]] && cat "$FUZZ_LOG"
+    return $rc
+}
 fuzz_section() {
-    [[ -n "$FUZZ_BUILD_PID" ]] && wait "$FUZZ_BUILD_PID"
-    run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2
+    if [[ -n "$FUZZ_PID" ]]; then
+        run "$FUZZ_NAME, in the background from the release build on" fuzz_wait
+    else
+        run "$FUZZ_NAME" scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2
+    fi
 }
 [[ $VM_ONLY -eq 0 && ( $NO_VM -eq 1 || "${WHERE:-}" != vm ) ]] && fuzz_section
 
@@ -122,12 +142,6 @@ for l in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "can_transport":
         print(m["executable"])')"
     export CANTEST_TRANSPORT_TESTS
-    if [[ "$WHERE" == vm && $VM_ONLY -eq 0 ]]; then
-        # The fuzz targets build meanwhile at the lowest priority, on the cycles the VMs leave
-        # idle (the fuzz section then only runs them; a failed build fails it there).
-        nice -n 19 scripts/fuzz.sh --build-only >"$ROOT/tests/artifacts/fuzz-build.log" 2>&1 &
-        FUZZ_BUILD_PID=$!
-    fi
     if [[ "$WHERE" == vm ]]; then
         # the steady tier runs these (and their artifact directories are per test name)
         DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop
