@@ -88,12 +88,13 @@ if [[ $NO_VM -eq 0 ]]; then
         STEADY_PID=$!
         echo "test.sh: $STEADY_NAME started (pid $STEADY_PID, log $STEADY_LOG)"
         if [[ $VM_ONLY -eq 0 ]]; then
-            # The fuzz targets build meanwhile at nice 10, on the cycles the sections and VMs
-            # leave, then run (bounded in time: under load they make fewer executions, never a
-            # longer run); the fuzz section waits for them. A failed build fails it.
+            # The fuzz targets build meanwhile at nice 19, on the cycles the sections and VMs
+            # leave (at nice 10 the build slowed the steady-clock VM and the run ended later),
+            # then run (bounded in time: under load they make fewer executions, never a longer
+            # run); the fuzz section waits for them. A failed build fails it.
             FUZZ_BUILD_LOG="$ROOT/tests/artifacts/fuzz-build.log"
             FUZZ_LOG="$ROOT/tests/artifacts/fuzz.log"
-            (nice -n 10 scripts/fuzz.sh --build-only >"$FUZZ_BUILD_LOG" 2>&1 &&
+            (nice -n 19 scripts/fuzz.sh --build-only >"$FUZZ_BUILD_LOG" 2>&1 &&
                 scripts/fuzz.sh --time "${FUZZ_TIME:-10}" --jobs 2 >"$FUZZ_LOG" 2>&1) &
             FUZZ_PID=$!
         fi
