@@ -73,12 +73,16 @@ if [[ $NO_VM -eq 0 ]]; then
     # time). With the kernel round trips first (the reaction's ratio to them, same run); the
     # default tier writes its own measurement files (CANTEST_RUN=default). Natively the host's
     # clock is the clock: there the tiers run one after the other, after the cargo sections.
+    # A real-time drive, then the sensors lost: in the default VM the host's stalls can keep the
+    # ECU SAFE through the whole drive, and the memory then holds no loss after a drive.
+    SENSOR_LOSS_DTC_TEST=tests/python/vcan/test_fault_memory.py::test_sensor_loss_confirms_its_dtc_with_snapshot_and_it_survives_a_restart
     RT_TESTS=(tests/python/vcan/test_vcan_basics.py::test_kernel_round_trip
               tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip
               tests/python/vcan/test_fault_matrix.py tests/python/vcan/test_bus_errors.py
               tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop tests/python/vcan/test_watchdog.py
               tests/python/vcan/test_xcp.py tests/python/vcan/test_mdf4_record.py
-              tests/python/vcan/test_diag_services.py)
+              tests/python/vcan/test_diag_services.py
+              "$SENSOR_LOSS_DTC_TEST")
     if [[ "$WHERE" == vm ]]; then
         STEADY_NAME="vcan tier, steady-clock VM (fault matrix, real-time closed loop, watchdog, XCP, MDF4; in the background)"
         STEADY_LOG="$ROOT/tests/artifacts/steady-tier.log"
@@ -147,7 +151,8 @@ for l in sys.stdin:
         # the steady tier runs these (and their artifact directories are per test name)
         DESELECT=(--deselect tests/python/vcan/test_closed_loop.py::test_realtime_closed_loop
                   --deselect tests/python/vcan/test_vcan_basics.py::test_kernel_round_trip
-                  --deselect tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip)
+                  --deselect tests/python/vcan/test_vcan_basics.py::test_native_echo_round_trip
+                  --deselect "$SENSOR_LOSS_DTC_TEST")
         CANTEST_RUN=default run "vcan tier ($WHERE)" tests/vm/run.sh -- "$PY" -m pytest "${VCAN_TESTS[@]}" "${DESELECT[@]}"
         [[ $VM_ONLY -eq 0 ]] && fuzz_section
         section "$STEADY_NAME"
